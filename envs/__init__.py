@@ -1,0 +1,11 @@
+"""Rigid bodies in SE(3) synchronizing over a graph: the environment package.
+
+``from envs import rigid_body_sync_v0`` gives the PettingZoo env; importing ``envs`` itself loads
+only the array core (no Gymnasium or PettingZoo).
+"""
+from .config import Config
+from .core.graph import Graph
+from .core.layout import ObservationLayout
+from .scenarios import SCENARIOS, make_config
+
+__all__ = ["Config", "Graph", "ObservationLayout", "SCENARIOS", "make_config"]

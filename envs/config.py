@@ -1,0 +1,316 @@
+"""``Config``: every number of a set-up, validated once where it is built.
+
+``make_config(scenario, **overrides)`` starts from a preset of :mod:`envs.scenarios` and applies
+overrides; a misspelled override, an impossible value or an inconsistent combination raises
+``ValueError`` (``KeyError`` for unknown names) naming the field and what it expects.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .core.graph import GRAPH_NAMES, Graph
+
+REWARD_MODES = ("potential", "progress", "global")
+OFFSET_NAMES = ("none", "circle", "lattice")
+INIT_NAMES = ("lattice", "ring")
+
+
+@dataclass(frozen=True, eq=False)
+class Config:
+    """One validated set-up. Arrays are normalised: ``graph`` a :class:`Graph`, ``constraints``
+    (n,) ints, ``offsets`` (n, 3), ``obstacles`` (K, 4) rows ``(x, y, z, radius)``."""
+
+    n_agents: int = 4
+    graph: object = "ring"
+    graph_weight: float = 1.0
+    constraints: object = None
+    planar: bool = False
+    obstacles: object = ()
+    offsets: object = "none"
+    formation_spacing: float = 1.0
+    collision_radius: float = 0.2
+    avoidance_radius: float = 0.6
+    collisions: bool = True
+    sensing_radius: float | None = None
+    n_nearby: int | None = None
+    n_obstacle_slots: int | None = None
+    dt: float = 0.05
+    max_steps: int = 400
+    v_max: float = 1.0
+    w_max: float = 1.0
+    v_c: object = (0.0, 0.0, 0.0)
+    w_c: object = (0.0, 0.0, 0.0)
+    c_att: float = 1.0
+    reward_mode: str = "potential"
+    reward_scale: float = 1.0
+    effort_weight: float = 0.0
+    collision_penalty: float = 100.0
+    u_cap: float = 100.0
+    eps_p: float = 0.1
+    eps_R: float = 0.05
+    init: str = "lattice"
+    init_center: object = (0.0, 0.0, 0.0)
+    init_spacing: float = 1.0
+    init_fill: float = 0.1
+    init_radius: float = 4.0
+    init_jitter: float = 0.25
+    init_attitude: float = math.pi / 4
+    scenario: str = field(default="custom", compare=False)
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n(self) -> int:
+        return self.n_agents
+
+    @property
+    def obstacle_centres(self) -> np.ndarray:
+        return self.obstacles[:, :3]
+
+    @property
+    def obstacle_radii(self) -> np.ndarray:
+        return self.obstacles[:, 3]
+
+    def replace(self, **overrides) -> "Config":
+        """A new validated config with ``overrides`` applied to this one's raw fields."""
+        return build_config(dict(self._raw, **overrides), scenario=self.scenario)
+
+    def to_dict(self) -> dict:
+        """Plain-Python fields (JSON-friendly)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, Graph):
+                v = v.weights.tolist()
+            elif isinstance(v, np.ndarray):
+                v = v.tolist()
+            out[f.name] = v
+        return out
+
+
+FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
+
+
+def _fail(name, expected, got):
+    raise ValueError(f"config field {name!r}: expected {expected}, got {got!r}")
+
+
+def _positive(name, x, allow_zero=False):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        _fail(name, "a number", x)
+    ok = math.isfinite(x) and (x >= 0 if allow_zero else x > 0)
+    if not ok:
+        _fail(name, "a finite number >= 0" if allow_zero else "a finite number > 0", x)
+    return x
+
+
+def _int(name, x, lo):
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < lo:
+        _fail(name, f"an integer >= {lo}", x)
+    return int(x)
+
+
+def _vec3(name, x):
+    a = np.asarray(x, dtype=float) if not isinstance(x, str) else None
+    if a is None or a.shape != (3,) or not np.all(np.isfinite(a)):
+        _fail(name, "3 finite numbers", x)
+    return a
+
+
+def check_names(overrides: dict) -> None:
+    """Reject any override that is not a config field, suggesting the closest name."""
+    for key in overrides:
+        if key not in FIELD_NAMES:
+            close = difflib.get_close_matches(key, FIELD_NAMES, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise KeyError(f"unknown config field {key!r}{hint} Valid fields: {list(FIELD_NAMES)}")
+
+
+def build_config(raw: dict, scenario: str = "custom") -> Config:
+    """Validate ``raw`` field values and return the normalised :class:`Config`."""
+    check_names(raw)
+    c = dict(raw)
+    n = _int("n_agents", c.get("n_agents", 4), 2)
+    planar = c.get("planar", False)
+    if not isinstance(planar, (bool, np.bool_)):
+        _fail("planar", "True or False", planar)
+    planar = bool(planar)
+    collisions = c.get("collisions", True)
+    if not isinstance(collisions, (bool, np.bool_)):
+        _fail("collisions", "True or False", collisions)
+    collisions = bool(collisions)
+
+    r = _positive("collision_radius", c.get("collision_radius", 0.2))
+    R = _positive("avoidance_radius", c.get("avoidance_radius", 0.6))
+    if not R > r:
+        raise ValueError(f"config field 'avoidance_radius': expected R > collision_radius r = {r} "
+                         f"(SPEC 4), got {R}")
+
+    # graph
+    weight = _positive("graph_weight", c.get("graph_weight", 1.0))
+    g = c.get("graph", "ring")
+    if isinstance(g, str):
+        graph = Graph.named(g, n, weight)
+    elif isinstance(g, Graph):
+        graph = g
+    else:
+        try:
+            graph = Graph(g)
+        except ValueError as err:
+            raise ValueError(f"config field 'graph': {err}") from None
+    if graph.n != n:
+        _fail("graph", f"an {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
+
+    # constraints
+    m = c.get("constraints", None)
+    if m is None:
+        m = 2 if planar else 0
+    m_arr = np.array(m, dtype=object)
+    if m_arr.ndim == 0:
+        m_arr = np.full(n, m_arr.item(), dtype=object)
+    if m_arr.shape != (n,) or not all(
+        isinstance(x, (int, np.integer)) and not isinstance(x, bool) and 0 <= x <= 2 for x in m_arr
+    ):
+        _fail("constraints", f"m = 0, 1 or 2, or a list of {n} such values", m)
+    m_arr = m_arr.astype(np.int64)
+    if planar and np.any(m_arr != 2):
+        _fail("constraints", "2 for every body in the planar (unicycle) variant", m)
+
+    # geometry
+    obstacles = _obstacles(c.get("obstacles", ()), planar)
+    spacing = _positive("formation_spacing", c.get("formation_spacing", 1.0))
+    offsets = _offsets(c.get("offsets", "none"), n, spacing, planar)
+    if collisions and n > 1:
+        dd = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
+        dd[np.arange(n), np.arange(n)] = np.inf
+        if dd.min() < R - 1e-12:
+            i, j = np.unravel_index(np.argmin(dd), dd.shape)
+            raise ValueError(
+                f"config field 'offsets': with collisions on, formation offsets must satisfy "
+                f"|d_i - d_j| >= avoidance_radius = {R} (SPEC 4); bodies {i} and {j} are "
+                f"{dd[i, j]:.4g} apart")
+    S = c.get("sensing_radius", None)
+    S = 2.0 * R if S is None else _positive("sensing_radius", S)
+    if S < R:
+        _fail("sensing_radius", f">= avoidance_radius = {R}, so that a body senses every body "
+              "that repels it", S)
+    k_near = c.get("n_nearby", None)
+    k_near = min(n - 1, 6) if k_near is None else _int("n_nearby", k_near, 0)
+    k_obs = c.get("n_obstacle_slots", None)
+    k_obs = min(len(obstacles), 4) if k_obs is None else _int("n_obstacle_slots", k_obs, 0)
+
+    # time, speeds, reference motion
+    dt = _positive("dt", c.get("dt", 0.05))
+    max_steps = _int("max_steps", c.get("max_steps", 400), 1)
+    v_max = _positive("v_max", c.get("v_max", 1.0))
+    w_max = _positive("w_max", c.get("w_max", 1.0))
+    v_c = _vec3("v_c", c.get("v_c", (0.0, 0.0, 0.0)))
+    w_c = _vec3("w_c", c.get("w_c", (0.0, 0.0, 0.0)))
+    if planar and (v_c[2] != 0 or w_c[0] != 0 or w_c[1] != 0):
+        _fail("v_c/w_c", "planar reference motion (v_c[2] = 0, w_c = (0, 0, w))",
+              (v_c.tolist(), w_c.tolist()))
+
+    # reward and metrics
+    mode = c.get("reward_mode", "potential")
+    if mode not in REWARD_MODES:
+        _fail("reward_mode", f"one of {REWARD_MODES}", mode)
+
+    # initial poses
+    init = c.get("init", "lattice")
+    if init not in INIT_NAMES:
+        _fail("init", f"one of {INIT_NAMES}", init)
+    init_spacing = _positive("init_spacing", c.get("init_spacing", 1.0))
+    jitter = _positive("init_jitter", c.get("init_jitter", 0.25), allow_zero=True)
+    if jitter >= 0.5:
+        _fail("init_jitter", "a fraction of init_spacing in [0, 0.5)", jitter)
+    if init == "lattice" and init_spacing * (1.0 - 2.0 * jitter) <= r:
+        _fail("init_spacing", f"init_spacing * (1 - 2 init_jitter) > collision_radius = {r}, so "
+              "that initial bodies never overlap", init_spacing)
+    fill = _positive("init_fill", c.get("init_fill", 0.1))
+    if fill > 1:
+        _fail("init_fill", "a fraction in (0, 1]", fill)
+    att = _positive("init_attitude", c.get("init_attitude", math.pi / 4), allow_zero=True)
+    if att > math.pi:
+        _fail("init_attitude", "a maximal angle in [0, pi]", att)
+    centre = _vec3("init_center", c.get("init_center", (0.0, 0.0, 0.0)))
+    if planar and centre[2] != 0:
+        _fail("init_center", "z = 0 in the planar variant", centre.tolist())
+
+    cfg = Config(
+        n_agents=n, graph=graph, graph_weight=weight, constraints=m_arr, planar=planar,
+        obstacles=obstacles, offsets=offsets, formation_spacing=spacing, collision_radius=r,
+        avoidance_radius=R, collisions=collisions, sensing_radius=S, n_nearby=k_near,
+        n_obstacle_slots=k_obs, dt=dt, max_steps=max_steps, v_max=v_max, w_max=w_max, v_c=v_c,
+        w_c=w_c, c_att=_positive("c_att", c.get("c_att", 1.0), allow_zero=True),
+        reward_mode=mode, reward_scale=_positive("reward_scale", c.get("reward_scale", 1.0)),
+        effort_weight=_positive("effort_weight", c.get("effort_weight", 0.0), allow_zero=True),
+        collision_penalty=_positive("collision_penalty", c.get("collision_penalty", 100.0),
+                                    allow_zero=True),
+        u_cap=_positive("u_cap", c.get("u_cap", 100.0)),
+        eps_p=_positive("eps_p", c.get("eps_p", 0.1)),
+        eps_R=_positive("eps_R", c.get("eps_R", 0.05)),
+        init=init, init_center=centre, init_spacing=init_spacing, init_fill=fill,
+        init_radius=_positive("init_radius", c.get("init_radius", 4.0)), init_jitter=jitter,
+        init_attitude=att, scenario=scenario,
+    )
+    for arr in (m_arr, obstacles, offsets, v_c, w_c, centre):
+        arr.setflags(write=False)
+    object.__setattr__(cfg, "_raw", dict(raw))
+    return cfg
+
+
+def _obstacles(obs, planar):
+    if isinstance(obs, dict):
+        if set(obs) != {"centres", "radii"}:
+            _fail("obstacles", "a dict with keys 'centres' (K x 3) and 'radii' (K,)", obs)
+        cen = np.asarray(obs["centres"], dtype=float).reshape(-1, 3)
+        rad = np.asarray(obs["radii"], dtype=float).reshape(-1)
+        if cen.shape[0] != rad.shape[0]:
+            _fail("obstacles", "as many radii as centres", obs)
+        arr = np.concatenate([cen, rad[:, None]], axis=1)
+    else:
+        try:
+            arr = np.asarray(obs, dtype=float)
+        except (TypeError, ValueError):
+            _fail("obstacles", "rows (x, y, z, radius)", obs)
+        arr = arr.reshape(0, 4) if arr.size == 0 else arr
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        _fail("obstacles", "rows (x, y, z, radius) or {'centres': ..., 'radii': ...}", obs)
+    if not np.all(np.isfinite(arr)) or np.any(arr[:, 3] <= 0):
+        _fail("obstacles", "finite centres and radii > 0", obs)
+    if planar and np.any(arr[:, 2] != 0):
+        _fail("obstacles", "centres in the plane z = 0 in the planar variant", obs)
+    return np.ascontiguousarray(arr)
+
+
+def _offsets(spec, n, spacing, planar):
+    if isinstance(spec, str):
+        if spec not in OFFSET_NAMES:
+            _fail("offsets", f"one of {OFFSET_NAMES} or an n x 3 array", spec)
+        d = np.zeros((n, 3))
+        if spec == "circle":
+            # adjacent bodies exactly `spacing` apart on a circle in the xy-plane
+            rad = spacing / (2.0 * math.sin(math.pi / n)) if n > 2 else spacing / 2.0
+            ang = 2.0 * math.pi * np.arange(n) / n
+            d[:, 0] = rad * np.cos(ang)
+            d[:, 1] = rad * np.sin(ang)
+        elif spec == "lattice":
+            # square lattice in the xy-plane, row-major on ceil(sqrt(n)) columns (matches "grid")
+            cols = int(math.ceil(math.sqrt(n)))
+            idx = np.arange(n)
+            d[:, 0] = spacing * (idx % cols)
+            d[:, 1] = spacing * (idx // cols)
+            d[:, :2] -= d[:, :2].mean(axis=0)
+        return np.ascontiguousarray(d)
+    d = np.asarray(spec, dtype=float)
+    if d.shape != (n, 3) or not np.all(np.isfinite(d)):
+        _fail("offsets", f"a finite {n} x 3 array (or one of {OFFSET_NAMES})", spec)
+    if planar and np.any(d[:, 2] != 0):
+        _fail("offsets", "z = 0 in the planar variant", spec)
+    return np.ascontiguousarray(d)

@@ -1,0 +1,219 @@
+"""SO(3) and SE(3) maps on batches (SPEC 1, 2).
+
+Each formula is written once as a small numba kernel on one 3-vector or 3x3 matrix (``*_1``),
+used by the fused step, and wrapped for arrays of any leading shape by the numpy-facing
+functions below. ``NUMBA_DISABLE_JIT=1`` runs the kernels as plain Python.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Below this angle the Rodrigues / Jacobian coefficients are evaluated by their Taylor series:
+# the closed forms lose all digits to cancellation there.
+_SMALL = 1e-4
+
+
+@njit(cache=True)
+def exp_coefficients(t):
+    """(sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3), series near t = 0 (SPEC 1, 2)."""
+    if t < _SMALL:
+        t2 = t * t
+        return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    s = math.sin(t)
+    c = math.cos(t)
+    return s / t, (1.0 - c) / (t * t), (t - s) / (t * t * t)
+
+
+@njit(cache=True)
+def se3_step_1(R, p, v, w, dt, R_out, p_out):
+    """One exact zero-order-hold step of a body twist (SPEC 2).
+
+    ``R_out = R exp(hat(w dt))``, ``p_out = p + R J(w dt) v dt``. ``R_out``/``p_out`` may not alias
+    ``R``/``p``.
+    """
+    ux = w[0] * dt
+    uy = w[1] * dt
+    uz = w[2] * dt
+    t = math.sqrt(ux * ux + uy * uy + uz * uz)
+    a, b, c = exp_coefficients(t)
+    # hat(u) and hat(u)^2 entries, written out so the kernel allocates nothing.
+    h = np.empty((3, 3))
+    h[0, 0] = 0.0
+    h[0, 1] = -uz
+    h[0, 2] = uy
+    h[1, 0] = uz
+    h[1, 1] = 0.0
+    h[1, 2] = -ux
+    h[2, 0] = -uy
+    h[2, 1] = ux
+    h[2, 2] = 0.0
+    E = np.empty((3, 3))  # exp(hat(u))
+    J = np.empty((3, 3))  # left Jacobian J(u)
+    for r in range(3):
+        for s in range(3):
+            h2 = h[r, 0] * h[0, s] + h[r, 1] * h[1, s] + h[r, 2] * h[2, s]
+            eye = 1.0 if r == s else 0.0
+            E[r, s] = eye + a * h[r, s] + b * h2
+            J[r, s] = eye + b * h[r, s] + c * h2
+    d0 = (J[0, 0] * v[0] + J[0, 1] * v[1] + J[0, 2] * v[2]) * dt
+    d1 = (J[1, 0] * v[0] + J[1, 1] * v[1] + J[1, 2] * v[2]) * dt
+    d2 = (J[2, 0] * v[0] + J[2, 1] * v[1] + J[2, 2] * v[2]) * dt
+    for r in range(3):
+        p_out[r] = p[r] + R[r, 0] * d0 + R[r, 1] * d1 + R[r, 2] * d2
+        for s in range(3):
+            R_out[r, s] = R[r, 0] * E[0, s] + R[r, 1] * E[1, s] + R[r, 2] * E[2, s]
+
+
+@njit(cache=True)
+def relative_angle_1(Ra, Rb):
+    """Angle of ``Ra^T Rb`` in [0, pi], via atan2(|sk|, (tr - 1)/2): exact near 0 and pi (SPEC 7)."""
+    tr = 0.0
+    for k in range(3):
+        tr += Ra[0, k] * Rb[0, k] + Ra[1, k] * Rb[1, k] + Ra[2, k] * Rb[2, k]
+    # M = Ra^T Rb; sk(M) = vee((M - M^T)/2), M[r, s] = sum_k Ra[k, r] Rb[k, s]
+    m21 = Ra[0, 2] * Rb[0, 1] + Ra[1, 2] * Rb[1, 1] + Ra[2, 2] * Rb[2, 1]
+    m12 = Ra[0, 1] * Rb[0, 2] + Ra[1, 1] * Rb[1, 2] + Ra[2, 1] * Rb[2, 2]
+    m02 = Ra[0, 0] * Rb[0, 2] + Ra[1, 0] * Rb[1, 2] + Ra[2, 0] * Rb[2, 2]
+    m20 = Ra[0, 2] * Rb[0, 0] + Ra[1, 2] * Rb[1, 0] + Ra[2, 2] * Rb[2, 0]
+    m10 = Ra[0, 1] * Rb[0, 0] + Ra[1, 1] * Rb[1, 0] + Ra[2, 1] * Rb[2, 0]
+    m01 = Ra[0, 0] * Rb[0, 1] + Ra[1, 0] * Rb[1, 1] + Ra[2, 0] * Rb[2, 1]
+    sx = 0.5 * (m21 - m12)
+    sy = 0.5 * (m02 - m20)
+    sz = 0.5 * (m10 - m01)
+    return math.atan2(math.sqrt(sx * sx + sy * sy + sz * sz), 0.5 * (tr - 1.0))
+
+
+@njit(cache=True)
+def _se3_step_batch(R, p, v, w, dt):
+    n = R.shape[0]
+    R_out = np.empty_like(R)
+    p_out = np.empty_like(p)
+    for i in range(n):
+        se3_step_1(R[i], p[i], v[i], w[i], dt, R_out[i], p_out[i])
+    return R_out, p_out
+
+
+# ---------------------------------------------------------------- numpy-facing batched maps
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """Skew matrices of ``w`` (..., 3): ``hat(w) @ x == cross(w, x)`` (SPEC 1)."""
+    w = np.asarray(w, dtype=float)
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def vee(S: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat` on skew matrices (..., 3, 3) (SPEC 1)."""
+    S = np.asarray(S, dtype=float)
+    return np.stack([S[..., 2, 1], S[..., 0, 2], S[..., 1, 0]], axis=-1)
+
+
+def sk(M: np.ndarray) -> np.ndarray:
+    """``sk(M) = vee((M - M^T)/2)`` (SPEC 1); ``sin(theta) xi`` for a rotation about ``xi``."""
+    M = np.asarray(M, dtype=float)
+    return 0.5 * np.stack(
+        [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def phi(R: np.ndarray) -> np.ndarray:
+    """Attitude energy ``phi(R) = 1/2 tr(I - R) = 1 - cos(theta)`` (SPEC 1)."""
+    R = np.asarray(R, dtype=float)
+    return 0.5 * (3.0 - np.trace(R, axis1=-2, axis2=-1))
+
+
+def _coefficients(t: np.ndarray):
+    small = t < _SMALL
+    ts = np.where(small, 1.0, t)
+    t2 = t * t
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3)
+    return a, b, c
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula ``exp(hat(w))`` for ``w`` (..., 3), series near 0 (SPEC 1)."""
+    w = np.asarray(w, dtype=float)
+    t = np.linalg.norm(w, axis=-1)
+    a, b, _ = _coefficients(t)
+    H = hat(w)
+    return np.eye(3) + a[..., None, None] * H + b[..., None, None] * (H @ H)
+
+
+def left_jacobian(u: np.ndarray) -> np.ndarray:
+    """``J(u) = I + (1 - cos t)/t^2 hat(u) + (t - sin t)/t^3 hat(u)^2`` (SPEC 2)."""
+    u = np.asarray(u, dtype=float)
+    t = np.linalg.norm(u, axis=-1)
+    _, b, c = _coefficients(t)
+    H = hat(u)
+    return np.eye(3) + b[..., None, None] * H + c[..., None, None] * (H @ H)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of ``R`` (..., 3, 3) with angle in [0, pi] (inverse of :func:`exp_so3`)."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(R, dtype=float)
+    flat = R.reshape(-1, 3, 3)
+    return Rotation.from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
+
+
+def rotation_angle(M: np.ndarray) -> np.ndarray:
+    """Angle in [0, pi] of rotations ``M`` (..., 3, 3), robust at both ends (SPEC 7)."""
+    M = np.asarray(M, dtype=float)
+    s = np.linalg.norm(sk(M), axis=-1)
+    c = 0.5 * (np.trace(M, axis1=-2, axis2=-1) - 1.0)
+    return np.arctan2(s, c)
+
+
+def se3_step(R, p, v, w, dt):
+    """Exact SE(3) step of body twists for arrays (..., 3, 3), (..., 3) (SPEC 2).
+
+    Returns ``(R exp(hat(w dt)), p + R J(w dt) v dt)`` as new arrays.
+    """
+    R = np.ascontiguousarray(R, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    lead = p.shape[:-1]
+    R_out, p_out = _se3_step_batch(
+        R.reshape(-1, 3, 3),
+        p.reshape(-1, 3),
+        np.ascontiguousarray(np.broadcast_to(v, p.shape), dtype=float).reshape(-1, 3),
+        np.ascontiguousarray(np.broadcast_to(w, p.shape), dtype=float).reshape(-1, 3),
+        float(dt),
+    )
+    return R_out.reshape(lead + (3, 3)), p_out.reshape(lead + (3,))
+
+
+def random_rotations(rng: np.random.Generator, size: int, max_angle: float = np.pi,
+                     planar: bool = False) -> np.ndarray:
+    """``size`` rotations with angle uniform in [0, max_angle] about a uniform axis.
+
+    ``planar`` rotates about ``z`` only, angle uniform in [-max_angle, max_angle].
+    """
+    if planar:
+        axis = np.tile([0.0, 0.0, 1.0], (size, 1))
+        angle = rng.uniform(-max_angle, max_angle, size)
+    else:
+        axis = rng.normal(size=(size, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        angle = rng.uniform(0.0, max_angle, size)
+    return exp_so3(axis * angle[:, None])
+
+
+def rotation_defect(R: np.ndarray) -> np.ndarray:
+    """``max |R^T R - I|`` and ``|det R - 1|`` combined, per matrix: 0 for a rotation."""
+    R = np.asarray(R, dtype=float)
+    orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+    return np.maximum(orth, np.abs(np.linalg.det(R) - 1.0))

@@ -1,0 +1,324 @@
+"""# Rigid Body Sync
+
+| | |
+|---|---|
+| Import | `from envs import rigid_body_sync_v0` |
+| API | `rigid_body_sync_v0.parallel_env(...)` (Parallel), `rigid_body_sync_v0.env(...)` (AEC) |
+| Agents | `body_0 ... body_{n-1}` |
+| Actions | `Box(-1, 1, (3 - m_i + 3,))`; planar `Box(-1, 1, (2,))` |
+| Observations | `Box(float32, (D,))`, layout published as `env.unwrapped.obs_layout` |
+| State | `Box(float32, (12 n,))`: positions, then row-major rotations |
+
+## Description
+n rigid bodies in SE(3) must *output synchronize*: agree on position (or on a formation given by
+offsets `d_i`, so that `p_i + d_i` agree) and on attitude, exchanging information only with their
+graph neighbours, under nonholonomic constraints, without colliding with each other or with
+spherical obstacles. The mathematics is `SPEC.md`'s; every formula lives once in `envs/core/`.
+
+## Action space
+Body velocities along the *allowed* directions only (SPEC 4), each in [-1, 1] and scaled:
+`3 - m_i` linear coefficients along the allowed body axes (m = 0: x, y, z; m = 1: x, z; m = 2: x)
+times `v_max`, then the body angular velocity times `w_max`. Planar: forward speed (body x) times
+`v_max`, yaw rate times `w_max`. Out-of-range values are clipped; NaN/inf and wrong shapes are
+errors. The twist is held for `dt` and integrated exactly on SE(3) (SPEC 2).
+
+## Observation space
+Everything in the observing body's frame, nothing global (`envs/core/layout.py`):
+
+| block | slots | fields |
+|---|---|---|
+| `reference` | 1 | `v_c` = `R_i^T v_c` (3), `w_c` (3) |
+| `neighbours` | max in-degree | `offset` = `R_i^T (z_j - z_i)` (3), `attitude` = `R_i^T R_j` (9), `weight` (1), `mask` (1) |
+| `nearby` | `n_nearby` | `position` = `R_i^T (p_j - p_i)` (3), `mask` (1): nearest bodies within `sensing_radius` |
+| `obstacles` | `n_obstacle_slots` | `point` = `R_i^T (pt_ik - p_i)` (3), `mask` (1): nearest surfaces within `sensing_radius` |
+
+Read fields by name: `env.unwrapped.obs_layout.get(obs, "neighbours", "attitude")`.
+
+## Rewards
+Built from the body's share `-V_i` of the potential `V_c` (SPEC 6), each avoidance term capped at
+`u_cap`; modes `potential` (default, `-V_i dt`), `progress` (`V_i(t) - V_i(t + dt)`), `global`
+(`-mean V dt` to everyone); scaled by `reward_scale`, minus `effort_weight (|v|^2 + |w|^2) dt`, minus
+`collision_penalty` for a body in a collision. Always finite.
+
+## Starting state
+Seeded from `np_random` (`reset(seed=...)`): `lattice` (jittered lattice sites) or `ring` (a wide
+jittered circle) positions, attitudes within `init_attitude` of the identity. Or given:
+`reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated.
+
+## Episode end
+Termination for every body at the first collision (body-body when `collisions`, body-obstacle
+always). Truncation at `max_steps` (alias `max_cycles`). Then `agents` is empty; `step` raises until
+`reset`.
+
+## Arguments
+`scenario` (one of `envs.SCENARIOS`), `render_mode` (`None`, `"human"`, `"rgb_array"`), and any
+field of `envs.config.Config` as an override, e.g. `n_agents`, `graph`, `constraints`, `planar`,
+`obstacles`, `offsets`, `collision_radius`, `avoidance_radius`, `dt`, `max_steps`, `v_max`,
+`w_max`, `v_c`, `w_c`, `reward_mode`, ... A misspelled one raises `KeyError`.
+
+## Infos
+`position_error`, `attitude_error` (SPEC 7, global), `min_clearance` (this body, now; capped at
+`sensing_radius - r`), `collisions` (bodies in collision so far), `potential` (`V_c`, capped U),
+`potential_share` (`V_i`), `synchronized`.
+
+## Version history
+- v0: initial release.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from .core.batch import BatchSim
+from .scenarios import make_config
+
+_OPTION_KEYS = ("positions", "rotations")
+
+
+def _options_config(scenario: str, overrides: dict):
+    overrides = dict(overrides)
+    if "max_cycles" in overrides:  # PettingZoo's name for the horizon
+        if "max_steps" in overrides:
+            raise ValueError("give 'max_steps' or its alias 'max_cycles', not both")
+        overrides["max_steps"] = overrides.pop("max_cycles")
+    return make_config(scenario, **overrides)
+
+
+class raw_env(ParallelEnv):
+    """The ParallelEnv view of one env of :class:`envs.core.batch.BatchSim`."""
+
+    _BASE_METADATA = {"render_modes": ["human", "rgb_array"], "name": "rigid_body_sync_v0",
+                      "is_parallelizable": True}
+
+    def __init__(self, scenario: str = "sync", render_mode: str | None = None, **overrides):
+        if render_mode is not None and render_mode not in self._BASE_METADATA["render_modes"]:
+            raise ValueError(f"render_mode: expected None or one of "
+                             f"{self._BASE_METADATA['render_modes']}, got {render_mode!r}")
+        self.config = cfg = _options_config(scenario, overrides)
+        self.metadata = dict(self._BASE_METADATA, render_fps=max(1, round(1.0 / cfg.dt)))
+        self.render_mode = render_mode
+        self._sim = BatchSim(cfg, num_envs=1)
+        self.obs_layout = self._sim.layout
+        self.action_model = self._sim.action_model
+        n = cfg.n_agents
+        self.possible_agents = [f"body_{i}" for i in range(n)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents = []
+        self._sizes = self.action_model.sizes.tolist()
+        self._uniform_size = len(set(self._sizes)) == 1
+        low, high = self._obs_bounds()
+        self._obs_spaces = {a: spaces.Box(low, high, dtype=np.float32)
+                            for a in self.possible_agents}
+        self._act_spaces = {a: spaces.Box(-1.0, 1.0, (self._sizes[i],), dtype=np.float32)
+                            for i, a in enumerate(self.possible_agents)}
+        self.state_space = spaces.Box(
+            np.concatenate([np.full(3 * n, -np.inf), np.full(9 * n, -1.0)]).astype(np.float32),
+            np.concatenate([np.full(3 * n, np.inf), np.full(9 * n, 1.0)]).astype(np.float32),
+            dtype=np.float32)
+        self._actions = np.zeros((1, n, 6))
+        self._np_random = None
+        self._np_random_seed = None
+        self._renderer = None
+        self._started = False
+
+    # ------------------------------------------------------------------ spaces
+    def _obs_bounds(self):
+        cfg, L = self.config, self.obs_layout
+        low = np.full(L.size, -np.inf, dtype=np.float64)
+        high = np.full(L.size, np.inf, dtype=np.float64)
+
+        def put(block, field, lo, hi):
+            b = L.block(block)
+            f = b.field_offset(field)
+            size = dict(b.fields)[field]
+            for s in range(b.slots):
+                start = b.offset + s * b.width + f
+                low[start : start + size] = lo
+                high[start : start + size] = hi
+
+        pad = 1e-6  # float32 rounding of values that sit exactly on a bound
+        vc = float(np.linalg.norm(cfg.v_c)) * (1 + pad) + pad
+        put("reference", "v_c", -vc, vc)
+        put("reference", "w_c", cfg.w_c - pad * (1 + np.abs(cfg.w_c)),
+            cfg.w_c + pad * (1 + np.abs(cfg.w_c)))
+        put("neighbours", "attitude", -1.0, 1.0)
+        put("neighbours", "weight", 0.0, float(cfg.graph.weights.max()) * (1 + pad))
+        put("neighbours", "mask", 0.0, 1.0)
+        put("nearby", "position", -cfg.sensing_radius, cfg.sensing_radius)
+        put("nearby", "mask", 0.0, 1.0)
+        reach = max(cfg.sensing_radius, float(cfg.obstacle_radii.max(initial=0.0)))
+        put("obstacles", "point", -reach, reach)
+        put("obstacles", "mask", 0.0, 1.0)
+        return low.astype(np.float32), high.astype(np.float32)
+
+    def observation_space(self, agent):
+        return self._obs_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent):
+        return self._act_spaces[self._check_agent(agent)]
+
+    def _check_agent(self, agent):
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are body_0 ... "
+                           f"body_{self.config.n_agents - 1}")
+        return agent
+
+    # ------------------------------------------------------------------ seeding
+    @property
+    def np_random(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    @property
+    def np_random_seed(self):
+        return self._np_random_seed
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        options = {} if options is None else dict(options)
+        unknown = [k for k in options if k not in _OPTION_KEYS]
+        if unknown:
+            # pettingzoo.test passes {"options": 1}; ignore, but do not hide a typo
+            warnings.warn(f"reset: ignoring unknown options {unknown}; known: "
+                          f"{list(_OPTION_KEYS)}", stacklevel=2)
+        if seed is not None:
+            rng, seed_used = seeding.np_random(seed)
+        else:
+            rng, seed_used = self.np_random, self._np_random_seed
+        self._sim.reset(rng, positions=options.get("positions"),
+                        rotations=options.get("rotations"))
+        self._np_random, self._np_random_seed = rng, seed_used
+        self.agents = list(self.possible_agents)
+        self._started = True
+        if self._renderer is not None:
+            self._renderer.reset(self._sim.p[0])
+        obs = self._sim.obs[0].copy()
+        return ({a: obs[i] for i, a in enumerate(self.possible_agents)}, self._infos())
+
+    def step(self, actions: dict):
+        if not self._started:
+            raise ValueError("step: call reset() before the first step")
+        if not self.agents:
+            raise ValueError("step: the episode has ended (terminated or truncated); call reset()")
+        self._actions[0] = self._decode(actions)
+        sim = self._sim
+        sim.step(self._actions)
+        obs = sim.obs[0].copy()
+        agents = self.possible_agents
+        rew = sim.rewards[0].tolist()
+        term = bool(sim.terminated[0])
+        trunc = bool(sim.truncated[0])
+        observations = {a: obs[i] for i, a in enumerate(agents)}
+        rewards = dict(zip(agents, rew))
+        terminations = dict.fromkeys(agents, term)
+        truncations = dict.fromkeys(agents, trunc)
+        infos = self._infos()
+        if term or trunc:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _decode(self, actions) -> np.ndarray:
+        """Validated padded actions (n, 6); raises before any state changes."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"step: actions must be a dict agent -> array, got "
+                             f"{type(actions).__name__}")
+        for a in actions:
+            if a not in self._index:
+                raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise KeyError(f"step: no action for {missing}")
+        n = self.config.n_agents
+        out = np.zeros((n, 6))
+        if self._uniform_size:
+            try:
+                arr = np.asarray([actions[a] for a in self.possible_agents], dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = None
+            k = self._sizes[0]
+            if arr is not None and arr.shape == (n, k):
+                if np.isfinite(arr).all():
+                    out[:, :k] = arr
+                    return out
+        for i, a in enumerate(self.possible_agents):  # slow path: find and name the culprit
+            out[i, : self._sizes[i]] = self._one_action(a, actions[a], self._sizes[i])
+        return out
+
+    @staticmethod
+    def _one_action(agent, act, size):
+        try:
+            x = np.asarray(act, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"step: action of {agent} must be numeric, shape ({size},); got "
+                             f"{act!r}") from None
+        if x.shape != (size,):
+            raise ValueError(f"step: action of {agent} must have shape ({size},), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"step: action of {agent} must be finite, got {x.tolist()}")
+        return x
+
+    def _infos(self) -> dict:
+        sim = self._sim
+        e_p = float(sim.e_p[0])
+        e_R = float(sim.e_R[0])
+        V = sim.V[0]
+        pot = float(V.sum())
+        coll = int(sim.collisions[0])
+        sync = bool(e_p < self.config.eps_p and e_R < self.config.eps_R)
+        clear = sim.clearance[0].tolist()
+        shares = V.tolist()
+        return {a: {"position_error": e_p, "attitude_error": e_R, "min_clearance": clear[i],
+                    "collisions": coll, "potential": pot, "potential_share": shares[i],
+                    "synchronized": sync}
+                for i, a in enumerate(self.possible_agents)}
+
+    # ------------------------------------------------------------------ extras
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics: positions (3n) then rotations (9n), float32."""
+        return np.concatenate([self._sim.p[0].ravel(), self._sim.R[0].ravel()]).astype(
+            np.float32)
+
+    def poses(self):
+        """Copies of positions (n, 3) and rotations (n, 3, 3)."""
+        return self._sim.p[0].copy(), self._sim.R[0].copy()
+
+    @property
+    def twists(self) -> np.ndarray:
+        """Copy of the body twists (n, 6) = (v, w) applied in the last step."""
+        return self._sim.twist[0].copy()
+
+    @property
+    def num_steps(self) -> int:
+        return int(self._sim.t[0])
+
+    def render(self):
+        if self.render_mode is None:
+            warnings.warn("render() called with render_mode=None; pass render_mode='rgb_array' "
+                          "or 'human' to the constructor", stacklevel=2)
+            return None
+        if self._renderer is None:
+            from .render import Renderer  # matplotlib only when rendering
+
+            self._renderer = Renderer(self.config, self._sim.p[0])
+        p, R = self._sim.p[0], self._sim.R[0]
+        if self.render_mode == "rgb_array":
+            return self._renderer.rgb(p, R)
+        self._renderer.show(p, R)
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
