@@ -1,0 +1,123 @@
+"""``Policy``: the one base class of every scripted (and wrapped learned) policy.
+
+A policy sees, per body, only that body's observation (laid out by ``env.obs_layout``) and what a
+body knows of itself and of the task's design (its action model, ``r``, ``R``, gains). Subclasses
+implement :meth:`Policy.twists` on the stacked observations of all bodies at once; this class turns
+physical body twists into env actions in one place (:meth:`envs.core.constraints.ActionModel.encode`:
+projection onto the allowed directions, scaling by ``v_max``/``w_max``, direction-preserving
+saturation).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Policy:
+    """Base class. ``act(observations, infos) -> actions`` for all bodies of a ParallelEnv."""
+
+    #: short name used by ``baselines.make``
+    name = "policy"
+
+    def __init__(self, env, **gains):
+        self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.config = self.env.config
+        self.layout = self.env.obs_layout
+        self.action_model = self.env.action_model
+        self.agents = list(self.env.possible_agents)
+        unknown = set(gains) - set(self.default_gains())
+        if unknown:
+            raise KeyError(f"{self.name}: unknown gains {sorted(unknown)}; expected "
+                           f"{sorted(self.default_gains())}")
+        self.gains = dict(self.default_gains(), **gains)
+        self.check_env()
+
+    # -------------------------------------------------------------- to override
+    @classmethod
+    def default_gains(cls) -> dict:
+        return {}
+
+    def check_env(self) -> None:
+        """Raise ``ValueError`` naming the assumption (SPEC 3, 5) if the env does not fit."""
+
+    def reset(self) -> None:
+        """Forget any internal state (called at the start of each episode)."""
+
+    def twists(self, obs: np.ndarray, infos: dict | None) -> np.ndarray:
+        """Body twists (..., n, 6) = (v, w) from observations (..., n, D)."""
+        raise NotImplementedError
+
+    # -------------------------------------------------------------- shared
+    def act_array(self, obs: np.ndarray, infos: dict | None = None) -> np.ndarray:
+        """Padded actions (..., n, 6) in [-1, 1] from stacked observations (..., n, D)."""
+        return self.action_model.encode(self.twists(np.asarray(obs, dtype=np.float64), infos))
+
+    def act(self, observations: dict, infos: dict | None = None) -> dict:
+        """Actions for every live agent of ``observations`` (a ParallelEnv step's dict)."""
+        live = [a for a in self.agents if a in observations]
+        if not live:
+            return {}
+        obs = np.stack([observations[a] for a in self.agents]) if len(live) == len(self.agents) \
+            else np.stack([observations.get(a, np.zeros(self.layout.size, np.float32))
+                           for a in self.agents])
+        padded = self.act_array(obs, infos)
+        sizes = self.action_model.sizes
+        return {a: padded[i, : sizes[i]].astype(np.float32)
+                for i, a in enumerate(self.agents) if a in observations}
+
+
+# ------------------------------------------------------------------ observation algebra
+# Shared by every controller family; each reads the published layout by name only.
+
+def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
+    """``sum_j w_ij R_i^T (z_j - z_i)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4).
+
+    Equals ``-a_i`` of SPEC 5.2 (``a_i = R_i^T sum_j w_ij (z_i - z_j)``); with offsets ``d = 0``
+    it is the body-frame pull towards the neighbours.
+    """
+    off = layout.get(obs, "neighbours", "offset")
+    w = layout.get(obs, "neighbours", "weight") * layout.get(obs, "neighbours", "mask")
+    return (w * off).sum(axis=-2)
+
+
+def attitude_term(layout, obs: np.ndarray) -> np.ndarray:
+    """``sum_j w_ij sk(R_i^T R_j)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1, 5.2, 5.4)."""
+    M = layout.get(obs, "neighbours", "attitude")  # (..., slots, 9) row-major R_i^T R_j
+    w = (layout.get(obs, "neighbours", "weight") * layout.get(obs, "neighbours", "mask"))[..., 0]
+    s = 0.5 * np.stack([M[..., 7] - M[..., 5], M[..., 2] - M[..., 6], M[..., 3] - M[..., 1]],
+                       axis=-1)  # envs.core.so3.sk on the row-major entries, without reshaping
+    return (w[..., None] * s).sum(axis=-2)
+
+
+def local_disagreement(layout, obs: np.ndarray) -> np.ndarray:
+    """``max_j |R_i^T (z_j - z_i)|`` over the body's graph neighbours (..., n): what a body can
+    see of the synchronization error (0 with no neighbour)."""
+    off = layout.get(obs, "neighbours", "offset")
+    mask = layout.get(obs, "neighbours", "mask")[..., 0]
+    return (np.linalg.norm(off, axis=-1) * mask).max(axis=-1)
+
+
+def steering(action_model, u: np.ndarray, tiny: float = 1e-9) -> np.ndarray:
+    """``cross(q_i, u_i / |u_i|)`` (..., n, 3) of SPEC 5.2 step 1 and 5.5.
+
+    ``q_i`` is the unit allowed direction: for ``m_i = 2`` the single allowed axis (the nose), for
+    ``m_i <= 1`` the normalised projection ``P_i u_i / |P_i u_i|`` (the nose axis when ``u_i`` is
+    exactly forbidden, so that the body still turns). Zero where ``|u_i| <= tiny`` (SPEC's guard).
+    """
+    nu = np.linalg.norm(u, axis=-1, keepdims=True)
+    uh = u / np.maximum(nu, tiny)
+    Pu = np.einsum("nij,...nj->...ni", action_model.projector, uh)
+    nPu = np.linalg.norm(Pu, axis=-1, keepdims=True)
+    nose = action_model.allowed[:, :, 0]  # (n, 3): first allowed axis, body x
+    single = (action_model.m == 2)[:, None]
+    q = np.where(single | (nPu <= tiny), nose, Pu / np.maximum(nPu, tiny))
+    return np.where(nu > tiny, np.cross(q, uh), 0.0)
+
+
+def project(action_model, v: np.ndarray) -> np.ndarray:
+    """``P_i v_i`` (..., n, 3): the allowed part of body velocities (SPEC 4)."""
+    return np.einsum("nij,...nj->...ni", action_model.projector, v)
+
+
+def twist(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Stack ``(v, w)`` into body twists (..., n, 6)."""
+    return np.concatenate([v, w], axis=-1)
