@@ -4,12 +4,12 @@ Body ``i`` has ``m_i`` forbidden body-frame directions: ``m = 1`` forbids body `
 ``m = 2`` forbids ``y`` and ``z`` (moves along its nose ``x`` only). The env's action holds only the
 coefficients along the *allowed* directions, so no action can violate a constraint:
 
-=========  =====================================  ===========================
-variant    action (each in [-1, 1])               body twist
-=========  =====================================  ===========================
-3D, m      ``3 - m`` linear, then 3 angular        ``v = v_max Q_perp a_lin``, ``w = w_max a_ang``
-planar     forward speed, yaw rate                 ``v = (v_max a0, 0, 0)``, ``w = (0, 0, w_max a1)``
-=========  =====================================  ===========================
+=======  ================================  ==================================================
+variant  action (each in [-1, 1])          body twist
+=======  ================================  ==================================================
+3D, m    ``3 - m`` linear, then 3 angular  ``v = v_max Q_perp a_lin``, ``w = w_max a_ang``
+planar   forward speed, yaw rate           ``v = (v_max a0, 0, 0)``, ``w = (0, 0, w_max a1)``
+=======  ================================  ==================================================
 """
 from __future__ import annotations
 

@@ -32,7 +32,8 @@ class Graph:
         if W.shape[0] < 2:
             raise ValueError(f"graph: need at least 2 bodies, got {W.shape[0]}")
         if not np.all(np.isfinite(W)):
-            raise ValueError("graph: weights must be finite")
+            i, j = np.argwhere(~np.isfinite(W))[0]
+            raise ValueError(f"graph: weights must be finite, got w[{i},{j}] = {W[i, j]}")
         if np.any(W < 0):
             i, j = np.argwhere(W < 0)[0]
             raise ValueError(f"graph: weights must be >= 0, got w[{i},{j}] = {W[i, j]}")
@@ -56,9 +57,14 @@ class Graph:
         L = np.array(L, dtype=float)
         if L.ndim != 2 or L.shape[0] != L.shape[1]:
             raise ValueError(f"graph: Laplacian must be square, got shape {L.shape}")
+        if not np.all(np.isfinite(L)):
+            i, j = np.argwhere(~np.isfinite(L))[0]
+            raise ValueError(f"graph: Laplacian entries must be finite, got L[{i},{j}] = {L[i, j]}")
         off = L - np.diag(np.diag(L))
         if np.any(off > 0):
-            raise ValueError("graph: a Laplacian's off-diagonal entries must be <= 0")
+            i, j = np.argwhere(off > 0)[0]
+            raise ValueError(f"graph: a Laplacian's off-diagonal entries must be <= 0, got "
+                             f"L[{i},{j}] = {L[i, j]}")
         if not np.allclose(L.sum(axis=1), 0.0, atol=1e-9 * max(1.0, np.abs(L).max())):
             raise ValueError(f"graph: Laplacian rows must sum to 0, got {L.sum(axis=1)}")
         return cls(-off)

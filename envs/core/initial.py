@@ -5,8 +5,8 @@
 ``init_jitter * init_spacing`` per axis, so no two start closer than
 ``init_spacing * (1 - 2 init_jitter) > r``. Sites too close to an obstacle are dropped.
 ``ring``: bodies evenly spaced on a circle of radius ``init_radius`` in the xy-plane with a random
-phase, radius and angle jittered, and (3D) height jittered. Attitudes: uniform axis, angle uniform in
-``[0, init_attitude]`` (planar: yaw in ``[-init_attitude, init_attitude]``).
+phase, radius and angle jittered, and (3D) height jittered. Attitudes: uniform axis, angle uniform
+in ``[0, init_attitude]`` (planar: yaw in ``[-init_attitude, init_attitude]``).
 """
 from __future__ import annotations
 
@@ -90,7 +90,10 @@ def pose_problem(cfg, p, R):
         return (f"'rotations' of body_{i} is not a rotation matrix (|R^T R - I|, |det R - 1| = "
                 f"{defect[i]:.3g} > {_ROTATION_TOL})")
     if cfg.planar:
-        flat = np.abs(p[:, 2]) + np.abs(R[:, 2, :2]).sum(1) + np.abs(R[:, :2, 2]).sum(1)
+        # R[2, 2] = 1 too: diag(1, -1, -1) (pi about x) has a zero third row and column off the
+        # diagonal but is no rotation about z
+        flat = np.abs(p[:, 2]) + np.abs(R[:, 2, :2]).sum(1) + np.abs(R[:, :2, 2]).sum(1) \
+            + np.abs(R[:, 2, 2] - 1.0)
         if (flat > 1e-9).any():
             i = int(np.argmax(flat))
             return (f"body_{i} is not planar: the planar variant needs z = 0 and a rotation "

@@ -17,7 +17,7 @@ from .so3 import phi
 
 @njit(cache=True)
 def avoidance_1(d2, r2, R2):
-    """``U(d) = min(0, (d^2 - R^2)/(d^2 - r^2))^2`` for ``d > r``; ``inf`` for ``d <= r`` (SPEC 4)."""
+    """``U(d) = min(0, (d^2 - R^2)/(d^2 - r^2))^2`` if ``d > r``, else ``inf`` (SPEC 4)."""
     if d2 >= R2:
         return 0.0
     if d2 <= r2:
@@ -74,7 +74,7 @@ def closest_obstacle_points(p, centres, radii) -> np.ndarray:
 def potential_shares(p, R, offsets, weights, *, r: float, R_avoid: float, centres=None,
                      radii=None, c_att: float = 1.0, collisions: bool = True,
                      u_cap: float = math.inf) -> np.ndarray:
-    """Per-body shares ``V_i`` (SPEC 6), dense reference, for ``p`` (..., n, 3), ``R`` (..., n, 3, 3).
+    """Per-body shares ``V_i`` (SPEC 6), dense, for ``p`` (..., n, 3) and ``R`` (..., n, 3, 3).
 
     ``V_i = 1/2 sum_j w_ij |z_i - z_j|^2 + c_att/2 sum_j w_ij phi(R_i^T R_j)
     + 1/4 sum_{j != i} U(|p_i - p_j|) + 1/2 sum_k U(|p_i - pt_ik|)``, each ``U`` capped at

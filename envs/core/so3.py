@@ -23,8 +23,10 @@ def exp_coefficients(t):
         t2 = t * t
         return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
     s = math.sin(t)
-    c = math.cos(t)
-    return s / t, (1.0 - c) / (t * t), (t - s) / (t * t * t)
+    h = math.sin(0.5 * t) / (0.5 * t)
+    # (1 - cos t)/t^2 in half-angle form: the direct form cancels to ~eps/t^2 absolute error,
+    # which J(u) (where it multiplies hat(u), not hat(u)^2) would show as ~1e-13 just above _SMALL.
+    return s / t, 0.5 * h * h, (t - s) / (t * t * t)
 
 
 @njit(cache=True)
@@ -69,7 +71,7 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
 
 @njit(cache=True)
 def relative_angle_1(Ra, Rb):
-    """Angle of ``Ra^T Rb`` in [0, pi], via atan2(|sk|, (tr - 1)/2): exact near 0 and pi (SPEC 7)."""
+    """Angle of ``Ra^T Rb`` in [0, pi] via atan2(|sk|, (tr - 1)/2): exact near 0 and pi (SPEC 7)."""
     tr = 0.0
     for k in range(3):
         tr += Ra[0, k] * Rb[0, k] + Ra[1, k] * Rb[1, k] + Ra[2, k] * Rb[2, k]
@@ -138,7 +140,8 @@ def _coefficients(t: np.ndarray):
     ts = np.where(small, 1.0, t)
     t2 = t * t
     a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    half = np.sin(0.5 * ts) / (0.5 * ts)
+    b = np.where(small, 0.5 - t2 / 24.0, 0.5 * half * half)  # half-angle form, see above
     c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3)
     return a, b, c
 

@@ -1,0 +1,203 @@
+"""The communication graph of envs.core.graph (SPEC 3)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.core.graph import GRAPH_NAMES, SEED_LAPLACIAN, Graph
+
+SEEDS = [0, 1, 2, 3, 4]
+
+
+def random_digraph(rng, n):
+    """A strongly connected weighted digraph: a directed cycle plus random extra arcs."""
+    W = np.zeros((n, n))
+    perm = rng.permutation(n)
+    W[perm, np.roll(perm, -1)] = rng.uniform(0.1, 3.0, n)
+    extra = rng.random((n, n)) < 0.3
+    W[extra] = rng.uniform(0.1, 3.0, extra.sum())
+    np.fill_diagonal(W, 0.0)
+    return W
+
+
+def random_undirected(rng, n):
+    W = random_digraph(rng, n)
+    return np.maximum(W, W.T)
+
+
+def test_seed_example_gamma():
+    """SPEC 3: gamma ~ [0.36, 0.18, 0.73, 0.54]. By hand, L^T (2, 1, 4, 3) = 0 column by column
+    (6*2 - 4*3, -1*2 + 2*1, -5*2 - 2*1 + 3*4, -3*4 + 4*3), so gamma = (2, 1, 4, 3)/sqrt(30)."""
+    g = Graph.named("seed_example", 4)
+    np.testing.assert_array_equal(g.laplacian, SEED_LAPLACIAN)
+    gamma = g.gamma
+    np.testing.assert_allclose(gamma, [0.36, 0.18, 0.73, 0.54], atol=0.01)
+    np.testing.assert_allclose(gamma, np.array([2, 1, 4, 3]) / np.sqrt(30), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(g.laplacian.T @ gamma, 0.0, atol=1e-14)
+    assert np.all(gamma > 0)
+    assert abs(np.linalg.norm(gamma) - 1.0) < 1e-15
+    assert not g.is_symmetric and not g.is_balanced and g.is_strongly_connected
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [2, 3, 7, 20])
+def test_gamma_of_random_digraph(seed, n):
+    rng = np.random.default_rng(seed)
+    g = Graph(random_digraph(rng, n))
+    gamma = g.gamma
+    L = g.laplacian
+    np.testing.assert_allclose(L.T @ gamma, 0.0, atol=1e-12 * np.abs(L).max())
+    assert np.all(gamma > 0)
+    assert abs(np.linalg.norm(gamma) - 1.0) < 1e-14
+    # L = D - W: rows sum to zero, off-diagonals are -W
+    np.testing.assert_allclose(L.sum(axis=1), 0.0, atol=1e-13)
+    np.testing.assert_array_equal(L - np.diag(np.diag(L)), -g.weights)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [2, 5, 13])
+def test_from_laplacian_round_trip(seed, n):
+    rng = np.random.default_rng(seed)
+    g = Graph(random_digraph(rng, n))
+    g2 = Graph.from_laplacian(g.laplacian)
+    assert g2 == g
+    np.testing.assert_array_equal(g2.laplacian, g.laplacian)
+    # pickling keeps the graph (vector envs ship configs to workers)
+    import pickle
+    assert pickle.loads(pickle.dumps(g)) == g
+
+
+def _grid_degree(n, cols, i):
+    r, c = divmod(i, cols)
+    nbrs = [(r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)]
+    return sum(0 <= cc < cols and rr >= 0 and rr * cols + cc < n for rr, cc in nbrs)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 8, 9, 16, 17])
+@pytest.mark.parametrize("name", [x for x in GRAPH_NAMES if x != "seed_example"])
+def test_named_graphs(name, n):
+    w = 0.7
+    g = Graph.named(name, n, w)
+    W = g.weights
+    assert g.n == n and g.is_symmetric and g.is_balanced and g.is_strongly_connected
+    np.testing.assert_array_equal(W, W.T)
+    assert set(np.unique(W)) <= {0.0, w}
+    deg = (W > 0).sum(axis=1)
+    if name == "complete":
+        expected = np.full(n, n - 1)
+    elif name == "ring":
+        expected = np.full(n, 2 if n > 2 else 1)
+    elif name == "line":
+        expected = np.array([1] + [2] * (n - 2) + [1]) if n > 2 else np.ones(n)
+    elif name == "star":
+        expected = np.array([n - 1] + [1] * (n - 1))
+    else:  # grid, row-major on ceil(sqrt(n)) columns
+        cols = int(np.ceil(np.sqrt(n)))
+        expected = np.array([_grid_degree(n, cols, i) for i in range(n)])
+    np.testing.assert_array_equal(deg, expected)
+    assert g.max_degree == expected.max()
+    # undirected connected: gamma is uniform
+    np.testing.assert_allclose(g.gamma, np.full(n, 1 / np.sqrt(n)), rtol=0, atol=1e-14)
+    if name == "line":
+        np.testing.assert_array_equal(np.nonzero(W[0])[0], [1])
+    if name == "ring" and n > 2:
+        for i in range(n):
+            assert set(np.nonzero(W[i])[0]) == {(i - 1) % n, (i + 1) % n}
+
+
+def test_named_rejects_bad_arguments():
+    with pytest.raises(KeyError, match="unknown name 'wheel'"):
+        Graph.named("wheel", 4)
+    with pytest.raises(ValueError, match="'seed_example' has 4 bodies, got n_agents = 5"):
+        Graph.named("seed_example", 5)
+    with pytest.raises(ValueError, match="at least 2 bodies"):
+        Graph.named("ring", 1)
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="weight must be > 0"):
+            Graph.named("ring", 4, bad)
+
+
+@pytest.mark.parametrize(
+    "weights, message",
+    [
+        ([[0, -1], [1, 0]], r"weights must be >= 0, got w\[0,1\] = -1"),
+        ([[0, 1], [np.nan, 0]], r"weights must be finite, got w\[1,0\] = nan"),
+        ([[0, np.inf], [1, 0]], r"weights must be finite, got w\[0,1\] = inf"),
+        ([[0, 1, 1], [1, 0, 1]], r"n x n matrix, got shape \(2, 3\)"),
+        (np.ones(4), r"n x n matrix, got shape \(4,\)"),
+        ([[0, 1], [1, 2]], r"no self-loops, got w\[1,1\] = 2"),
+        ([[0]], "at least 2 bodies"),
+        # two undirected components {0, 1} and {2, 3}
+        ([[0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]],
+         r"strongly connected \(SPEC 3, A2\); it has 2 strongly connected components"),
+        # weakly but not strongly connected: 0 -> 1 only
+        ([[0, 1], [0, 0]], "it has 2 strongly connected components"),
+        # an isolated body
+        ([[0, 1, 0], [1, 0, 0], [0, 0, 0]], "labels"),
+    ],
+)
+def test_bad_weights_raise_clear_errors(weights, message):
+    with pytest.raises(ValueError, match=message):
+        Graph(weights)
+
+
+@pytest.mark.parametrize(
+    "L, message",
+    [
+        ([[1, 1], [-1, -1]], r"off-diagonal entries must be <= 0, got L\[0,1\] = 1"),
+        ([[2, -1], [-1, 1]], "rows must sum to 0"),
+        ([[1, -1, 0], [-1, 1, 0]], "must be square"),
+        ([[np.nan, -1], [-1, 1]], r"must be finite, got L\[0,0\] = nan"),
+        ([[1, -1], [0, 0]], "strongly connected"),
+    ],
+)
+def test_bad_laplacian_raises(L, message):
+    with pytest.raises(ValueError, match=message):
+        Graph.from_laplacian(L)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [2, 4, 9, 30])
+def test_connected_symmetric_laplacian_is_psd_with_one_zero(seed, n):
+    """SPEC 3 Fix: L is positive semidefinite, not definite; exactly one zero eigenvalue (along
+    the ones vector) when connected. Tolerance 1e-10 relative to the spectral radius: eigvalsh is
+    backward stable to ~n eps |L|, and the smallest nonzero eigenvalue (algebraic connectivity)
+    of these graphs is >= 1e-3 |L|."""
+    rng = np.random.default_rng(seed)
+    g = Graph(random_undirected(rng, n))
+    lam, vec = np.linalg.eigh(g.laplacian)
+    tol = 1e-10 * lam.max()
+    assert lam.min() > -tol
+    assert (np.abs(lam) < tol).sum() == 1
+    assert lam[1] > 1e-3 * lam.max()
+    np.testing.assert_allclose(np.abs(vec[:, 0]), 1 / np.sqrt(n), atol=1e-8)
+    # quadratic form x^T L x = 1/2 sum_ij w_ij (x_i - x_j)^2 >= 0
+    x = rng.normal(size=n)
+    W = g.weights
+    np.testing.assert_allclose(x @ g.laplacian @ x,
+                               0.5 * (W * (x[:, None] - x[None]) ** 2).sum(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [2, 6, 25])
+def test_csr_matches_weights(seed, n):
+    rng = np.random.default_rng(seed)
+    g = Graph(random_digraph(rng, n))
+    indptr, indices, w = g.csr()
+    assert indptr.dtype == np.int64 and indices.dtype == np.int64 and w.dtype == float
+    assert indptr[0] == 0 and indptr[-1] == len(indices) == len(w) == (g.weights > 0).sum()
+    dense = np.zeros((n, n))
+    for i in range(n):
+        cols = indices[indptr[i]:indptr[i + 1]]
+        assert np.all(np.diff(cols) > 0)  # increasing j, no duplicates
+        dense[i, cols] = w[indptr[i]:indptr[i + 1]]
+    np.testing.assert_array_equal(dense, g.weights)
+
+
+def test_weights_are_read_only_and_copied():
+    W = np.array([[0.0, 1.0], [2.0, 0.0]])
+    g = Graph(W)
+    W[0, 1] = 5.0  # the caller's array is not shared
+    assert g.weights[0, 1] == 1.0
+    with pytest.raises(ValueError):
+        g.weights[0, 1] = 3.0
