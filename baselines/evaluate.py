@@ -1,0 +1,545 @@
+"""One evaluation harness for every policy, scripted or learned (SPEC 7), and its CLI.
+
+``evaluate(scenario, policy, seeds)`` runs one episode per seed on
+``envs.rigid_body_sync_v0.parallel_env(scenario, **overrides)`` (``reset(seed=s)``, the policy's
+``reset()``, then ``act(observations, infos)`` until the episode ends) and returns an
+:class:`EvalResult`: one row of metrics per episode (:mod:`baselines.episode_metrics`) and their
+aggregate. Deterministic given the seeds (and a deterministic policy). ``results_table`` runs
+several scenarios x policies into one markdown table.
+
+CLI::
+
+    python -m baselines.evaluate --scenario sync --policy passivity --episodes 50 --seed 0 \\
+        --out runs/sync [--gif] [--override max_steps=200 ...] [--gain k_p=2 ...]
+    python -m baselines.evaluate --scenario crowd --policy all --episodes 20 --out runs/crowd
+    python -m baselines.evaluate --table --episodes 50 --out docs/results
+
+One scenario and one policy write ``summary.json``, ``episodes.csv``, ``series.npz`` and the plots
+into ``--out``; several (``--policy all``, repeated ``--scenario``/``--policy``, ``--table``)
+write each pair into ``OUT/<scenario>/<policy>/`` and the table into ``OUT/results.md`` and
+``OUT/results.json``. A policy that refuses the scenario (``ValueError``) is reported as not
+applicable.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
+
+#: config fields copied into every result (what a reader needs to interpret the numbers)
+_CONFIG_KEYS = ("n_agents", "dt", "max_steps", "eps_p", "eps_R", "collisions", "planar",
+                "collision_radius", "avoidance_radius", "u_cap")
+
+
+# ---------------------------------------------------------------------- result
+@dataclass
+class EvalResult:
+    """Per-episode ``rows`` (dicts with :data:`ROW_FIELDS`), their ``summary``
+    (:func:`baselines.episode_metrics.aggregate`), and, when recorded, each episode's ``series``
+    (:class:`baselines.episode_metrics.EpisodeSeries`; the first keeps its poses)."""
+
+    scenario: str
+    policy: str
+    seeds: list
+    overrides: dict
+    rows: list
+    summary: dict
+    config: dict
+    series: list = field(default_factory=list, repr=False)
+    cfg: object = field(default=None, repr=False)  # the envs.config.Config that ran
+
+    def to_dict(self) -> dict:
+        return {"scenario": self.scenario, "policy": self.policy, "seeds": list(self.seeds),
+                "overrides": self.overrides, "config": self.config, "summary": self.summary,
+                "episodes": self.rows}
+
+    def to_json(self, path: str | None = None) -> str:
+        """The result (without series) as strict JSON (NaN and inf become null)."""
+        text = json.dumps(_jsonable(self.to_dict()), indent=2, allow_nan=False)
+        if path is not None:
+            _write(path, text + "\n")
+        return text
+
+    def to_csv(self, path: str | None = None) -> str:
+        """Per-episode rows as CSV (header :data:`ROW_FIELDS`; NaN written as ``nan``)."""
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(ROW_FIELDS), lineterminator="\n")
+        w.writeheader()
+        for r in self.rows:
+            w.writerow({k: r[k] for k in ROW_FIELDS})
+        if path is not None:
+            _write(path, buf.getvalue())
+        return buf.getvalue()
+
+    def table(self) -> str:
+        """The summary as aligned text."""
+        s = self.summary
+        lines = [(f"{self.scenario} / {self.policy}: {s['episodes']} episodes, seeds "
+                 f"{_seed_text(self.seeds)}")]
+        for label, text in _summary_cells(s, self.config):
+            lines.append(f"  {label:<26} {text}")
+        return "\n".join(lines)
+
+    def series_arrays(self, hold: bool = False) -> dict:
+        """Time series of all recorded episodes as (E, T_max + 1) arrays; after an episode's
+        end NaN, or with ``hold`` its last value (see :func:`baselines.plots.padded`)."""
+        from .plots import padded
+
+        if not self.series:
+            raise ValueError("series_arrays: the result was computed with record=False")
+        body = bool(self.config["collisions"])
+        T = max(s.steps for s in self.series)
+        return {"t": np.arange(T + 1) * self.config["dt"],
+                "e_p": padded([s.e_p for s in self.series], hold),
+                "e_R": padded([s.e_R for s in self.series], hold),
+                "clearance": padded([s.clearance(body) for s in self.series], hold),
+                "potential": padded([s.potential for s in self.series], hold),
+                "steps": np.array([s.steps for s in self.series]),
+                "seeds": np.array([s.seed for s in self.series])}
+
+    def plot(self, out: str) -> list:
+        """PNG plots into directory ``out`` (see :mod:`baselines.plots`); returns the paths."""
+        from . import plots
+
+        os.makedirs(out, exist_ok=True)
+        arr = self.series_arrays(hold=True)
+        early = int((arr["steps"] < self.config["max_steps"]).sum())
+        title = f"{self.scenario} / {self.policy}"
+        lines = {"e_p": (self.config["eps_p"], "$\\epsilon_p$"),
+                 "e_R": (self.config["eps_R"], "$\\epsilon_R$"),
+                 "clearance": (0.0, "collision"), "potential": (None, "")}
+        written = []
+        for key, (stem, ylabel, log) in plots.TIME_PLOTS.items():
+            path = os.path.join(out, stem + ".png")
+            hline, hlabel = lines[key]
+            if plots.plot_time(arr["t"], arr[key], path, ylabel, log=log, title=title,
+                               hline=hline, hlabel=hlabel, ended_early=early):
+                written.append(path)
+        first = self.series[0]
+        if first.positions is not None:
+            path = os.path.join(out, "trajectory.png")
+            plots.plot_trajectory(first.positions, self.cfg, path,
+                                  title=f"{title}, seed {first.seed}")
+            written.append(path)
+        return written
+
+    def gif(self, path: str, **kwargs) -> int:
+        """Animation of the first episode (needs its poses); see :func:`plots.write_gif`."""
+        from . import plots
+
+        first = self.series[0] if self.series else None
+        if first is None or first.positions is None:
+            raise ValueError("gif: no episode poses recorded (record=True, keep_poses >= 1)")
+        return plots.write_gif(first.positions, first.rotations, self.cfg, path, **kwargs)
+
+    def save(self, out: str, *, plots: bool = True, gif: bool = False) -> list:
+        """``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots and an
+        optional ``episode.gif`` into ``out``; returns the paths written."""
+        os.makedirs(out, exist_ok=True)
+        written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
+        self.to_json(written[0])
+        self.to_csv(written[1])
+        if self.series:
+            path = os.path.join(out, "series.npz")
+            np.savez_compressed(path, **self.series_arrays())
+            written.append(path)
+            if plots:
+                written += self.plot(out)
+        if gif:
+            path = os.path.join(out, "episode.gif")
+            self.gif(path)
+            written.append(path)
+        return written
+
+
+# ---------------------------------------------------------------------- harness
+class PolicyNotApplicable(ValueError):
+    """The policy refused the scenario's env (an assumption of SPEC 3/5 does not hold)."""
+
+
+def resolve_policy(policy, env, gains: dict | None = None):
+    """A policy object for ``env`` from a name (``baselines.make``), a factory ``env -> policy``
+    (a :class:`baselines.base.Policy` subclass is one), an object with ``act`` (and optionally
+    ``reset``), or a
+    ``"pkg.module:attr"`` string naming a factory or object (how the CLI reaches policies outside
+    the registry, e.g. learned ones)."""
+    gains = dict(gains or {})
+    if isinstance(policy, str) and ":" in policy:
+        policy = load_object(policy)
+    elif isinstance(policy, str):
+        from . import make  # lazily: the registry lives in baselines/__init__.py
+
+        return make(policy, env, **gains)
+    if isinstance(policy, type) or (callable(policy) and not hasattr(policy, "act")):
+        return policy(env, **gains)
+    if hasattr(policy, "act"):
+        if gains:
+            raise ValueError("evaluate: gains apply to a policy name or factory, not to a "
+                             f"built policy object; got gains {sorted(gains)}")
+        return policy
+    raise TypeError(f"evaluate: policy must be a name, a factory env -> policy, or an object "
+                    f"with act(observations, infos); got {type(policy).__name__}")
+
+
+def load_object(spec: str):
+    """The object ``attr`` of module ``pkg.module`` from ``"pkg.module:attr"``."""
+    import importlib
+
+    module, _, attr = spec.partition(":")
+    try:
+        obj = importlib.import_module(module)
+    except ImportError as err:
+        raise KeyError(f"policy {spec!r}: cannot import module {module!r} ({err})") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise KeyError(f"policy {spec!r}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def policy_label(policy, obj) -> str:
+    if isinstance(policy, str) and ":" not in policy:
+        return policy
+    return str(getattr(obj, "name", None) or type(obj).__name__)
+
+
+def run_episode(env, policy, seed: int, keep_poses: bool = False):
+    """One episode from ``reset(seed=seed)`` to its end; returns its
+    :class:`baselines.episode_metrics.EpisodeSeries`."""
+    observations, infos = env.reset(seed=int(seed))
+    if hasattr(policy, "reset"):
+        policy.reset()
+    rec = EpisodeRecorder(env, seed, keep_poses=keep_poses)
+    rec.sample(infos)
+    while env.agents:
+        actions = policy.act(observations, infos)
+        observations, _, _, _, infos = env.step(actions)
+        rec.sample(infos)
+    return rec.finish()
+
+
+def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
+             gains: dict | None = None, record: bool = True, keep_poses: int = 1,
+             progress: bool = False, label: str | None = None) -> EvalResult:
+    """Run ``policy`` for one episode per seed of ``seeds`` on ``scenario`` with config
+    ``overrides``; SPEC 7 metrics per episode and over episodes.
+
+    ``policy``: a name for ``baselines.make(name, env, **gains)``, a factory ``env -> policy``, an
+    object with ``act(observations, infos) -> actions`` (its ``reset()``, if any, is called before
+    every episode), or ``"pkg.module:attr"`` naming one of those. ``record`` keeps every
+    episode's time series (for plots); the first ``keep_poses`` episodes also keep their poses.
+    ``progress`` prints a line per episode to stderr. A policy that does not fit the env raises
+    :class:`PolicyNotApplicable` (a ``ValueError``) with its reason before any episode runs.
+    """
+    from envs import rigid_body_sync_v0
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("evaluate: seeds is empty; give at least one seed")
+    overrides = dict(overrides or {})
+    env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
+    try:
+        try:
+            pol = resolve_policy(policy, env, gains)
+        except ValueError as err:
+            raise PolicyNotApplicable(str(err)) from err
+        name = label or policy_label(policy, pol)
+        cfg = env.unwrapped.config
+        rows, series = [], []
+        for k, seed in enumerate(seeds):
+            t0 = time.perf_counter()
+            s = run_episode(env, pol, seed, keep_poses=record and k < keep_poses)
+            row = summarize(s, cfg)
+            rows.append(row)
+            if record:
+                series.append(s)
+            if progress:
+                print(_progress_line(f"{scenario}/{name}", k, len(seeds), row,
+                                     time.perf_counter() - t0), file=sys.stderr, flush=True)
+    finally:
+        env.close()
+    config = {k: _plain(getattr(cfg, k)) for k in _CONFIG_KEYS}
+    config["horizon"] = cfg.max_steps * cfg.dt
+    config["obstacles"] = int(np.asarray(cfg.obstacles).reshape(-1, 4).shape[0])
+    return EvalResult(scenario=scenario, policy=name, seeds=seeds,
+                      overrides={k: _plain(v) for k, v in overrides.items()}, rows=rows,
+                      summary=aggregate(rows), config=config, series=series, cfg=cfg)
+
+
+def policy_names() -> list:
+    """Every registered policy name (``baselines.POLICIES``)."""
+    from . import POLICIES
+
+    return [p if isinstance(p, str) else getattr(p, "name", str(p)) for p in POLICIES]
+
+
+# ---------------------------------------------------------------------- tables
+@dataclass
+class NotApplicable:
+    scenario: str
+    policy: str
+    reason: str
+
+
+def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: int = 0,
+                  overrides: dict | None = None, gains: dict | None = None,
+                  out: str | None = None, plots: bool = True, gif: bool = False,
+                  progress: bool = True, keep_series: bool = False) -> tuple:
+    """Evaluate every policy on every scenario (default: all of both) over seeds
+    ``seed .. seed + episodes - 1``. Returns ``(markdown, results)`` with ``results`` a list of
+    :class:`EvalResult` and :class:`NotApplicable`. With ``out``: each pair saved into
+    ``out/<scenario>/<policy>/``, the table into ``out/results.md`` and ``out/results.json``;
+    the time series are then dropped from memory unless ``keep_series`` (``series.npz`` has
+    them)."""
+    from envs import SCENARIOS
+
+    scenarios = list(SCENARIOS) if not scenarios else list(scenarios)
+    policies = policy_names() if not policies or "all" in policies else list(policies)
+    seeds = list(range(seed, seed + episodes))
+    results = []
+    for sc in scenarios:
+        for name in policies:
+            try:
+                res = evaluate(sc, name, seeds, overrides=overrides, gains=gains,
+                               record=out is not None, progress=progress)
+            except PolicyNotApplicable as err:
+                if progress:
+                    print(f"[{sc}/{name}] not applicable: {err}", file=sys.stderr, flush=True)
+                results.append(NotApplicable(sc, name, str(err)))
+                continue
+            results.append(res)
+            if out is not None:
+                try:
+                    res.save(os.path.join(out, sc, res.policy), plots=plots, gif=gif)
+                except RuntimeError as err:  # gif without a renderer: keep the rest
+                    print(f"[{sc}/{name}] gif skipped: {err}", file=sys.stderr, flush=True)
+                if not keep_series:
+                    res.series = []
+    md = markdown_table(results, overrides=overrides)
+    if out is not None:
+        _write(os.path.join(out, "results.md"), md)
+        data = [r.to_dict() if isinstance(r, EvalResult) else vars(r) for r in results]
+        _write(os.path.join(out, "results.json"),
+               json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+    return md, results
+
+
+_MD_HEADER = ("scenario", "policy", "episodes", "success", "synced", ("time to sync (s) "
+              "median [IQR]"), "collision rate", "min clearance", "final e_p median",
+              "final e_R median", "effort / body")
+
+
+def markdown_table(results: list, overrides: dict | None = None) -> str:
+    """A markdown table of :class:`EvalResult` rows, then the pairs that do not apply."""
+    lines = ["| " + " | ".join(_MD_HEADER) + " |", "|" + "---|" * len(_MD_HEADER)]
+    skipped = []
+    for r in results:
+        if isinstance(r, NotApplicable):
+            skipped.append(r)
+            continue
+        s = r.summary
+        cells = [r.scenario, r.policy, str(s["episodes"]), _pct(s["success_rate"]),
+                 _pct(s["sync_rate"]), _tts(s), _pct(s["collision_rate"]),
+                 _num(s["min_clearance"]), _num(s["final_e_p_median"]),
+                 _num(s["final_e_R_median"]), _num(s["effort_per_body_mean"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    if overrides:
+        lines += ["", "Config overrides: " + ", ".join(f"`{k}={v}`" for k, v in
+                                                       overrides.items())]
+    if skipped:
+        lines += ["", "Not applicable (the policy refuses the scenario):", ""]
+        lines += [f"- {r.scenario} / {r.policy}: {r.reason}" for r in skipped]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- formatting
+def _num(x, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}"
+
+
+def _pct(x) -> str:
+    return f"{100.0 * x:.0f} %"
+
+
+def _tts(s) -> str:
+    if not math.isfinite(s["time_to_sync_median"]):
+        return "-"
+    return (f"{_num(s['time_to_sync_median'])} [{_num(s['time_to_sync_q25'])}, "
+            f"{_num(s['time_to_sync_q75'])}]")
+
+
+def _summary_cells(s: dict, config: dict) -> list:
+    E = s["episodes"]
+    synced = round(s["sync_rate"] * E)
+    return [
+        ("success rate", f"{_pct(s['success_rate'])} ({round(s['success_rate'] * E)}/{E})"),
+        ("synchronized at the end", f"{_pct(s['sync_rate'])} ({synced}/{E})"),
+        ("time to sync (s)", (f"median {_num(s['time_to_sync_median'])}, IQR "
+                             f"[{_num(s['time_to_sync_q25'])}, {_num(s['time_to_sync_q75'])}]"
+                             f" over {synced} synced; horizon {_num(config['horizon'])}")),
+        ("final e_p", (f"median {_num(s['final_e_p_median'])}, IQR "
+                      f"[{_num(s['final_e_p_q25'])}, {_num(s['final_e_p_q75'])}]"
+                      f" (eps_p {_num(config['eps_p'])})")),
+        ("final e_R (rad)", (f"median {_num(s['final_e_R_median'])}, IQR "
+                            f"[{_num(s['final_e_R_q25'])}, {_num(s['final_e_R_q75'])}]"
+                            f" (eps_R {_num(config['eps_R'])})")),
+        ("collision rate", (f"{_pct(s['collision_rate'])} (body-body "
+                           f"{_pct(s['body_collision_rate'])}, obstacle "
+                           f"{_pct(s['obstacle_collision_rate'])}; {s['collisions_total']} "
+                           f"colliding pairs)")),
+        ("min clearance", (f"{_num(s['min_clearance'])} (median over episodes "
+                          f"{_num(s['min_clearance_median'])})")),
+        ("effort per body", f"mean {_num(s['effort_per_body_mean'])}"),
+        ("constraint violation", f"max {_num(s['constraint_violation_max'])}"),
+        ("max V_c increase / step", _num(s["max_potential_increase"])),
+    ]
+
+
+def _seed_text(seeds) -> str:
+    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}..{seeds[-1]}"
+    return ", ".join(map(str, seeds))
+
+
+def _progress_line(label, k, E, row, secs) -> str:
+    state = "success" if row["success"] else ("collision" if row["collided"] else "not synced")
+    tts = row["time_to_sync"]
+    tts = f"{tts:.2f} s" if math.isfinite(tts) else "-"
+    return (f"[{label}] episode {k + 1}/{E} seed {row['seed']}: {state}, time to sync {tts}, "
+            f"e_p {row['final_e_p']:.3g}, e_R {row['final_e_R']:.3g}, {row['steps']} steps, "
+            f"{secs:.1f} s")
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if hasattr(v, "weights"):  # a Graph
+        return v.weights.tolist()
+    return v
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    x = _plain(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (list, tuple)):
+        return _jsonable(x)
+    return x
+
+
+def _write(path: str, text: str) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+# ---------------------------------------------------------------------- CLI
+def parse_assignments(items, what: str) -> dict:
+    """``["key=value", ...]`` -> dict; values read as Python literals, else kept as strings."""
+    out = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--{what}: expected key=value, got {item!r}")
+        try:
+            out[key.strip()] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[key.strip()] = text
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.evaluate",
+        description="Evaluate policies on rigid_body_sync_v0 scenarios (SPEC 7 metrics).")
+    p.add_argument("--scenario", action="append",
+                   help="scenario name (repeatable; default sync, with --table all)")
+    p.add_argument("--policy", action="append",
+                   help="policy name, 'all', or pkg.module:factory (repeatable; default all "
+                        "with --table)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes (seeds) per pair")
+    p.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
+    p.add_argument("--out", help="output directory (nothing is written without it)")
+    p.add_argument("--gif", action="store_true", help="also write an animation of one episode")
+    p.add_argument("--override", action="append", metavar="KEY=VALUE",
+                   help="config override, e.g. max_steps=200 or graph=complete (repeatable)")
+    p.add_argument("--gain", action="append", metavar="KEY=VALUE",
+                   help="policy gain passed to baselines.make (repeatable)")
+    p.add_argument("--table", action="store_true",
+                   help="every (scenario, policy) pair into OUT/results.md")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1:
+        print("error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        overrides = parse_assignments(args.override, "override")
+        gains = parse_assignments(args.gain, "gain")
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    scenarios = args.scenario or ([] if args.table else ["sync"])
+    policies = args.policy or []
+    if not policies and not args.table:
+        print("error: give --policy NAME (or 'all'), or --table", file=sys.stderr)
+        return 2
+    progress = not args.quiet
+    single = not args.table and len(scenarios) == 1 and len(policies) == 1 \
+        and policies[0] != "all"
+    try:
+        if single:
+            seeds = range(args.seed, args.seed + args.episodes)
+            try:
+                res = evaluate(scenarios[0], policies[0], seeds, overrides=overrides,
+                               gains=gains, record=args.out is not None, progress=progress)
+            except PolicyNotApplicable as err:
+                print(f"{scenarios[0]} / {policies[0]}: not applicable: {err}")
+                return 1
+            print(res.table())
+            if args.out is not None:
+                res.save(args.out, plots=not args.no_plots)
+                print(f"wrote {args.out}")
+                if args.gif:
+                    try:
+                        res.gif(os.path.join(args.out, "episode.gif"))
+                    except RuntimeError as err:
+                        print(f"gif skipped: {err}", file=sys.stderr)
+            return 0
+        md, _ = results_table(scenarios, policies, episodes=args.episodes, seed=args.seed,
+                              overrides=overrides, gains=gains, out=args.out,
+                              plots=not args.no_plots, gif=args.gif, progress=progress)
+        print(md, end="")
+        if args.out is not None:
+            print(f"wrote {os.path.join(args.out, 'results.md')}")
+        return 0
+    except (KeyError, TypeError, ValueError) as err:  # unknown name, bad override or gain
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""PNG plots and a GIF of evaluation results (matplotlib without pyplot, imageio).
+
+Time plots show the median over episodes with the band between the 25th and 75th percentiles;
+an episode that ended early (a collision) holds its last value to the end, so that every time
+shows all episodes (and a failed one keeps counting as failed).
+"""
+from __future__ import annotations
+
+import math
+import os
+import warnings
+
+import numpy as np
+from matplotlib.figure import Figure
+
+#: series key -> (file stem, y label, log scale)
+TIME_PLOTS = {
+    "e_p": ("position_error", "position error $e_p$", True),
+    "e_R": ("attitude_error", "attitude error $e_R$ (rad)", True),
+    "clearance": ("clearance", "smallest clearance $\\min d - r$", False),
+    "potential": ("potential", "$V_c$", True),
+}
+
+
+def padded(arrays: list, hold: bool = False) -> np.ndarray:
+    """Stack 1-D arrays of different lengths into (E, T_max): after each one's end NaN, or with
+    ``hold`` its last value."""
+    T = max(len(a) for a in arrays)
+    out = np.full((len(arrays), T), np.nan)
+    for k, a in enumerate(arrays):
+        out[k, : len(a)] = a
+        if hold and 0 < len(a) < T:
+            out[k, len(a):] = a[-1]
+    return out
+
+
+def band(values: np.ndarray) -> tuple:
+    """(median, 25th, 75th percentile) over axis 0, ignoring NaN."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+        q25, q50, q75 = np.nanpercentile(values, [25, 50, 75], axis=0)
+    return q50, q25, q75
+
+
+def plot_time(t, values: np.ndarray, path: str, ylabel: str, *, log: bool, title: str = "",
+              hline: float | None = None, hlabel: str = "", ended_early: int = 0) -> bool:
+    """Median and IQR band of ``values`` (E, T) against ``t`` (T,) to ``path``; False (nothing
+    written) when every value is NaN. ``ended_early`` only labels the legend."""
+    if not np.isfinite(values).any():
+        return False
+    med, lo, hi = band(values)
+    if log:  # a log axis cannot show 0, nor usefully rounding noise far below the peak
+        pos = values[np.isfinite(values) & (values > 0)]
+        floor = max(float(pos.min()), 1e-16 * float(pos.max())) if pos.size else 1.0
+        med, lo, hi = (np.maximum(x, floor) for x in (med, lo, hi))
+    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
+    ax = fig.add_subplot()
+    E = values.shape[0]
+    ax.fill_between(t, lo, hi, alpha=0.3, linewidth=0, label="25-75 %" if E > 1 else None)
+    label = f"median of {E}" if E > 1 else "episode"
+    if ended_early:
+        label += f" ({ended_early} ended early, last value held)"
+    ax.plot(t, med, linewidth=1.5, label=label)
+    if hline is not None and (not log or hline > 0):
+        ax.axhline(hline, color="k", linestyle="--", linewidth=0.8, label=hlabel or None)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    return True
+
+
+def plot_trajectory(positions: np.ndarray, cfg, path: str, title: str = "") -> None:
+    """Positions (T + 1, n, 3) of one episode: 3D lines, or 2D for the planar variant; circles
+    mark the starts, crosses the ends; obstacles drawn to scale."""
+    planar = bool(cfg.planar)
+    fig = Figure(figsize=(6.0, 6.0), layout="constrained")
+    ax = fig.add_subplot(projection=None if planar else "3d")
+    n = positions.shape[1]
+    dims = 2 if planar else 3
+    for i in range(n):
+        xyz = [positions[:, i, k] for k in range(dims)]
+        (line,) = ax.plot(*xyz, linewidth=1.0)
+        ax.scatter(*[[x[0]] for x in xyz], color=line.get_color(), marker="o", s=12)
+        ax.scatter(*[[x[-1]] for x in xyz], color=line.get_color(), marker="x", s=20)
+    obstacles = np.asarray(cfg.obstacles, dtype=float).reshape(-1, 4)
+    u = np.linspace(0, 2 * math.pi, 32)
+    for x, y, z, rho in obstacles:
+        if planar:
+            ax.fill(x + rho * np.cos(u), y + rho * np.sin(u), color="0.6", alpha=0.5)
+        else:
+            v = np.linspace(0, math.pi, 16)
+            ax.plot_wireframe(x + rho * np.outer(np.cos(u), np.sin(v)),
+                              y + rho * np.outer(np.sin(u), np.sin(v)),
+                              z + rho * np.outer(np.ones_like(u), np.cos(v)),
+                              color="0.5", linewidth=0.4)
+    pts = positions.reshape(-1, 3)
+    if len(obstacles):
+        ext = np.concatenate([obstacles[:, :3] - obstacles[:, 3:], obstacles[:, :3]
+                              + obstacles[:, 3:]])
+        pts = np.concatenate([pts, ext])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if planar:
+        ax.set_aspect("equal", adjustable="datalim")
+    else:
+        ax.set_zlabel("z")
+        span = hi - lo
+        ax.set_box_aspect(np.maximum(span, 0.15 * max(float(span.max()), 1e-9)))
+    ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=100)
+
+
+def write_gif(positions, rotations, cfg, path: str, *, max_frames: int = 150, fps: int = 15,
+              renderer_factory=None) -> int:
+    """Animate one episode's poses with the env's renderer (``envs.render.Renderer(config, p0)``,
+    ``.rgb(p, R) -> uint8 (H, W, 3)``) into a GIF; returns the number of frames. At most
+    ``max_frames`` evenly strided frames (the last one always). Raises ``RuntimeError`` if the
+    renderer is not available."""
+    import imageio.v3 as iio
+
+    if renderer_factory is None:
+        try:
+            from envs.render import Renderer as renderer_factory
+        except ImportError as err:
+            raise RuntimeError(f"gif needs the env's rgb_array renderer envs.render.Renderer, "
+                               f"which is not available ({err})") from None
+    positions = np.asarray(positions)
+    T = positions.shape[0]
+    stride = max(1, math.ceil(T / max_frames))
+    ks = list(range(0, T, stride))
+    if ks[-1] != T - 1:
+        ks.append(T - 1)
+    renderer = renderer_factory(cfg, positions[0])
+    try:
+        frames = [np.asarray(renderer.rgb(positions[k], rotations[k]), dtype=np.uint8)
+                  for k in ks]
+    finally:
+        close = getattr(renderer, "close", None)
+        if close is not None:
+            close()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    iio.imwrite(path, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+    return len(frames)

@@ -1,0 +1,365 @@
+"""The evaluation harness (SPEC 7): metrics on hand-made trajectories, the harness and the CLI.
+
+The harness runs here with local test policies only (defined below), so these tests do not depend
+on the scripted baselines; the registry (``baselines.make`` / ``POLICIES``) is monkeypatched where
+the CLI needs names.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import baselines
+from baselines import episode_metrics as em
+from baselines import evaluate as ev
+from baselines.base import Policy
+from envs import make_config, rigid_body_sync_v0
+from envs.core.constraints import ActionModel
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+
+
+# ---------------------------------------------------------------------- local test policies
+class TowardNeighbours(Policy):
+    """Drives each body toward its graph neighbours' offset targets and aligns attitudes, from the
+    observation's ``neighbours`` block only (a passivity-like law, for tests)."""
+
+    name = "toward"
+
+    @classmethod
+    def default_gains(cls):
+        return {"k": 1.0}
+
+    def twists(self, obs, infos):
+        L = self.layout
+        w = L.get(obs, "neighbours", "weight")
+        v = self.gains["k"] * (w * L.get(obs, "neighbours", "offset")).sum(-2)
+        A = L.get(obs, "neighbours", "attitude").reshape(obs.shape[:-1] + (-1, 3, 3))
+        M = 0.5 * (A - np.swapaxes(A, -1, -2))
+        sk = np.stack([M[..., 2, 1], M[..., 0, 2], M[..., 1, 0]], axis=-1)
+        return np.concatenate([v, (w * sk).sum(-2)], axis=-1)
+
+
+class Huddle(Policy):
+    """Drives each body toward the bodies it senses nearby: collides on purpose."""
+
+    name = "huddle"
+
+    def twists(self, obs, infos):
+        L = self.layout
+        pos = L.get(obs, "nearby", "position") * L.get(obs, "nearby", "mask")
+        v = 5.0 * pos.sum(-2)
+        return np.concatenate([v, np.zeros_like(v)], axis=-1)
+
+
+class Refuses(Policy):
+    name = "refuses"
+
+    def check_env(self):
+        raise ValueError("refuses: needs m = 7 (test)")
+
+
+class Recording:
+    """Wraps a policy and keeps every action dict it returns."""
+
+    name = "recording"
+
+    def __init__(self, inner):
+        self.inner, self.actions, self.resets = inner, [], 0
+
+    def reset(self):
+        self.resets += 1
+        self.inner.reset()
+
+    def act(self, observations, infos):
+        a = self.inner.act(observations, infos)
+        self.actions.append(a)
+        return a
+
+
+@pytest.fixture
+def registry(monkeypatch):
+    """A stand-in ``baselines.make`` / ``POLICIES`` with the local test policies."""
+    table = {"toward": TowardNeighbours, "refuses": Refuses}
+
+    def make(name, env, **gains):
+        if name not in table:
+            raise KeyError(f"unknown policy {name!r}")
+        return table[name](env, **gains)
+
+    monkeypatch.setattr(baselines, "make", make, raising=False)
+    monkeypatch.setattr(baselines, "POLICIES", dict(table), raising=False)
+    return table
+
+
+# ---------------------------------------------------------------------- pure metrics
+def test_time_to_sync_is_first_time_from_which_it_stays_synchronized():
+    dt = 0.1
+    e_R = np.zeros(7)
+    # enters the band at k = 1, leaves at k = 2, re-enters for good at k = 4
+    e_p = np.array([1.0, 0.05, 0.2, 0.2, 0.05, 0.01, 0.0])
+    assert em.time_to_sync(e_p, e_R, 0.1, 0.05, dt) == pytest.approx(4 * dt)
+    assert em.time_to_sync(np.zeros(5), np.zeros(5), 0.1, 0.05, dt) == 0.0
+    # synchronized earlier but not at the end: never
+    assert math.isnan(em.time_to_sync([1.0, 0.0, 0.0, 0.5], np.zeros(4), 0.1, 0.05, dt))
+    # attitudes count too; the thresholds are strict
+    e_R = np.array([0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0])
+    assert em.time_to_sync(e_p, e_R, 0.1, 0.05, dt) == pytest.approx(5 * dt)
+    assert math.isnan(em.time_to_sync([0.1], [0.0], 0.1, 0.05, dt))
+
+
+def test_effort_is_the_exact_integral_of_held_twists():
+    rng = np.random.default_rng(3)
+    T, n, dt = 7, 3, 0.05
+    tw = rng.normal(size=(T, n, 6))
+    manual = sum(dt * (np.dot(tw[t, i, :3], tw[t, i, :3]) + np.dot(tw[t, i, 3:], tw[t, i, 3:]))
+                 for t in range(T) for i in range(n))
+    assert em.effort_per_step(tw, dt).sum() == pytest.approx(manual, rel=1e-13)
+    # a constant twist (v, w) held for time T dt costs n (|v|^2 + |w|^2) T dt
+    const = np.broadcast_to(np.array([1.0, 2.0, 0.0, 0.0, 0.0, 3.0]), (T, n, 6))
+    assert em.effort_per_step(const, dt).sum() == pytest.approx(n * 14.0 * T * dt, rel=1e-13)
+
+
+def test_constraint_violation_is_zero_for_decoded_actions_and_sees_side_slip():
+    am = ActionModel.build([0, 1, 2], planar=False, v_max=1.5, w_max=2.0)
+    rng = np.random.default_rng(0)
+    tw = am.decode(rng.uniform(-1, 1, size=(20, 3, 6)))
+    assert em.constraint_violation(tw, am.forbidden).max() == 0.0
+    bad = tw.copy()
+    bad[4, 1, 1] = 0.3  # body 1 (m = 1, body y forbidden) side-slips
+    bad[9, 2, 2] = -0.7  # body 2 (m = 2) moves along body z
+    bad[9, 0, 1] = 5.0  # body 0 is holonomic: no violation
+    viol = em.constraint_violation(bad, am.forbidden)
+    assert viol[4] == pytest.approx(0.3) and viol[9] == pytest.approx(0.7)
+    assert np.delete(viol, [4, 9]).max() == 0.0
+    planar = ActionModel.build([2, 2], planar=True, v_max=1.0, w_max=1.0)
+    tw = planar.decode(rng.uniform(-1, 1, size=(5, 2, 6)))
+    assert em.constraint_violation(tw, planar.forbidden, planar=True).max() == 0.0
+    tw[2, 0, 3] = 0.25  # roll rate in the planar variant
+    assert em.constraint_violation(tw, planar.forbidden, planar=True)[2] == pytest.approx(0.25)
+
+
+def test_clearances_and_collision_counts_match_brute_force():
+    rng = np.random.default_rng(1)
+    r = 0.2
+    p = rng.uniform(-1, 1, size=(30, 3))
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    iu = np.triu_indices(30, 1)
+    c, hits = em.body_clearance(p, r)
+    assert c == pytest.approx(d[iu].min() - r, abs=1e-12)
+    assert hits == int((d[iu] <= r).sum()) and hits > 0
+    obst = np.array([[0.0, 0.0, 0.0, 0.3], [2.0, 0.0, 0.0, 0.5]])
+    ds = np.linalg.norm(p[:, None] - obst[None, :, :3], axis=-1) - obst[:, 3]
+    c, hits = em.obstacle_clearance(p, obst, r)
+    assert c == pytest.approx(ds.min() - r, abs=1e-12)
+    assert hits == int((ds <= r).sum())
+    assert em.obstacle_clearance(p, np.zeros((0, 4)), r) == (math.inf, 0)
+    # two bodies exactly r apart collide (SPEC 4: |p_i - p_j| <= r)
+    assert em.body_clearance(np.array([[0.0, 0, 0], [0.25, 0, 0]]), 0.25)[1] == 1
+
+
+def _series(e_p, e_R, obstacle_hits=None, seed=0, dt=0.5):
+    T1 = len(e_p)
+    oh = np.zeros(T1, np.int64) if obstacle_hits is None else np.asarray(obstacle_hits)
+    return em.EpisodeSeries(
+        seed=seed, dt=dt, e_p=np.asarray(e_p, float), e_R=np.asarray(e_R, float),
+        potential=np.linspace(3.0, 1.0, T1), body_clearance=np.full(T1, 0.4),
+        obstacle_clearance=np.linspace(1.0, -0.01 if oh.any() else 0.2, T1),
+        body_hits=np.zeros(T1, np.int64), obstacle_hits=oh, effort=np.full(T1 - 1, 0.5),
+        violation=np.zeros(T1 - 1), env_collisions=int(oh.sum()))
+
+
+def test_success_needs_synchronization_at_the_end_and_no_collision():
+    cfg = make_config("sync")  # eps_p = 0.1, eps_R = 0.05
+    ok = em.summarize(_series([1.0, 0.05, 0.01], [0.5, 0.01, 0.0]), cfg)
+    assert ok["success"] and ok["synchronized"] and ok["time_to_sync"] == pytest.approx(0.5)
+    assert ok["effort"] == pytest.approx(1.0) and ok["effort_per_body"] == pytest.approx(0.25)
+    assert ok["max_potential_increase"] < 0 and ok["steps"] == 2
+    lost = em.summarize(_series([1.0, 0.05, 0.2], [0.0, 0.0, 0.0]), cfg)
+    assert not lost["success"] and math.isnan(lost["time_to_sync"])
+    hit = em.summarize(_series([1.0, 0.05, 0.01], [0.0, 0.0, 0.0], obstacle_hits=[0, 0, 1]), cfg)
+    assert hit["synchronized"] and hit["collided"] and not hit["success"]
+    assert hit["obstacle_collisions"] == 1 and hit["body_collisions"] == 0
+    # body collisions are off in sync: the clearance is the (hand-made) obstacle one
+    assert hit["min_clearance"] == pytest.approx(-0.01)
+
+
+def test_aggregate_medians_rates_and_iqr():
+    cfg = make_config("sync")
+    rows = [em.summarize(_series([1.0] * k + [0.0] * (6 - k), [0.0] * 6, seed=k), cfg)
+            for k in (1, 2, 3, 4)]
+    rows.append(em.summarize(_series([1.0] * 6, [0.0] * 6, seed=9), cfg))  # never syncs
+    s = em.aggregate(rows)
+    assert s["episodes"] == 5 and s["success_rate"] == pytest.approx(0.8)
+    tts = np.array([1, 2, 3, 4]) * 0.5
+    assert s["time_to_sync_median"] == pytest.approx(np.median(tts))
+    assert s["time_to_sync_q25"] == pytest.approx(np.percentile(tts, 25))
+    assert s["time_to_sync_q75"] == pytest.approx(np.percentile(tts, 75))
+    assert s["collision_rate"] == 0.0 and s["effort_mean"] == pytest.approx(2.5)
+    with pytest.raises(ValueError, match="no episodes"):
+        em.aggregate([])
+
+
+# ---------------------------------------------------------------------- the harness
+def test_recorder_agrees_with_the_env_along_an_episode():
+    """Recomputed clearance equals the env's (below its cap), twists are the decoded actions."""
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", max_steps=40)
+    pol = TowardNeighbours(env)
+    obs, infos = env.reset(seed=2)
+    rec = em.EpisodeRecorder(env, 2)
+    rec.sample(infos)
+    cfg = env.unwrapped.config
+    cap = cfg.sensing_radius - cfg.collision_radius
+    decoded = []
+    while env.agents:
+        acts = pol.act(obs, infos)
+        pad = np.zeros((cfg.n_agents, 6))
+        for i, a in enumerate(env.possible_agents):
+            pad[i, : len(acts[a])] = acts[a]
+        decoded.append(env.unwrapped.action_model.decode(pad))
+        obs, _, _, _, infos = env.step(acts)
+        rec.sample(infos)
+        env_min = min(infos[a]["min_clearance"] for a in env.possible_agents)
+        s = rec._rows[-1]
+        ours = min(s[3], s[4], cap)  # collisions on: bodies and obstacles count; env caps
+        assert ours == pytest.approx(env_min, abs=1e-9)
+    series = rec.finish()
+    assert series.steps == len(decoded) and series.env_collisions > 0  # seed 2 hits an obstacle
+    np.testing.assert_allclose(series.effort, em.effort_per_step(np.array(decoded), cfg.dt),
+                               rtol=1e-12)
+    assert series.potential[-1] == infos["body_0"]["potential"]
+
+
+def test_evaluate_runs_episodes_deterministically_and_writes_files(tmp_path):
+    kw = {"overrides": {"max_steps": 60}, "keep_poses": 1}
+    res = ev.evaluate("sync", TowardNeighbours, [0, 1], **kw)
+    again = ev.evaluate("sync", TowardNeighbours, [0, 1], **kw)
+    assert res.to_json() == again.to_json()
+    for a, b in zip(res.series, again.series):
+        assert np.array_equal(a.e_p, b.e_p) and np.array_equal(a.positions, b.positions)
+    other = ev.evaluate("sync", TowardNeighbours, [2], **kw)
+    assert other.rows[0]["initial_potential"] != res.rows[0]["initial_potential"]
+    assert [r["seed"] for r in res.rows] == [0, 1] and res.policy == "toward"
+    assert all(r["steps"] == 60 for r in res.rows)
+    assert res.summary["constraint_violation_max"] == 0.0
+    assert res.series[0].positions.shape == (61, 4, 3) and res.series[1].positions is None
+
+    written = res.save(str(tmp_path), gif=False)
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["summary"]["episodes"] == 2 and data["scenario"] == "sync"
+    assert data["episodes"][0]["seed"] == 0 and data["config"]["max_steps"] == 60
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "episodes.csv").read_text())))
+    assert [int(r["seed"]) for r in rows] == [0, 1]
+    assert float(rows[1]["final_e_p"]) == pytest.approx(res.rows[1]["final_e_p"], rel=1e-12)
+    for stem in ("position_error", "attitude_error", "potential", "trajectory"):
+        img = iio.imread(tmp_path / f"{stem}.png")
+        assert img.ndim == 3 and img.shape[0] > 100
+    # plain rendezvous: nothing counts as a collision, so no clearance plot
+    assert not (tmp_path / "clearance.png").exists()
+    assert str(tmp_path / "trajectory.png") in written
+    npz = np.load(tmp_path / "series.npz")
+    assert npz["e_p"].shape == (2, 61) and np.array_equal(npz["seeds"], [0, 1])
+
+
+def test_evaluate_counts_collisions_and_calls_reset_per_episode():
+    rec = Recording(None)
+
+    def factory(env):
+        rec.inner = Huddle(env)
+        return rec
+
+    res = ev.evaluate("crowd", factory, [0, 1], overrides={"max_steps": 200})
+    assert rec.resets == 2 and res.policy == "recording"
+    for row in res.rows:
+        assert row["collided"] and not row["success"] and row["steps"] < 200
+        assert row["body_collisions"] > 0 and row["min_clearance"] <= 0
+        # the env counts bodies in collision, the metric counts pairs: each pair holds 2 bodies
+        assert row["body_collisions"] <= row["env_collisions"] <= 2 * row["body_collisions"]
+    assert res.summary["collision_rate"] == 1.0
+    assert res.summary["body_collision_rate"] == 1.0
+    assert sum(r["steps"] for r in res.rows) == len(rec.actions)
+
+
+def test_evaluate_resolves_names_lazily_and_reports_refusals(registry):
+    res = ev.evaluate("sync", "toward", [0], overrides={"max_steps": 5}, gains={"k": 2.0})
+    assert res.policy == "toward" and res.rows[0]["steps"] == 5
+    with pytest.raises(ev.PolicyNotApplicable, match="m = 7"):
+        ev.evaluate("sync", "refuses", [0])
+    with pytest.raises(TypeError, match="policy must be"):
+        ev.evaluate("sync", 42, [0])
+    env = rigid_body_sync_v0.parallel_env("sync")
+    with pytest.raises(ValueError, match="gains apply"):
+        ev.evaluate("sync", TowardNeighbours(env), [0], gains={"k": 1.0})
+    with pytest.raises(ValueError, match="seeds is empty"):
+        ev.evaluate("sync", "toward", [])
+    md, results = ev.results_table(["sync"], ["all"], episodes=2, overrides={"max_steps": 20},
+                                   progress=False)
+    assert isinstance(results[1], ev.NotApplicable) and "m = 7" in results[1].reason
+    assert "| sync | toward | 2 |" in md and "sync / refuses: refuses: needs m = 7" in md
+
+
+def test_gif_frames_through_a_renderer(tmp_path, monkeypatch):
+    res = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 30})
+
+    class FakeRenderer:
+        def __init__(self, cfg, p0):
+            self.calls = 0
+
+        def rgb(self, p, R):  # distinct frames (a GIF writer merges identical ones)
+            self.calls += 1
+            img = np.zeros((24, 32, 3), np.uint8)
+            img[: self.calls, :, 0] = 255
+            return img
+
+    n = res.gif(str(tmp_path / "a.gif"), max_frames=8, renderer_factory=FakeRenderer)
+    frames = iio.imread(tmp_path / "a.gif", index=None)
+    assert n == frames.shape[0] and 8 <= n <= 9 and frames.shape[1:3] == (24, 32)
+    monkeypatch.setitem(sys.modules, "envs.render", None)  # renderer missing: clear error
+    with pytest.raises(RuntimeError, match="envs.render.Renderer"):
+        res.gif(str(tmp_path / "b.gif"))
+
+
+# ---------------------------------------------------------------------- the CLI
+def test_cli_single_and_all(tmp_path, registry, capsys):
+    out = tmp_path / "one"
+    argv = ["--scenario", "sync", "--policy", "toward", "--episodes", "2", "--seed", "3",
+            "--out", str(out), "--override", "max_steps=25", "--gain", "k=0.5", "--quiet"]
+    assert ev.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "sync / toward: 2 episodes, seeds 3..4" in text and "success rate" in text
+    data = json.loads((out / "summary.json").read_text())
+    assert data["seeds"] == [3, 4] and data["overrides"] == {"max_steps": 25}
+    assert (out / "episodes.csv").exists() and (out / "position_error.png").exists()
+
+    out = tmp_path / "all"
+    assert ev.main(["--scenario", "sync", "--policy", "all", "--episodes", "2", "--out",
+                    str(out), "--override", "max_steps=20", "--no-plots", "--quiet"]) == 0
+    md = (out / "results.md").read_text()
+    assert "| sync | toward |" in md and "not applicable" in md.lower()
+    assert (out / "sync" / "toward" / "summary.json").exists()
+    assert ev.main(["--policy", "toward", "--override", "max_step=3", "--quiet"]) == 2
+    assert "did you mean 'max_steps'" in capsys.readouterr().err
+    assert ev.main(["--policy", "refuses", "--quiet"]) == 1
+
+
+def test_cli_as_a_module_with_a_factory_path(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([HERE, ROOT]))
+    cmd = [sys.executable, "-m", "baselines.evaluate", "--scenario", "sync", "--policy",
+           "test_evaluate:TowardNeighbours", "--episodes", "2", "--out", str(tmp_path),
+           "--override", "max_steps=15"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "sync / toward: 2 episodes" in proc.stdout
+    assert proc.stderr.count("episode ") == 2  # one progress line per episode
+    assert json.loads((tmp_path / "summary.json").read_text())["summary"]["episodes"] == 2
