@@ -23,7 +23,10 @@ INIT_NAMES = ("lattice", "ring")
 @dataclass(frozen=True, eq=False)
 class Config:
     """One validated set-up. Arrays are normalised: ``graph`` a :class:`Graph`, ``constraints``
-    (n,) ints, ``offsets`` (n, 3), ``obstacles`` (K, 4) rows ``(x, y, z, radius)``."""
+    (n,) ints, ``offsets`` (n, 3), ``obstacles`` (K, 4) rows ``(x, y, z, radius)``.
+
+    Build it with :func:`envs.make_config` or :func:`build_config`; ``Config(...)`` itself does not
+    validate (``Config(...).replace()`` does)."""
 
     n_agents: int = 4
     graph: object = "ring"
@@ -77,7 +80,10 @@ class Config:
 
     def replace(self, **overrides) -> "Config":
         """A new validated config with ``overrides`` applied to this one's raw fields."""
-        return build_config(dict(self._raw, **overrides), scenario=self.scenario)
+        raw = getattr(self, "_raw", None)
+        if raw is None:  # built directly, not by build_config: start from its field values
+            raw = {k: v for k, v in self.to_dict().items() if k != "scenario"}
+        return build_config(dict(raw, **overrides), scenario=self.scenario)
 
     def to_dict(self) -> dict:
         """Plain-Python fields (JSON-friendly)."""
@@ -93,6 +99,8 @@ class Config:
 
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
+# other libraries' names for a field (PettingZoo's max_cycles, MPE's N), for the error hint
+_ALIASES = {"max_cycles": "max_steps", "N": "n_agents"}
 
 
 def _fail(name, expected, got):
@@ -100,6 +108,9 @@ def _fail(name, expected, got):
 
 
 def _positive(name, x, allow_zero=False):
+    # float() would also take "0.05" and True: a string or a bool here is a mistake
+    if isinstance(x, (str, bytes, bool, np.bool_)):
+        _fail(name, "a number", x)
     try:
         x = float(x)
     except (TypeError, ValueError):
@@ -117,17 +128,27 @@ def _int(name, x, lo):
 
 
 def _vec3(name, x):
-    a = np.asarray(x, dtype=float) if not isinstance(x, str) else None
+    a = _floats(x)
     if a is None or a.shape != (3,) or not np.all(np.isfinite(a)):
         _fail(name, "3 finite numbers", x)
     return a
+
+
+def _floats(x):
+    """``x`` as a float array, or ``None`` if it is not real numbers (strings, ragged, complex)."""
+    try:
+        a = np.asarray(x)
+    except (TypeError, ValueError):
+        return None
+    return a.astype(float) if a.dtype.kind in "fiu" else None
 
 
 def check_names(overrides: dict) -> None:
     """Reject any override that is not a config field, suggesting the closest name."""
     for key in overrides:
         if key not in FIELD_NAMES:
-            close = difflib.get_close_matches(key, FIELD_NAMES, n=1)
+            close = [_ALIASES[key]] if key in _ALIASES else \
+                difflib.get_close_matches(key, FIELD_NAMES, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise KeyError(f"unknown config field {key!r}{hint} Valid fields: {list(FIELD_NAMES)}")
 
@@ -194,7 +215,8 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
             raise ValueError(
                 f"config field 'offsets': with collisions on, formation offsets must satisfy "
                 f"|d_i - d_j| >= avoidance_radius = {R} (SPEC 4); bodies {i} and {j} are "
-                f"{dd[i, j]:.4g} apart")
+                f"{dd[i, j]:.4g} apart (give offsets such as 'circle' with formation_spacing >= "
+                f"{R}, or collisions=False)")
     S = c.get("sensing_radius", None)
     S = 2.0 * R if S is None else _positive("sensing_radius", S)
     if S < R:
@@ -269,15 +291,21 @@ def _obstacles(obs, planar):
     if isinstance(obs, dict):
         if set(obs) != {"centres", "radii"}:
             _fail("obstacles", "a dict with keys 'centres' (K x 3) and 'radii' (K,)", obs)
-        cen = np.asarray(obs["centres"], dtype=float).reshape(-1, 3)
-        rad = np.asarray(obs["radii"], dtype=float).reshape(-1)
+        cen = _floats(obs["centres"])
+        rad = _floats(obs["radii"])
+        if cen is not None and cen.shape == (3,):
+            cen = cen[None]  # one obstacle
+        if cen is None or cen.ndim != 2 or cen.shape[1] != 3:
+            _fail("obstacles", "'centres' of shape (K, 3)", obs)
+        if rad is None or rad.ndim > 1:
+            _fail("obstacles", "'radii' of shape (K,)", obs)
+        rad = rad.reshape(-1)
         if cen.shape[0] != rad.shape[0]:
             _fail("obstacles", "as many radii as centres", obs)
         arr = np.concatenate([cen, rad[:, None]], axis=1)
     else:
-        try:
-            arr = np.asarray(obs, dtype=float)
-        except (TypeError, ValueError):
+        arr = _floats(obs)
+        if arr is None:
             _fail("obstacles", "rows (x, y, z, radius)", obs)
         arr = arr.reshape(0, 4) if arr.size == 0 else arr
     if arr.ndim != 2 or arr.shape[1] != 4:
@@ -308,8 +336,8 @@ def _offsets(spec, n, spacing, planar):
             d[:, 1] = spacing * (idx // cols)
             d[:, :2] -= d[:, :2].mean(axis=0)
         return np.ascontiguousarray(d)
-    d = np.asarray(spec, dtype=float)
-    if d.shape != (n, 3) or not np.all(np.isfinite(d)):
+    d = _floats(spec)
+    if d is None or d.shape != (n, 3) or not np.all(np.isfinite(d)):
         _fail("offsets", f"a finite {n} x 3 array (or one of {OFFSET_NAMES})", spec)
     if planar and np.any(d[:, 2] != 0):
         _fail("offsets", "z = 0 in the planar variant", spec)

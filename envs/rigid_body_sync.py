@@ -77,6 +77,22 @@ from .core.batch import BatchSim
 from .scenarios import make_config
 
 _OPTION_KEYS = ("positions", "rotations")
+_REAL_KINDS = "fiub"  # numpy dtype kinds taken as real numbers: float, (unsigned) int, bool
+
+
+def _pose_option(options: dict, key: str, shape: tuple):
+    """``options[key]`` as a float64 array, or ``None``; shape and values are the sim's check."""
+    value = options.get(key)
+    if value is None:
+        return None
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.dtype.kind not in _REAL_KINDS:
+        raise ValueError(f"reset options: {key!r} must be a real array of shape {shape}, got "
+                         f"{value!r}")
+    return arr.astype(np.float64)
 
 
 def _options_config(scenario: str, overrides: dict):
@@ -180,18 +196,30 @@ class raw_env(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        options = {} if options is None else dict(options)
+        if options is None:
+            options = {}
+        elif not isinstance(options, dict):
+            raise ValueError(f"reset: options must be a dict with keys {list(_OPTION_KEYS)}, "
+                             f"got {type(options).__name__}")
         unknown = [k for k in options if k not in _OPTION_KEYS]
         if unknown:
             # pettingzoo.test passes {"options": 1}; ignore, but do not hide a typo
             warnings.warn(f"reset: ignoring unknown options {unknown}; known: "
                           f"{list(_OPTION_KEYS)}", stacklevel=2)
+        n = self.config.n_agents
+        positions = _pose_option(options, "positions", (n, 3))
+        rotations = _pose_option(options, "rotations", (n, 3, 3))
         if seed is not None:
             rng, seed_used = seeding.np_random(seed)
         else:
             rng, seed_used = self.np_random, self._np_random_seed
-        self._sim.reset(rng, positions=options.get("positions"),
-                        rotations=options.get("rotations"))
+        saved = rng.bit_generator.state
+        try:
+            self._sim.reset(rng, positions=positions, rotations=rotations)
+        except ValueError:
+            # a rejected start must not consume randomness (the sim samples the missing half)
+            rng.bit_generator.state = saved
+            raise
         self._np_random, self._np_random_seed = rng, seed_used
         self.agents = list(self.possible_agents)
         self._started = True
@@ -234,16 +262,18 @@ class raw_env(ParallelEnv):
                 raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
-            raise KeyError(f"step: no action for {missing}")
+            raise KeyError(f"step: no action for {missing}; expected one for every live agent "
+                           f"{self.agents}")
         n = self.config.n_agents
         out = np.zeros((n, 6))
         if self._uniform_size:
             try:
-                arr = np.asarray([actions[a] for a in self.possible_agents], dtype=np.float64)
+                arr = np.asarray([actions[a] for a in self.possible_agents])
             except (TypeError, ValueError):
                 arr = None
             k = self._sizes[0]
-            if arr is not None and arr.shape == (n, k):
+            # dtype kind check: a float64 cast would accept "0.5" and drop imaginary parts
+            if arr is not None and arr.shape == (n, k) and arr.dtype.kind in _REAL_KINDS:
                 if np.isfinite(arr).all():
                     out[:, :k] = arr
                     return out
@@ -254,15 +284,17 @@ class raw_env(ParallelEnv):
     @staticmethod
     def _one_action(agent, act, size):
         try:
-            x = np.asarray(act, dtype=np.float64)
+            x = np.asarray(act)
         except (TypeError, ValueError):
-            raise ValueError(f"step: action of {agent} must be numeric, shape ({size},); got "
-                             f"{act!r}") from None
+            x = None
+        if x is None or x.dtype.kind not in _REAL_KINDS:
+            raise ValueError(f"step: action of {agent} must be real numbers, shape ({size},); "
+                             f"got {act!r}")
         if x.shape != (size,):
             raise ValueError(f"step: action of {agent} must have shape ({size},), got {x.shape}")
         if not np.isfinite(x).all():
             raise ValueError(f"step: action of {agent} must be finite, got {x.tolist()}")
-        return x
+        return x.astype(np.float64)
 
     def _infos(self) -> dict:
         sim = self._sim
@@ -321,4 +353,36 @@ class raw_env(ParallelEnv):
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_renderer"] = None
+        # pickle drops the read-only flag, and numba compiles (and caches) one kernel per flag
+        # combination: restore the flags so that a clone runs the very same machine code. The
+        # list holds the arrays themselves; the pickle memo maps them to the clone's copies.
+        state["_read_only"] = _read_only_arrays(self.__dict__, [], set())
         return state
+
+    def __setstate__(self, state):
+        state = dict(state)
+        read_only = state.pop("_read_only", ())
+        self.__dict__.update(state)
+        for arr in read_only:
+            arr.setflags(write=False)
+
+
+def _read_only_arrays(obj, found: list, seen: set) -> list:
+    """Every read-only ndarray reachable from ``obj`` through containers and this package's
+    objects that pickle by their ``__dict__`` (``Graph`` rebuilds, and re-freezes, its own)."""
+    if id(obj) in seen:
+        return found
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        if not obj.flags.writeable:
+            found.append(obj)
+    elif isinstance(obj, (list, tuple)):
+        for x in obj:
+            _read_only_arrays(x, found, seen)
+    elif isinstance(obj, dict):
+        for x in obj.values():
+            _read_only_arrays(x, found, seen)
+    elif (type(obj).__module__.startswith("envs.") and hasattr(obj, "__dict__")
+          and type(obj).__reduce__ is object.__reduce__):
+        _read_only_arrays(vars(obj), found, seen)
+    return found

@@ -1,0 +1,465 @@
+"""Bad input gets a clear exception and changes nothing (issue 2, "Bad input"); collisions stay
+finite (SPEC 6).
+
+Every rejected call is made on one of two envs that share a seed and a history; afterwards the two
+must agree on poses, step count and twists, take the same next step, and draw the same next start
+from their rng (``assert_unchanged``).
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from envs import rigid_body_sync_v0
+from envs.core.graph import Graph
+from envs.core.potentials import potential_shares
+from envs.core.so3 import exp_so3
+
+ENVS = {
+    "uniform": dict(scenario="sync", max_steps=50),                      # one action size
+    "mixed": dict(scenario="nonholonomic", constraints=[0, 1, 2, 1, 0], max_steps=50),
+    "planar": dict(scenario="unicycle", max_steps=50),
+}
+
+
+def good_actions(env, rng):
+    return {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32)
+            for a in env.agents}
+
+
+def make(kind="uniform", seed=3, steps=2, **extra):
+    env = rigid_body_sync_v0.parallel_env(**dict(ENVS[kind], **extra)) if kind in ENVS \
+        else rigid_body_sync_v0.parallel_env(kind, **extra)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        env.step(good_actions(env, rng))
+    return env
+
+
+def assert_same_step(out1, out2):
+    obs1, rew1, term1, trunc1, info1 = out1
+    obs2, rew2, term2, trunc2, info2 = out2
+    assert obs1.keys() == obs2.keys()
+    for a in obs1:
+        assert np.array_equal(obs1[a], obs2[a])
+    assert (rew1, term1, trunc1, info1) == (rew2, term2, trunc2, info2)
+
+
+def assert_unchanged(env, twin):
+    """``env`` (which saw bad input) is indistinguishable from ``twin`` (which did not)."""
+    p, R = env.poses()
+    p2, R2 = twin.poses()
+    assert np.array_equal(p, p2) and np.array_equal(R, R2)
+    assert env.num_steps == twin.num_steps
+    assert env.agents == twin.agents
+    assert np.array_equal(env.twists, twin.twists)
+    if env.agents:
+        acts = good_actions(env, np.random.default_rng(1))
+        assert_same_step(env.step(acts), twin.step(acts))
+    # the rng: the next unseeded reset draws the same start
+    o1, i1 = env.reset()
+    o2, i2 = twin.reset()
+    for a in o1:
+        assert np.array_equal(o1[a], o2[a])
+    assert i1 == i2
+
+
+def check_rejected(env, twin, call, exc, words):
+    with pytest.raises(exc) as err:
+        call(env)
+    msg = str(err.value)
+    for w in words:
+        assert w in msg, f"{w!r} not in {msg!r}"
+    assert_unchanged(env, twin)
+
+
+# ---------------------------------------------------------------------------- actions
+def _with(agent, value):
+    """Good actions for everyone, ``value(size)`` for ``agent`` (index into possible_agents)."""
+    def build(env):
+        acts = good_actions(env, np.random.default_rng(2))
+        a = env.possible_agents[agent]
+        acts[a] = value(env.action_space(a).shape[0])
+        return acts, a, f"({env.action_space(a).shape[0]},)"
+    return build
+
+
+ACTION_CASES = {
+    "nan": (_with(1, lambda k: np.r_[np.zeros(k - 1), np.nan]), ValueError, ["finite"]),
+    "inf": (_with(2, lambda k: np.full(k, np.inf)), ValueError, ["finite"]),
+    "-inf": (_with(0, lambda k: np.r_[-np.inf, np.zeros(k - 1)]), ValueError, ["finite"]),
+    "too_short": (_with(2, lambda k: np.zeros(k - 1)), ValueError, ["shape", "SIZE"]),
+    "too_long": (_with(1, lambda k: np.zeros(k + 1)), ValueError, ["shape", "SIZE"]),
+    "2d": (_with(3, lambda k: np.zeros((1, k))), ValueError, ["shape", "SIZE"]),
+    "scalar": (_with(0, lambda k: 0.5), ValueError, ["shape", "SIZE"]),
+    "empty": (_with(1, lambda k: []), ValueError, ["shape", "SIZE"]),
+    "string": (_with(1, lambda k: "fast"), ValueError, ["real numbers", "SIZE"]),
+    "numeric_strings": (_with(2, lambda k: ["0.5"] * k), ValueError, ["real numbers", "SIZE"]),
+    "none": (_with(3, lambda k: None), ValueError, ["real numbers", "SIZE"]),
+    "dict": (_with(0, lambda k: {"v": 1.0}), ValueError, ["real numbers", "SIZE"]),
+    "complex": (_with(1, lambda k: np.full(k, 0.5 + 1j)), ValueError, ["real numbers", "SIZE"]),
+    "none_inside": (_with(0, lambda k: [0.1] * (k - 1) + [None]), ValueError, ["real numbers"]),
+    "ragged": (_with(1, lambda k: [0.1, [0.2]] + [0.0] * (k - 2)), ValueError, ["real numbers"]),
+}
+
+
+@pytest.mark.parametrize("kind", list(ENVS))
+@pytest.mark.parametrize("case", list(ACTION_CASES))
+def test_bad_action_is_a_valueerror_naming_the_agent_and_expected_shape(kind, case):
+    build, exc, words = ACTION_CASES[case]
+    env, twin = make(kind), make(kind)
+    acts, agent, size = build(env)
+    words = [agent] + [size if w == "SIZE" else w for w in words]
+    check_rejected(env, twin, lambda e: e.step(acts), exc, words)
+
+
+@pytest.mark.parametrize("actions", [
+    [np.zeros(6)] * 4, np.zeros((4, 6)), None, (np.zeros(6),) * 4, "body_0",
+], ids=["list", "array", "none", "tuple", "str"])
+def test_actions_that_are_not_a_dict_are_rejected(actions):
+    env, twin = make(), make()
+    check_rejected(env, twin, lambda e: e.step(actions), ValueError,
+                   ["actions must be a dict", type(actions).__name__])
+
+
+@pytest.mark.parametrize("kind", list(ENVS))
+@pytest.mark.parametrize("bad_key", ["body_99", "body_-1", "agent_0", 0, None])
+def test_unknown_agent_is_a_keyerror_naming_it_and_the_agents(kind, bad_key):
+    env, twin = make(kind), make(kind)
+    acts = good_actions(env, np.random.default_rng(2))
+    acts[bad_key] = np.zeros(2)
+    check_rejected(env, twin, lambda e: e.step(acts), KeyError,
+                   [repr(bad_key), "body_0", env.possible_agents[-1]])
+
+
+@pytest.mark.parametrize("kind", list(ENVS))
+def test_missing_agent_is_a_keyerror_naming_it(kind):
+    env, twin = make(kind), make(kind)
+    acts = good_actions(env, np.random.default_rng(2))
+    del acts["body_1"]
+    check_rejected(env, twin, lambda e: e.step(acts), KeyError, ["no action for ['body_1']"])
+    check_rejected(env, twin, lambda e: e.step({}), KeyError, ["no action for", "body_0"])
+
+
+def test_step_after_the_episode_ended_says_call_reset():
+    env, twin = make(steps=0, max_steps=3), make(steps=0, max_steps=3)
+    rng1, rng2 = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(3):
+        *_, trunc, _ = env.step(good_actions(env, rng1))
+        twin.step(good_actions(twin, rng2))
+    assert all(trunc.values()) and env.agents == []
+    acts = {a: np.zeros(6) for a in env.possible_agents}
+    check_rejected(env, twin, lambda e: e.step(acts), ValueError, ["episode has ended",
+                                                                   "call reset()"])
+    assert env.num_steps == 0 and env.agents == env.possible_agents  # reset by assert_unchanged
+
+
+def test_step_before_reset_says_call_reset():
+    env = rigid_body_sync_v0.parallel_env("sync")
+    with pytest.raises(ValueError, match=r"call reset\(\) before the first step"):
+        env.step({a: np.zeros(6) for a in env.possible_agents})
+    assert env.agents == []
+    env.reset(seed=0)  # and the env still works
+    env.step({a: np.zeros(6) for a in env.possible_agents})
+    assert env.num_steps == 1
+
+
+# ---------------------------------------------------------------------------- configs
+DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # bodies {0, 1} and {2, 3}
+
+
+@pytest.mark.parametrize("kwargs, exc, words", [
+    (dict(graph=DISCONNECTED), ValueError, ["'graph'", "strongly connected"]),
+    (dict(graph=Graph.named("line", 4).weights * np.tri(4)), ValueError,  # one-way line
+     ["'graph'", "strongly connected"]),
+    (dict(collision_radius=0.6, avoidance_radius=0.6), ValueError,
+     ["'avoidance_radius'", "R > collision_radius"]),
+    (dict(collision_radius=0.5, avoidance_radius=0.3), ValueError, ["'avoidance_radius'", "R >"]),
+    (dict(dt=0.0), ValueError, ["'dt'", "> 0"]),
+    (dict(dt=-0.05), ValueError, ["'dt'", "> 0"]),
+    (dict(constraints=3), ValueError, ["'constraints'", "0, 1 or 2"]),
+    (dict(constraints=-1), ValueError, ["'constraints'", "0, 1 or 2"]),
+    (dict(constraints=[0, 1, 2, 5]), ValueError, ["'constraints'", "0, 1 or 2"]),
+    (dict(scenario="rendezvous"), KeyError, ["'rendezvous'", "sync", "crowd"]),
+    (dict(max_step=3), KeyError, ["'max_step'", "did you mean 'max_steps'"]),
+    (dict(colisions=False), KeyError, ["'colisions'", "did you mean 'collisions'"]),
+    (dict(max_steps=3, max_cycles=3), ValueError, ["max_steps", "max_cycles"]),
+    (dict(render_mode="rgb"), ValueError, ["render_mode", "rgb_array"]),
+])
+@pytest.mark.parametrize("entry", ["parallel_env", "env"])
+def test_invalid_config_is_rejected_naming_the_field(kwargs, exc, words, entry):
+    with pytest.raises(exc) as err:
+        getattr(rigid_body_sync_v0, entry)(**kwargs)
+    for w in words:
+        assert w in str(err.value), f"{w!r} not in {err.value}"
+
+
+# ---------------------------------------------------------------------------- initial poses
+def _start(kind, seed=11):
+    """A valid start for ``kind``'s config, drawn by a separate env."""
+    return make(kind, seed=seed, steps=0).poses()
+
+
+def _overlap(p, R, cfg):
+    p[4] = p[1] + (0.5 * cfg.collision_radius, 0.0, 0.0)
+    return {"positions": p, "rotations": R}, ["body_1 and body_4 overlap", "collision_radius"]
+
+
+def _touching(p, R, cfg):  # exactly r apart counts as a collision (SPEC 4: |p_i - p_j| <= r)
+    p[0] = (0.0, 0.0, 40.0)  # far from everything, and |p_0 - p_3| == r exactly in floats
+    p[3] = (0.0, cfg.collision_radius, 40.0)
+    assert np.linalg.norm(p[0] - p[3]) == cfg.collision_radius
+    return {"positions": p, "rotations": R}, ["body_0 and body_3 overlap"]
+
+
+def _in_obstacle(p, R, cfg):
+    p[2] = cfg.obstacle_centres[1]
+    return {"positions": p, "rotations": R}, ["body_2 is inside obstacle 1", "collision_radius"]
+
+
+def _near_obstacle(p, R, cfg):  # within r of the surface
+    c, rho = cfg.obstacle_centres[0], cfg.obstacle_radii[0]
+    p[5] = c + (rho + 0.5 * cfg.collision_radius) * np.array([0.0, 0.0, 1.0])
+    return {"positions": p, "rotations": R}, ["body_5 is inside obstacle 0"]
+
+
+def _scaled_rotation(p, R, cfg):
+    R[3] = 1.01 * R[3]
+    return {"positions": p, "rotations": R}, ["'rotations' of body_3", "not a rotation"]
+
+
+def _reflection(p, R, cfg):
+    R[2] = R[2] @ np.diag([1.0, 1.0, -1.0])  # orthogonal, det -1
+    return {"positions": p, "rotations": R}, ["body_2", "not a rotation"]
+
+
+def _sheared(p, R, cfg):
+    R[0] = R[0] + 1e-3 * np.triu(np.ones((3, 3)), 1)
+    return {"positions": p, "rotations": R}, ["body_0", "not a rotation"]
+
+
+def _nan_rotation(p, R, cfg):
+    R[5, 1, 1] = np.nan
+    return {"positions": p, "rotations": R}, ["'rotations' of body_5 must be finite"]
+
+
+def _inf_position(p, R, cfg):
+    p[4, 2] = np.inf
+    return {"positions": p, "rotations": R}, ["'positions' of body_4 must be finite"]
+
+
+def _short_positions(p, R, cfg):
+    return {"positions": p[:-1], "rotations": R}, ["'positions'", "(6, 3)", "(5, 3)"]
+
+
+def _flat_positions(p, R, cfg):
+    return {"positions": p[:, :2]}, ["'positions'", "(6, 3)"]
+
+
+def _flat_rotations(p, R, cfg):
+    return {"positions": p, "rotations": R.reshape(6, 9)}, ["'rotations'", "(6, 3, 3)"]
+
+
+def _string_positions(p, R, cfg):
+    return {"positions": "origin"}, ["'positions'", "real array", "(6, 3)"]
+
+
+def _ragged_rotations(p, R, cfg):
+    return {"rotations": [np.eye(3)] * 5 + [np.eye(2)]}, ["'rotations'", "real array"]
+
+
+def _complex_positions(p, R, cfg):
+    return {"positions": p + 1j}, ["'positions'", "real array"]
+
+
+def _overlap_positions_only(p, R, cfg):  # the sim samples the rotations: must not eat the rng
+    p[4] = p[1]
+    return {"positions": p}, ["body_1 and body_4 overlap"]
+
+
+def _bad_rotations_only(p, R, cfg):
+    R[1] = -R[1]
+    return {"rotations": R}, ["body_1", "not a rotation"]
+
+
+POSE_CASES = {f.__name__[1:]: f for f in (
+    _overlap, _touching, _in_obstacle, _near_obstacle, _scaled_rotation, _reflection, _sheared,
+    _nan_rotation, _inf_position, _short_positions, _flat_positions, _flat_rotations,
+    _string_positions, _ragged_rotations, _complex_positions, _overlap_positions_only,
+    _bad_rotations_only)}
+
+
+@pytest.mark.parametrize("case", list(POSE_CASES))
+def test_bad_initial_poses_are_rejected_naming_the_body(case):
+    env, twin = make("formation_obstacles"), make("formation_obstacles")
+    p, R = _start("formation_obstacles")
+    options, words = POSE_CASES[case](p.copy(), R.copy(), env.config)
+    check_rejected(env, twin, lambda e: e.reset(options=options), ValueError,
+                   ["reset options"] + words)
+    # the same call with a seed is rejected too, and also leaves the env alone
+    check_rejected(env, twin, lambda e: e.reset(seed=1, options=options), ValueError, words)
+
+
+def test_the_unchanged_check_detects_a_consumed_rng():
+    """Guard for ``assert_unchanged``: an extra unseeded reset on one twin must be caught."""
+    env, twin = make(), make()
+    env.reset()
+    with pytest.raises(AssertionError):
+        assert_unchanged(env, twin)
+
+
+@pytest.mark.parametrize("mutate, words", [
+    (lambda p, R: p.__setitem__((0, 2), 0.1), ["body_0 is not planar"]),
+    (lambda p, R: R.__setitem__(3, exp_so3(np.array([0.3, 0.0, 0.0]))), ["body_3 is not planar"]),
+])
+def test_non_planar_start_in_the_planar_variant_is_rejected(mutate, words):
+    env, twin = make("planar"), make("planar")
+    p, R = _start("planar")
+    mutate(p, R)
+    check_rejected(env, twin, lambda e: e.reset(options={"positions": p, "rotations": R}),
+                   ValueError, words)
+
+
+@pytest.mark.parametrize("options", [[1, 2], "positions", 5])
+def test_options_that_are_not_a_dict_are_rejected(options):
+    env, twin = make(), make()
+    check_rejected(env, twin, lambda e: e.reset(options=options), ValueError,
+                   ["options must be a dict", "positions", "rotations"])
+
+
+def test_unknown_option_warns_naming_it():
+    """pettingzoo.test passes ``{"options": 1}``, so unknown keys warn rather than raise."""
+    env, twin = make(), make()
+    with pytest.warns(UserWarning, match=r"ignoring unknown options \['positons'\]"):
+        env.reset(seed=4, options={"positons": np.zeros((4, 3))})
+    twin.reset(seed=4)
+    assert_unchanged(env, twin)
+
+
+# ---------------------------------------------------------------------------- clipping
+@pytest.mark.parametrize("kind", list(ENVS))
+@pytest.mark.parametrize("gain", [1.5, 40.0, 1e300])
+def test_out_of_range_finite_actions_are_clipped_to_the_unit_box(kind, gain):
+    big, clipped = make(kind, steps=0), make(kind, steps=0)
+    rng = np.random.default_rng(9)
+    for _ in range(10):
+        acts = {a: gain * rng.uniform(-1, 1, big.action_space(a).shape) for a in big.agents}
+        assert any(np.abs(x).max() > 1 for x in acts.values())
+        out = big.step(acts)
+        ref = clipped.step({a: np.clip(x, -1.0, 1.0) for a, x in acts.items()})
+        assert_same_step(out, ref)
+        assert np.array_equal(big.twists, clipped.twists)
+    am = big.action_model
+    lin = np.linalg.norm(big.twists[:, :3], axis=1)
+    assert np.all(lin <= am.v_max * np.sqrt(3 - am.m) * (1 + 1e-12))
+    assert np.all(np.abs(big.twists[:, 3:]) <= am.w_max)
+
+
+# ---------------------------------------------------------------------------- collisions
+def _expected_rewards(cfg, V, V_prev, hit, effort):
+    """The reward documented in envs/core/batch.py (SPEC 6)."""
+    s, dt = cfg.reward_scale, cfg.dt
+    if cfg.reward_mode == "global":
+        tot = np.sum(s * V * dt + cfg.effort_weight * effort + cfg.collision_penalty * hit)
+        return np.full(len(V), -tot / len(V))
+    x = -s * V * dt if cfg.reward_mode == "potential" else s * (V_prev - V)
+    return x - cfg.effort_weight * effort - cfg.collision_penalty * hit
+
+
+def _crash(mode, start, actions, **extra):
+    """One step from ``start`` with ``actions``; returns everything the test inspects."""
+    env = rigid_body_sync_v0.parallel_env(
+        "sync", n_agents=2, graph="complete", constraints=0, offsets="circle",
+        formation_spacing=1.0, collisions=True, v_max=1.0, reward_mode=mode, effort_weight=0.1,
+        reward_scale=2.0, collision_penalty=50.0, **extra)
+    _, info0 = env.reset(seed=0, options={"positions": start, "rotations": np.tile(np.eye(3),
+                                                                                    (2, 1, 1))})
+    assert not any(v["min_clearance"] <= 0 for v in info0.values())
+    out = env.step({a: np.asarray(x, float) for a, x in zip(env.possible_agents, actions)})
+    return env, info0, out
+
+
+CRASHES = {
+    # two bodies meet head-on exactly at the origin: d = 0, U infinite before the cap
+    "coincident": (np.array([[-0.5, 0, 0], [0.5, 0, 0]]), [[1, 0, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0]],
+                   dict(dt=0.5), [True, True]),
+    # they stop just inside the collision radius
+    "inside_r": (np.array([[-0.5, 0, 0], [0.5, 0, 0]]), [[1, 0, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0]],
+                 dict(dt=0.41), [True, True]),
+    # body 0 is driven onto an obstacle's centre (|p - o| = 0: mu = rho / 0); body 1 is far away
+    "obstacle_centre": (np.array([[0.0, 0, 0], [-3.0, 0, 0]]), [[1, 0, 0, 0, 0, 0], [0] * 6],
+                        dict(dt=1.0, obstacles=[(1.0, 0.0, 0.0, 0.3)]), [True, False]),
+}
+
+
+@pytest.mark.parametrize("mode", ["potential", "progress", "global"])
+@pytest.mark.parametrize("crash", list(CRASHES))
+def test_collision_is_finite_penalised_and_terminates_everyone(mode, crash):
+    start, actions, extra, hit = CRASHES[crash]
+    env, info0, (obs, rew, term, trunc, info) = _crash(mode, start, actions, **extra)
+    cfg = env.config
+    p, R = env.poses()
+    if crash == "coincident":
+        assert np.array_equal(p[0], p[1])
+    # finite everywhere
+    for a in env.possible_agents:
+        assert np.isfinite(obs[a]).all() and env.observation_space(a).contains(obs[a])
+        assert math.isfinite(rew[a])
+        assert all(math.isfinite(float(v)) for v in info[a].values())
+    assert np.isfinite(env.state()).all()
+    # every body terminated, none truncated, the episode is over
+    assert all(term.values()) and not any(trunc.values()) and env.agents == []
+    hit = np.array(hit)
+    assert [info[a]["min_clearance"] <= 0 for a in env.possible_agents] == hit.tolist()
+    assert info["body_0"]["collisions"] == hit.sum()
+    # V_i with capped U (SPEC 6), and the documented reward with the penalty applied
+    V = potential_shares(p, R, cfg.offsets, cfg.graph.weights, r=cfg.collision_radius,
+                         R_avoid=cfg.avoidance_radius, centres=cfg.obstacle_centres,
+                         radii=cfg.obstacle_radii, c_att=cfg.c_att, collisions=cfg.collisions,
+                         u_cap=cfg.u_cap)
+    assert np.isfinite(V).all()
+    shares = np.array([info[a]["potential_share"] for a in env.possible_agents])
+    np.testing.assert_allclose(shares, V, rtol=1e-12)
+    V_prev = np.array([info0[a]["potential_share"] for a in env.possible_agents])
+    tw = env.twists
+    effort = (tw ** 2).sum(axis=1) * cfg.dt
+    expected = _expected_rewards(cfg, V, V_prev, hit, effort)
+    np.testing.assert_allclose([rew[a] for a in env.possible_agents], expected, rtol=1e-12)
+    if mode != "global":  # the penalty lands on the colliding bodies only
+        no_penalty = _expected_rewards(cfg, V, V_prev, np.zeros(2, bool), effort)
+        np.testing.assert_allclose(expected, no_penalty - cfg.collision_penalty * hit)
+    # the next step is refused until reset
+    with pytest.raises(ValueError, match="call reset"):
+        env.step({a: np.zeros(6) for a in env.possible_agents})
+
+
+def test_rewards_stay_finite_when_bodies_pile_up():
+    """Random full-speed actions in the dense crowd collide quickly; everything stays finite."""
+    env = rigid_body_sync_v0.parallel_env("crowd", max_steps=40)
+    rng = np.random.default_rng(0)
+    ended_by_collision = 0
+    for episode in range(5):
+        env.reset(seed=episode)
+        while env.agents:
+            acts = {a: np.sign(rng.uniform(-1, 1, env.action_space(a).shape)) for a in env.agents}
+            obs, rew, term, _, info = env.step(acts)
+            assert all(np.isfinite(o).all() for o in obs.values())
+            assert all(math.isfinite(r) for r in rew.values())
+            assert all(math.isfinite(i["potential"]) for i in info.values())
+        ended_by_collision += all(term.values())
+    assert ended_by_collision > 0  # the test did reach collisions
+
+
+def test_no_warnings_from_a_clean_episode():
+    """Bad input is an exception, not a warning: a valid episode emits none."""
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", max_steps=20)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        while env.agents:
+            env.step(good_actions(env, rng))

@@ -1,0 +1,320 @@
+"""``make_config`` / ``Config``: presets, every override field, replace, obstacles and offsets
+(SPEC 3, 4)."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from envs import SCENARIOS, Config, make_config
+from envs.config import FIELD_NAMES
+from envs.core.graph import SEED_LAPLACIAN, Graph
+
+BASE = "nonholonomic"  # 5 bodies, ring, m = 1, collisions off: every field can vary from here
+
+
+# ---------------------------------------------------------------------------- presets
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_make_config_builds_each_scenario(scenario):
+    cfg = make_config(scenario)
+    assert isinstance(cfg, Config)
+    assert cfg.scenario == scenario
+    n = cfg.n_agents
+    for name, value in SCENARIOS[scenario].items():
+        if name in ("graph", "constraints", "obstacles", "offsets"):
+            continue  # normalised to arrays / Graph: checked below
+        assert getattr(cfg, name) == value, name
+    assert isinstance(cfg.graph, Graph) and cfg.graph.n == n
+    assert cfg.graph.is_strongly_connected
+    assert cfg.constraints.shape == (n,) and cfg.constraints.dtype == np.int64
+    assert cfg.offsets.shape == (n, 3)
+    assert cfg.obstacles.ndim == 2 and cfg.obstacles.shape[1] == 4
+    assert cfg.avoidance_radius > cfg.collision_radius > 0
+    assert cfg.sensing_radius >= cfg.avoidance_radius
+    if cfg.collisions:
+        # SPEC 4: the formation itself is collision-free
+        d = np.linalg.norm(cfg.offsets[:, None] - cfg.offsets[None], axis=-1)
+        assert d[~np.eye(n, dtype=bool)].min() >= cfg.avoidance_radius - 1e-12
+
+
+def test_presets_match_the_issue():
+    """The set-ups named by issue 2 (SPEC 5.1-5.4)."""
+    sync = make_config("sync")
+    assert sync.n_agents == 4 and np.array_equal(sync.graph.laplacian, SEED_LAPLACIAN)
+    assert not sync.graph.is_symmetric and (sync.constraints == 0).all()
+    assert sync.init_attitude <= math.pi / 2
+    nh = make_config("nonholonomic")
+    assert nh.graph.is_symmetric and (nh.constraints == 1).all()
+    uni = make_config("unicycle")
+    assert uni.planar and (uni.constraints == 2).all() and uni.graph.is_symmetric
+    fo = make_config("formation_obstacles")
+    assert fo.n_agents == 6 and fo.collisions and len(fo.obstacles) > 0
+    assert np.abs(fo.offsets).max() > 0 and fo.graph.is_symmetric
+    crowd = make_config("crowd")
+    assert 10 <= crowd.n_agents <= 20 and crowd.collisions and crowd.graph.is_symmetric
+    assert np.abs(crowd.offsets).max() > 0
+
+
+def test_unknown_scenario_is_a_keyerror_listing_the_presets():
+    with pytest.raises(KeyError, match="unknown scenario 'synk'.*'sync'"):
+        make_config("synk")
+
+
+@pytest.mark.parametrize("typo, suggestion", [
+    ("max_step", "max_steps"), ("avoidance_radious", "avoidance_radius"),
+    ("n_agent", "n_agents"), ("max_cycles", "max_steps"), ("rewardmode", "reward_mode"),
+])
+def test_misspelled_override_is_a_keyerror_with_a_suggestion(typo, suggestion):
+    hint = f"unknown config field '{typo}'; did you mean '{suggestion}'"
+    with pytest.raises(KeyError, match=hint):
+        make_config("sync", **{typo: 1})
+
+
+# ---------------------------------------------------------------------------- every field
+DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # two separate pairs
+DISCONNECTED = np.pad(DISCONNECTED, ((0, 1), (0, 1)))  # and an isolated fifth body
+
+# field -> (valid value, normalised value or None for "== valid", extra overrides,
+#           [invalid values ...])  all relative to BASE
+FIELDS = {
+    "n_agents": (7, None, {}, [1, 0, 2.5, True, "5"]),
+    "graph": ("complete", None, {}, [DISCONNECTED, np.ones((3, 3)) - np.eye(3), -np.ones((5, 5)),
+                                     None]),
+    "graph_weight": (2.5, None, {}, [0.0, -1.0, math.nan, "2"]),
+    "constraints": ([0, 1, 2, 1, 0], [0, 1, 2, 1, 0], {}, [3, -1, [0, 1], 1.5, [0, 1, 2, 3, 0],
+                                                          True]),
+    "planar": (True, None, {"constraints": 2}, ["yes", 1, None]),
+    "obstacles": ([(5.0, 5.0, 5.0, 0.5)], [[5.0, 5.0, 5.0, 0.5]], {},
+                  [[(0, 0, 0, -1.0)], [(1, 2, 3)], [(math.nan, 0, 0, 1)], "abc",
+                   {"centres": [[1, 2, 3, 4]], "radii": [1]}]),
+    "offsets": ("circle", None, {}, ["hexagon", np.zeros((4, 3)), [["a"] * 3] * 5,
+                                     np.full((5, 3), math.inf)]),
+    "formation_spacing": (2.0, None, {}, [0.0, -1.0]),
+    "collision_radius": (0.1, None, {}, [0.0, -0.1, 0.6, 0.7]),
+    "avoidance_radius": (1.0, None, {}, [0.2, 0.1, math.inf]),
+    "collisions": (True, None, {"offsets": "circle"}, [1, "on", None]),
+    "sensing_radius": (3.0, None, {}, [0.5, 0.0, -1.0]),
+    "n_nearby": (2, None, {}, [-1, 1.5, "2"]),
+    "n_obstacle_slots": (0, None, {}, [-1, 0.5]),
+    "dt": (0.01, None, {}, [0.0, -0.05, math.nan, math.inf, "0.05", True]),
+    "max_steps": (10, None, {}, [0, -3, 10.5, "10"]),
+    "v_max": (2.0, None, {}, [0.0, -1.0]),
+    "w_max": (3.0, None, {}, [0.0, -1.0]),
+    "v_c": ((0.1, 0.0, 0.2), [0.1, 0.0, 0.2], {}, [(1, 2), (math.nan, 0, 0), "abc", [1, [2], 3]]),
+    "w_c": ((0.0, 0.0, 0.3), [0.0, 0.0, 0.3], {}, [(1, 2, 3, 4), (0, math.inf, 0)]),
+    "c_att": (0.0, None, {}, [-1.0]),
+    "reward_mode": ("progress", None, {}, ["reward", None, 0]),
+    "reward_scale": (2.0, None, {}, [0.0, -1.0]),
+    "effort_weight": (0.1, None, {}, [-0.1]),
+    "collision_penalty": (0.0, None, {}, [-1.0]),
+    "u_cap": (10.0, None, {}, [0.0, -1.0]),
+    "eps_p": (0.5, None, {}, [0.0]),
+    "eps_R": (0.5, None, {}, [0.0, -0.1]),
+    "init": ("ring", None, {}, ["grid", None]),
+    "init_center": ((1.0, 2.0, 3.0), [1.0, 2.0, 3.0], {}, [(1.0, 2.0), "origin"]),
+    "init_spacing": (2.0, None, {}, [0.0, 0.2]),
+    "init_fill": (0.5, None, {}, [0.0, 1.5]),
+    "init_radius": (3.0, None, {}, [0.0]),
+    "init_jitter": (0.0, None, {}, [0.5, -0.1]),
+    "init_attitude": (0.0, None, {}, [4.0, -0.1]),
+}
+
+
+def test_the_field_table_covers_every_config_field():
+    assert set(FIELDS) == set(FIELD_NAMES)
+
+
+def _valued(x):
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+@pytest.mark.parametrize("name", list(FIELDS))
+def test_every_field_accepts_a_valid_value(name):
+    valid, normalised, extra, _ = FIELDS[name]
+    cfg = make_config(BASE, **extra, **{name: valid})
+    got = getattr(cfg, name)
+    if name == "graph":
+        assert got == Graph.named("complete", cfg.n_agents)
+    elif name == "offsets":
+        assert got.shape == (cfg.n_agents, 3) and np.abs(got).max() > 0
+    else:
+        assert _valued(got) == (valid if normalised is None else normalised)
+
+
+@pytest.mark.parametrize("name, bad", [(n, b) for n, (_, _, _, bads) in FIELDS.items()
+                                       for b in bads],
+                         ids=lambda x: x if isinstance(x, str) else None)
+def test_every_field_rejects_an_invalid_value_naming_the_field(name, bad):
+    _, _, extra, _ = FIELDS[name]
+    with pytest.raises(ValueError) as err:
+        make_config(BASE, **extra, **{name: bad})
+    msg = str(err.value)
+    assert name in msg, msg  # for r >= R the message names both radii
+    assert "expected" in msg or "must" in msg, msg
+
+
+@pytest.mark.parametrize("overrides, field", [
+    ({"planar": True, "constraints": 1}, "constraints"),           # unicycle needs m = 2
+    ({"planar": True, "constraints": 2, "v_c": (0, 0, 1)}, "v_c"),  # reference off the plane
+    ({"planar": True, "constraints": 2, "obstacles": [(1, 1, 1, 0.5)]}, "obstacles"),
+    ({"planar": True, "constraints": 2, "init_center": (0, 0, 1)}, "init_center"),
+    ({"collisions": True}, "offsets"),                              # rendezvous vs avoidance
+    ({"graph": "seed_example"}, "seed_example"),                    # it has 4 bodies, not 5
+    ({"graph": "hexagon"}, "hexagon"),
+])
+def test_inconsistent_combinations_are_rejected_naming_the_field(overrides, field):
+    with pytest.raises((ValueError, KeyError), match=field):
+        make_config(BASE, **overrides)
+
+
+def test_r_not_below_R_is_rejected_citing_both_radii():
+    for r, R in ((0.5, 0.5), (0.6, 0.4)):
+        with pytest.raises(ValueError, match=r"avoidance_radius.*R > collision_radius"):
+            make_config(BASE, collision_radius=r, avoidance_radius=R)
+
+
+def test_graph_accepts_a_weight_matrix_and_a_graph():
+    W = Graph.from_laplacian(SEED_LAPLACIAN).weights
+    a = make_config("sync", graph=W.tolist())
+    b = make_config("sync", graph=Graph(W))
+    assert a.graph == b.graph == Graph(W)
+    assert np.array_equal(a.graph.laplacian, SEED_LAPLACIAN)
+
+
+@pytest.mark.parametrize("name", ["ring", "complete", "line", "star", "grid"])
+def test_every_named_graph_is_connected_at_every_size(name):
+    for n in (2, 3, 5, 9):
+        cfg = make_config(BASE, n_agents=n, graph=name)
+        assert cfg.graph.is_strongly_connected and cfg.graph.is_symmetric
+
+
+def test_graph_weight_scales_the_named_graph():
+    a = make_config(BASE, graph="ring")
+    b = make_config(BASE, graph="ring", graph_weight=2.5)
+    assert np.array_equal(b.graph.weights, 2.5 * a.graph.weights)
+
+
+def test_defaults_derived_from_other_fields():
+    cfg = make_config(BASE, avoidance_radius=0.8, obstacles=[(9, 9, 9, 1.0)] * 6)
+    assert cfg.sensing_radius == 1.6                     # 2 R
+    assert cfg.n_nearby == 4                             # min(n - 1, 6)
+    assert cfg.n_obstacle_slots == 4                     # min(K, 4)
+    assert (make_config(BASE, constraints=None).constraints == 0).all()
+    assert (make_config("unicycle", constraints=None).constraints == 2).all()
+
+
+def test_config_arrays_are_read_only():
+    cfg = make_config("formation_obstacles")
+    for arr in (cfg.offsets, cfg.obstacles, cfg.constraints, cfg.v_c, cfg.graph.weights):
+        with pytest.raises(ValueError):
+            arr.flat[0] = 1.0
+
+
+def test_to_dict_is_json_and_round_trips():
+    cfg = make_config("formation_obstacles", v_c=(0.1, 0, 0))
+    d = cfg.to_dict()
+    json.dumps(d)
+    scenario = d.pop("scenario")
+    again = make_config(scenario, **d)
+    assert again.to_dict() == cfg.to_dict()
+
+
+# ---------------------------------------------------------------------------- replace
+def test_replace_applies_overrides_and_keeps_the_rest():
+    cfg = make_config("crowd", n_agents=12)
+    new = cfg.replace(dt=0.02, reward_mode="global")
+    assert (new.dt, new.reward_mode, new.n_agents, new.scenario) == (0.02, "global", 12, "crowd")
+    assert new.graph == cfg.graph and np.array_equal(new.offsets, cfg.offsets)
+    assert (cfg.dt, cfg.reward_mode) == (0.05, "potential")  # the original is untouched
+    # derived fields are recomputed from the raw ones
+    assert cfg.replace(n_agents=9).graph == Graph.named("grid", 9)
+
+
+def test_replace_validates():
+    cfg = make_config("sync")
+    with pytest.raises(ValueError, match="'dt'"):
+        cfg.replace(dt=-1.0)
+    with pytest.raises(KeyError, match="did you mean 'v_max'"):
+        cfg.replace(vmax=2.0)
+    assert cfg.dt == 0.05
+
+
+def test_replace_on_a_directly_built_config_validates_it():
+    cfg = Config(n_agents=3, graph="line", dt=0.02, collisions=False).replace(max_steps=9)
+    assert isinstance(cfg.graph, Graph) and cfg.graph == Graph.named("line", 3)
+    assert (cfg.dt, cfg.max_steps, cfg.constraints.tolist()) == (0.02, 9, [0, 0, 0])
+    with pytest.raises(ValueError, match="'dt'"):
+        Config(dt=-1.0, collisions=False).replace()
+    with pytest.raises(ValueError, match="'offsets'.*or collisions=False"):
+        Config().replace()  # the defaults: avoidance on, rendezvous offsets (SPEC 4)
+
+
+# ---------------------------------------------------------------------------- obstacles
+def test_obstacles_in_both_forms_agree():
+    rows = [(1.0, 2.0, 3.0, 0.5), (-1.0, 0.0, 4.0, 1.5)]
+    a = make_config(BASE, obstacles=rows)
+    b = make_config(BASE, obstacles={"centres": [r[:3] for r in rows],
+                                     "radii": [r[3] for r in rows]})
+    assert np.array_equal(a.obstacles, b.obstacles)
+    assert np.array_equal(a.obstacle_centres, np.array(rows)[:, :3])
+    assert np.array_equal(a.obstacle_radii, [0.5, 1.5])
+    one = make_config(BASE, obstacles={"centres": [1.0, 2.0, 3.0], "radii": 0.5})
+    assert np.array_equal(one.obstacles, [[1.0, 2.0, 3.0, 0.5]])
+    assert make_config(BASE, obstacles=()).obstacles.shape == (0, 4)
+
+
+@pytest.mark.parametrize("bad", [
+    {"centres": [[0, 0, 0]]},                                  # no radii
+    {"centres": [[0, 0, 0]], "radii": [1.0], "extra": 1},      # unknown key
+    {"centres": [[0, 0, 0], [1, 1, 1]], "radii": [1.0]},       # count mismatch
+    {"centres": [[0, 0]], "radii": [1.0]},                     # not 3D
+    {"centres": [[0, 0, 0]], "radii": [0.0]},                  # radius must be > 0
+    {"centres": [["a", 0, 0]], "radii": [1.0]},
+])
+def test_bad_obstacle_dicts_are_rejected(bad):
+    with pytest.raises(ValueError, match="'obstacles': expected"):
+        make_config(BASE, obstacles=bad)
+
+
+# ---------------------------------------------------------------------------- offsets
+@pytest.mark.parametrize("n", [2, 3, 6, 9, 16])
+def test_named_offsets(n):
+    spacing = 1.3
+    none = make_config(BASE, n_agents=n, offsets="none").offsets
+    assert np.array_equal(none, np.zeros((n, 3)))
+    for name in ("circle", "lattice"):
+        d = make_config(BASE, n_agents=n, offsets=name, formation_spacing=spacing).offsets
+        assert np.all(d[:, 2] == 0)                                    # in the xy-plane
+        np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=1e-12)    # centred
+        dist = np.linalg.norm(d[:, None] - d[None], axis=-1)[~np.eye(n, dtype=bool)]
+        np.testing.assert_allclose(dist.min(), spacing, rtol=1e-12)    # nearest = spacing
+    circle = make_config(BASE, n_agents=n, offsets="circle", formation_spacing=spacing).offsets
+    radii = np.linalg.norm(circle, axis=1)
+    np.testing.assert_allclose(radii, radii[0], rtol=1e-12)            # on one circle
+    if n > 2:  # adjacent bodies exactly one spacing apart
+        adj = np.linalg.norm(circle - np.roll(circle, -1, axis=0), axis=1)
+        np.testing.assert_allclose(adj, spacing, rtol=1e-12)
+
+
+def test_offsets_as_an_array():
+    d = np.arange(15, dtype=float).reshape(5, 3)
+    assert np.array_equal(make_config(BASE, offsets=d).offsets, d)
+    with pytest.raises(ValueError, match="'offsets'.*z = 0"):
+        make_config("unicycle", offsets=d)
+
+
+def test_formation_offsets_closer_than_R_rejected_with_collisions_on():
+    R = 0.6
+    with pytest.raises(ValueError, match=r"'offsets'.*avoidance_radius = 0.6.*bodies \d and \d"):
+        make_config("formation_obstacles", formation_spacing=0.9 * R)
+    close = np.zeros((6, 3))
+    close[:, 0] = np.arange(6) * 1.0
+    close[5] = close[4] + (0.5 * R, 0, 0)
+    with pytest.raises(ValueError, match="bodies 4 and 5"):
+        make_config("formation_obstacles", offsets=close)
+    # exactly R apart is allowed; collisions off allows anything
+    assert make_config("formation_obstacles", formation_spacing=R).formation_spacing == R
+    loose = make_config("formation_obstacles", formation_spacing=0.1, collisions=False)
+    assert loose.formation_spacing == 0.1
