@@ -541,5 +541,15 @@ def main(argv=None) -> int:
         return 2
 
 
+class _CallableModule(type(sys)):
+    """Lets ``baselines.evaluate(...)`` (issue 3's spelling) call :func:`evaluate` although the
+    name also denotes this module, which ``python -m baselines.evaluate`` needs to stay a module."""
+
+    def __call__(self, *args, **kwargs):
+        return evaluate(*args, **kwargs)
+
+
 if __name__ == "__main__":
     sys.exit(main())
+else:
+    sys.modules[__name__].__class__ = _CallableModule

@@ -38,7 +38,7 @@ class Config:
     formation_spacing: float = 1.0
     collision_radius: float = 0.2
     avoidance_radius: float = 0.6
-    collisions: bool = True
+    collisions: bool = False
     sensing_radius: float | None = None
     n_nearby: int | None = None
     n_obstacle_slots: int | None = None
@@ -162,7 +162,7 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     if not isinstance(planar, (bool, np.bool_)):
         _fail("planar", "True or False", planar)
     planar = bool(planar)
-    collisions = c.get("collisions", True)
+    collisions = c.get("collisions", False)
     if not isinstance(collisions, (bool, np.bool_)):
         _fail("collisions", "True or False", collisions)
     collisions = bool(collisions)

@@ -248,7 +248,8 @@ def test_replace_on_a_directly_built_config_validates_it():
     with pytest.raises(ValueError, match="'dt'"):
         Config(dt=-1.0, collisions=False).replace()
     with pytest.raises(ValueError, match="'offsets'.*or collisions=False"):
-        Config().replace()  # the defaults: avoidance on, rendezvous offsets (SPEC 4)
+        Config(collisions=True).replace()  # avoidance on with rendezvous offsets (SPEC 4)
+    assert Config().replace().collisions is False  # the defaults are a valid rendezvous set-up
 
 
 # ---------------------------------------------------------------------------- obstacles
