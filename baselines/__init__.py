@@ -1,0 +1,27 @@
+"""Scripted baselines (SPEC 5): the analytic controllers as policies.
+
+``make(name, env, **gains)`` returns a :class:`baselines.base.Policy` with ``reset()`` and
+``act(observations, infos) -> actions``; ``POLICIES`` maps each name to its class.
+"""
+from __future__ import annotations
+
+from .avoidance import Avoidance, NonholonomicAvoidance
+from .base import Policy
+from .nonholonomic import NonholonomicLocal, NonholonomicOracle
+from .passivity import Passivity
+from .unicycle import Unicycle
+
+POLICIES = {cls.name: cls for cls in (Passivity, NonholonomicOracle, NonholonomicLocal, Unicycle,
+                                      Avoidance, NonholonomicAvoidance)}
+
+
+def make(name: str, env, **gains) -> Policy:
+    """The scripted policy ``name`` for ``env`` (ValueError if the env breaks its assumptions)."""
+    if name not in POLICIES:
+        raise KeyError(f"unknown policy {name!r}; expected one of {list(POLICIES)}")
+    policy = POLICIES[name](env, **gains)
+    policy.reset()
+    return policy
+
+
+__all__ = ["POLICIES", "Policy", "make"]

@@ -3,9 +3,10 @@
 A policy sees, per body, only that body's observation (laid out by ``env.obs_layout``) and what a
 body knows of itself and of the task's design (its action model, ``r``, ``R``, gains). Subclasses
 implement :meth:`Policy.twists` on the stacked observations of all bodies at once; this class turns
-physical body twists into env actions in one place (:meth:`envs.core.constraints.ActionModel.encode`:
-projection onto the allowed directions, scaling by ``v_max``/``w_max``, direction-preserving
-saturation).
+physical body twists into env actions in one place
+(:meth:`envs.core.constraints.ActionModel.encode`: projection onto the allowed directions, scaling
+by ``v_max``/``w_max``, direction-preserving saturation). The module's functions below are the
+observation algebra shared by the controller families (read by name from the layout).
 """
 from __future__ import annotations
 
@@ -68,6 +69,12 @@ class Policy:
 # ------------------------------------------------------------------ observation algebra
 # Shared by every controller family; each reads the published layout by name only.
 
+# sk(M) = vee((M - M^T)/2) (envs.core.so3.sk) as a linear map of M's 9 row-major entries.
+_SK_ROWMAJOR = np.zeros((9, 3))
+for _k, (_a, _b) in enumerate(((7, 5), (2, 6), (3, 1))):
+    _SK_ROWMAJOR[_a, _k], _SK_ROWMAJOR[_b, _k] = 0.5, -0.5
+
+
 def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
     """``sum_j w_ij R_i^T (z_j - z_i)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4).
 
@@ -80,12 +87,10 @@ def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
 
 
 def attitude_term(layout, obs: np.ndarray) -> np.ndarray:
-    """``sum_j w_ij sk(R_i^T R_j)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1, 5.2, 5.4)."""
+    """``sum_j w_ij sk(R_i^T R_j)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4)."""
     M = layout.get(obs, "neighbours", "attitude")  # (..., slots, 9) row-major R_i^T R_j
     w = (layout.get(obs, "neighbours", "weight") * layout.get(obs, "neighbours", "mask"))[..., 0]
-    s = 0.5 * np.stack([M[..., 7] - M[..., 5], M[..., 2] - M[..., 6], M[..., 3] - M[..., 1]],
-                       axis=-1)  # envs.core.so3.sk on the row-major entries, without reshaping
-    return (w[..., None] * s).sum(axis=-2)
+    return np.einsum("...s,...sk->...k", w, M @ _SK_ROWMAJOR)
 
 
 def local_disagreement(layout, obs: np.ndarray) -> np.ndarray:
@@ -110,7 +115,16 @@ def steering(action_model, u: np.ndarray, tiny: float = 1e-9) -> np.ndarray:
     nose = action_model.allowed[:, :, 0]  # (n, 3): first allowed axis, body x
     single = (action_model.m == 2)[:, None]
     q = np.where(single | (nPu <= tiny), nose, Pu / np.maximum(nPu, tiny))
-    return np.where(nu > tiny, np.cross(q, uh), 0.0)
+    return np.where(nu > tiny, _cross(q, uh), 0.0)
+
+
+def _cross(a, b):
+    """``np.cross`` on (..., 3), written out (np.cross costs several times more on small arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def project(action_model, v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,163 @@
+"""SPEC 5.2: nonholonomic synchronization in two steps (positions, then attitudes; SA2/SA3).
+
+Step 1 (positions): ``v_i = -k_p P_i a_i``, ``w_i = k_w cross(q_i, u_i / |u_i|)`` with
+``a_i = R_i^T sum_j w_ij (z_i - z_j)``, ``u_i = -a_i``. Step 2 (attitudes): ``v_i = 0``,
+``w_i = k_w sum_j w_ij sk(R_i^T R_j)``. Two switches from step 1 to step 2:
+
+- ``nonholonomic`` (:class:`NonholonomicOracle`): the *global* position error, read from the env's
+  ``infos``. Not a distributed controller: no body can measure ``e_p``.
+- ``nonholonomic_local`` (:class:`NonholonomicLocal`): each body switches on what it observes.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import shortest_path
+
+from .base import (Policy, attitude_term, consensus_term, local_disagreement, project, steering,
+                   twist)
+
+
+class _TwoStep(Policy):
+    """Shared step-1/step-2 laws; subclasses decide which bodies are in step 2."""
+
+    def check_env(self) -> None:
+        if not self.config.graph.is_symmetric:
+            raise ValueError(
+                f"{self.name}: SPEC 5.2 needs symmetric weights (SA2/SA3: an undirected, "
+                f"connected graph); this env's graph is directed ({self.config.graph!r})")
+        if np.any(self.config.v_c != 0) or np.any(self.config.w_c != 0):
+            raise ValueError(f"{self.name}: SPEC 5.2 is stated without reference motion; expected "
+                             f"v_c = w_c = 0, got v_c = {self.config.v_c.tolist()}, "
+                             f"w_c = {self.config.w_c.tolist()}")
+
+    def step2_mask(self, obs, infos, u) -> np.ndarray:
+        """Boolean (..., n): which bodies apply step 2 (``u = -a``, (..., n, 3))."""
+        raise NotImplementedError
+
+    def twists(self, obs, infos=None):
+        L, g = self.layout, self.gains
+        u = consensus_term(L, obs)  # u_i = -a_i
+        two = self.step2_mask(obs, infos, u)[..., None]
+        v1 = g["k_p"] * project(self.action_model, u)
+        w1 = g["k_w"] * steering(self.action_model, u)
+        w2 = g["k_w"] * attitude_term(L, obs)
+        return twist(np.where(two, 0.0, v1), np.where(two, w2, w1))
+
+
+def global_position_error(infos, agents, lead_shape) -> np.ndarray:
+    """The oracle's input, ``e_p`` broadcast to ``lead_shape + (n,)``.
+
+    ``infos`` is a ParallelEnv's ``{agent: {"position_error": ...}}`` or, for batched
+    observations, ``{"position_error": array broadcastable to lead_shape}``.
+    """
+    if infos is None:
+        raise ValueError("nonholonomic: the oracle switch reads infos[agent]['position_error']; "
+                         "pass the infos returned by the last reset() or step()")
+    n = len(agents)
+    if "position_error" in infos:
+        e = np.asarray(infos["position_error"], dtype=float)
+        if e.ndim == len(lead_shape):  # one error per env: the same for all its bodies
+            e = e[..., None]
+        return np.broadcast_to(e, lead_shape + (n,))
+    try:
+        e = np.array([infos[a]["position_error"] for a in agents], dtype=float)
+    except KeyError as err:
+        raise ValueError(f"nonholonomic: infos has no 'position_error' for {err}; expected "
+                         "infos[agent]['position_error'] for every agent") from None
+    return np.broadcast_to(e, lead_shape + (n,))
+
+
+class NonholonomicOracle(_TwoStep):
+    """SPEC 5.2 with the **oracle** switch: every body is in step 2 once the global position
+    error ``e_p`` (``infos[agent]["position_error"]``) is below ``switch``.
+
+    This is NOT a distributed controller: ``e_p`` is a max over all pairs that no body can
+    observe; it is the upper reference the local switch is measured against. Step 2 freezes
+    positions (``v = 0``), so the switch never flips back. ``switch`` (``None``: half the task's
+    ``eps_p``) lies below ``eps_p`` so that positions stay synchronized through step 2.
+    """
+
+    name = "nonholonomic"
+
+    @classmethod
+    def default_gains(cls) -> dict:
+        return {"k_p": 1.0, "k_w": 1.0, "switch": None}
+
+    def step2_mask(self, obs, infos, u):
+        thr = 0.5 * self.config.eps_p if self.gains["switch"] is None else self.gains["switch"]
+        return global_position_error(infos, self.agents, obs.shape[:-2]) < thr
+
+
+class LocalSwitch:
+    """Per-body step-1 -> step-2 switch on the body's own observation (our rule; SPEC 5.2 and 5.5
+    leave the local switch open).
+
+    Body ``i`` sees, over its graph neighbours, ``e_i = max_j |R_i^T (z_j - z_i)|`` and
+    ``m_i = |a_i| / sum_j w_ij``, its distance to their weighted mean. It enters step 2 after
+    ``e_i <= switch_off`` and ``m_i < switch_on`` held for ``dwell`` consecutive calls, and returns
+    to step 1 when ``e_i > switch_off`` (a neighbour still in step 1 may move). ``m_i`` rather than
+    ``e_i`` decides entry because a body whose neighbours are frozen at slightly different points
+    stops at their mean with ``e_i > 0``: an entry rule on ``e_i`` alone deadlocks there.
+
+    When every body is in step 2 nothing moves and every edge is at most ``switch_off``, so
+    ``e_p <= diam(G) * switch_off``. Hence the defaults (``None``) are design constants from the
+    task's ``eps_p`` and graph, not measurements: ``switch_on = 0.6 eps_p / diam(G)``,
+    ``switch_off = 0.9 eps_p / diam(G)``. ``switch_on = 0`` never switches. State: one flag and one
+    counter per body (and batch entry), cleared by ``reset``.
+    """
+
+    GAINS = {"switch_on": None, "switch_off": None, "dwell": 10}
+
+    def __init__(self, config, gains: dict):
+        diam = graph_diameter(config.graph)
+        self.on = 0.6 * config.eps_p / diam if gains["switch_on"] is None else gains["switch_on"]
+        self.off = 0.9 * config.eps_p / diam if gains["switch_off"] is None \
+            else gains["switch_off"]
+        self.dwell = int(gains["dwell"])
+        self.reset()
+
+    def reset(self) -> None:
+        self.step2 = None
+        self.count = None
+
+    def __call__(self, layout, obs, u) -> np.ndarray:
+        """Boolean (..., n): which bodies apply step 2 now, given ``u = -a`` (..., n, 3).
+        Advances the state by one call."""
+        e = local_disagreement(layout, obs)
+        deg = (layout.get(obs, "neighbours", "weight") * layout.get(obs, "neighbours", "mask"))
+        m = np.linalg.norm(u, axis=-1) / np.maximum(deg[..., 0].sum(axis=-1), 1e-300)
+        if self.step2 is None or self.step2.shape != e.shape:
+            self.step2 = np.zeros(e.shape, dtype=bool)
+            self.count = np.zeros(e.shape, dtype=np.int64)
+        near = e <= self.off
+        self.count = np.where(near & (m < self.on), self.count + 1, 0)
+        self.step2 = np.where(self.step2, near, self.count >= self.dwell)
+        return self.step2
+
+
+def graph_diameter(graph) -> int:
+    """Largest hop distance between two bodies of ``graph`` (a design constant)."""
+    hops = shortest_path(graph.weights > 0, unweighted=True)
+    return max(1, int(hops.max()))
+
+
+class NonholonomicLocal(_TwoStep):
+    """SPEC 5.2 with the local :class:`LocalSwitch`: a distributed controller (each body decides
+    from its own observation only)."""
+
+    name = "nonholonomic_local"
+
+    @classmethod
+    def default_gains(cls) -> dict:
+        return {"k_p": 1.0, "k_w": 1.0, **LocalSwitch.GAINS}
+
+    def __init__(self, env, **gains):
+        super().__init__(env, **gains)
+        self.switch = LocalSwitch(self.config, self.gains)
+
+    def reset(self) -> None:
+        if hasattr(self, "switch"):
+            self.switch.reset()
+
+    def step2_mask(self, obs, infos, u):
+        return self.switch(self.layout, obs, u)
