@@ -223,7 +223,7 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         _fail("sensing_radius", f">= avoidance_radius = {R}, so that a body senses every body "
               "that repels it", S)
     k_near = c.get("n_nearby", None)
-    k_near = min(n - 1, 6) if k_near is None else _int("n_nearby", k_near, 0)
+    k_near = min(n - 1, 12) if k_near is None else _int("n_nearby", k_near, 0)
     k_obs = c.get("n_obstacle_slots", None)
     k_obs = min(len(obstacles), 4) if k_obs is None else _int("n_obstacle_slots", k_obs, 0)
 

@@ -199,7 +199,8 @@ def test_graph_weight_scales_the_named_graph():
 def test_defaults_derived_from_other_fields():
     cfg = make_config(BASE, avoidance_radius=0.8, obstacles=[(9, 9, 9, 1.0)] * 6)
     assert cfg.sensing_radius == 1.6                     # 2 R
-    assert cfg.n_nearby == 4                             # min(n - 1, 6)
+    assert cfg.n_nearby == 4                             # min(n - 1, 12)
+    assert make_config("crowd", n_agents=30).n_nearby == 12
     assert cfg.n_obstacle_slots == 4                     # min(K, 4)
     assert (make_config(BASE, constraints=None).constraints == 0).all()
     assert (make_config("unicycle", constraints=None).constraints == 2).all()
