@@ -2,7 +2,9 @@
 
 One compiled call per step decodes the padded actions into body twists (SPEC 4), integrates them
 exactly on SE(3) (SPEC 2), senses (layout.py), scores ``V_i`` (SPEC 6), measures the errors
-(SPEC 7) and computes rewards, for every env. Rewards (``reward_mode``):
+(SPEC 7), computes rewards and updates the step counts and episode flags, for every env. Its
+constants are packed into one float and one int array (:func:`_pack`): each array argument costs
+~50 ns to pass, which matters for small envs. Rewards (``reward_mode``):
 
 - ``potential``: ``r_i = -reward_scale * V_i * dt`` (a running cost);
 - ``progress``: ``r_i = reward_scale * (V_i(t) - V_i(t + dt))`` (potential-based shaping);
@@ -20,36 +22,95 @@ from numba import njit
 from .constraints import ActionModel
 from .initial import pose_problem, sample_poses
 from .layout import ObservationLayout
-from .metrics import errors_env
-from .sensing import sense_env
+from .metrics import errors_env, errors_env_ws, errors_workspace_jit
+from .sensing import sense_env, sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_1
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2}
 
 
+# Layout of the packed constants (the kernel takes few arguments: each costs ~50 ns to unbox).
+_F_DT, _F_R, _F_RAVOID, _F_S, _F_CATT, _F_UCAP, _F_SCALE, _F_EFFORT, _F_PENALTY = range(9)
+_F_VC = 9  # v_c (3), then w_c (3)
+_F_ARRAYS = 15  # then basis (n, 6, 6), offsets (n, 3), weights (nnz), centres (K, 3), radii (K)
+_I_COLL, _I_KNEAR, _I_KOBS, _I_MAXDEG, _I_GRID, _I_MODE, _I_MAXSTEPS, _I_K, _I_NNZ = range(9)
+_I_ARRAYS = 9  # then indptr (n + 1), nbr (nnz)
+
+
+def _pack(cfg, basis, csr, force_grid):
+    """Float and int constants of ``cfg`` for :func:`_step_kernel`, in the layout above."""
+    indptr, nbr, wts = csr
+    fc = np.concatenate([
+        [cfg.dt, cfg.collision_radius, cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att,
+         cfg.u_cap, cfg.reward_scale, cfg.effort_weight, cfg.collision_penalty],
+        cfg.v_c, cfg.w_c, np.ravel(basis), np.ravel(cfg.offsets), wts,
+        np.ravel(cfg.obstacle_centres), cfg.obstacle_radii]).astype(np.float64)
+    ic = np.concatenate([
+        [int(cfg.collisions), cfg.n_nearby, cfg.n_obstacle_slots, cfg.graph.max_degree,
+         int(force_grid), REWARD_CODES[cfg.reward_mode], cfg.max_steps,
+         len(cfg.obstacle_radii), len(nbr)], indptr, nbr]).astype(np.int64)
+    return fc, ic
+
+
 @njit(cache=True)
-def _step_kernel(p, R, actions, basis, dt, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
-                 r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg, force_grid,
-                 mode, scale, effort_w, penalty, active,
-                 twist, obs, V, clear, hit, ep, eR, rew):
+def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit, ep, eR, rew,
+                 t, ncoll, terminated, truncated):
+    """One step of every active env (all not done when ``auto``), bookkeeping included."""
     E, n = p.shape[0], p.shape[1]
+    dt = fc[_F_DT]
+    r = fc[_F_R]
+    R_avoid = fc[_F_RAVOID]
+    S = fc[_F_S]
+    c_att = fc[_F_CATT]
+    u_cap = fc[_F_UCAP]
+    scale = fc[_F_SCALE]
+    effort_w = fc[_F_EFFORT]
+    penalty = fc[_F_PENALTY]
+    v_c = fc[_F_VC:_F_VC + 3]
+    w_c = fc[_F_VC + 3:_F_VC + 6]
+    collisions = ic[_I_COLL] != 0
+    k_near = ic[_I_KNEAR]
+    k_obs = ic[_I_KOBS]
+    max_deg = ic[_I_MAXDEG]
+    force_grid = ic[_I_GRID] != 0
+    mode = ic[_I_MODE]
+    max_steps = ic[_I_MAXSTEPS]
+    K = ic[_I_K]
+    nnz = ic[_I_NNZ]
+    o = _F_ARRAYS
+    basis = fc[o:o + 36 * n].reshape((n, 6, 6))
+    o += 36 * n
+    offsets = fc[o:o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    wts = fc[o:o + nnz]
+    o += nnz
+    centres = fc[o:o + 3 * K].reshape((K, 3))
+    o += 3 * K
+    radii = fc[o:o + K]
+    indptr = ic[_I_ARRAYS:_I_ARRAYS + n + 1]
+    nbr = ic[_I_ARRAYS + n + 1:_I_ARRAYS + n + 1 + nnz]
     Rt = np.empty((3, 3))
     pt = np.empty(3)
-    qb = np.empty((n, 4))
-    zb = np.empty((n, 3))
+    a = np.empty(6)
     Vprev = np.empty(n)
     effort = np.empty(n)
+    sws = sense_workspace_jit(n, k_near, k_obs)
+    ews = errors_workspace_jit(n)
     for e in range(E):
-        if not active[e]:
+        if auto:
+            if terminated[e] or truncated[e]:
+                continue
+        elif not active[e]:
             continue
         for i in range(n):
             # decode: twist = basis_i @ clip(a, -1, 1)  (SPEC 4)
+            for c in range(6):
+                x = actions[e, i, c]
+                a[c] = -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
             for k in range(6):
                 acc = 0.0
                 for c in range(6):
-                    a = actions[e, i, c]
-                    a = -1.0 if a < -1.0 else (1.0 if a > 1.0 else a)
-                    acc += basis[i, k, c] * a
+                    acc += basis[i, k, c] * a[c]
                 twist[e, i, k] = acc
             se3_step_1(R[e, i], p[e, i], twist[e, i, :3], twist[e, i, 3:], dt, Rt, pt)
             R[e, i] = Rt
@@ -59,10 +120,10 @@ def _step_kernel(p, R, actions, basis, dt, offsets, indptr, nbr, wts, centres, r
                 s += twist[e, i, k] * twist[e, i, k]
             effort[i] = s * dt
             Vprev[i] = V[e, i]
-        sense_env(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S,
-                  c_att, u_cap, collisions, k_near, k_obs, max_deg, obs[e], V[e], clear[e],
-                  hit[e], force_grid)
-        ep[e], eR[e] = errors_env(p[e], R[e], offsets, qb, zb)
+        sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid,
+                     S, c_att, u_cap, collisions, k_near, k_obs, max_deg, obs[e], V[e], clear[e],
+                     hit[e], force_grid, sws)
+        ep[e], eR[e] = errors_env_ws(p[e], R[e], offsets, ews)
         if mode == 2:
             tot = 0.0
             for i in range(n):
@@ -79,6 +140,13 @@ def _step_kernel(p, R, actions, basis, dt, offsets, indptr, nbr, wts, centres, r
                 if hit[e, i]:
                     x -= penalty
                 rew[e, i] = x
+        nh = 0
+        for i in range(n):
+            nh += hit[e, i]
+        t[e] += 1
+        ncoll[e] += nh
+        terminated[e] = nh > 0
+        truncated[e] = t[e] >= max_steps and nh == 0
 
 
 class BatchSim:
@@ -101,6 +169,8 @@ class BatchSim:
         self._centres = np.ascontiguousarray(cfg.obstacle_centres)
         self._radii = np.ascontiguousarray(cfg.obstacle_radii)
         self._force_grid = bool(force_grid)
+        self._fc, self._ic = _pack(cfg, self.action_model.basis, self._csr, self._force_grid)
+        self._no_active = np.zeros(E, dtype=np.bool_)
         self.p = np.zeros((E, n, 3))
         self.R = np.tile(np.eye(3), (E, n, 1, 1))
         self.twist = np.zeros((E, n, 6))
@@ -170,26 +240,22 @@ class BatchSim:
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, active=None) -> None:
-        """Advance the envs flagged in ``active`` (default: all not done) by one ``dt``.
+        """Advance the envs flagged in ``active`` (E,) bool (default: all not done) by one ``dt``.
 
         ``actions`` (E, n, 6) float64, padded; values are clipped to [-1, 1]. Results land in the
-        state arrays (``obs``, ``rewards``, ``terminated``, ...). Validation is the caller's.
+        state arrays (``obs``, ``rewards``, ``t``, ``collisions``, ``terminated``, ...), all
+        updated by one compiled call. Validation of ``actions`` is the caller's.
         """
-        c = self.cfg
-        if active is None:
-            active = ~(self.terminated | self.truncated)
-        indptr, nbr, wts = self._csr
-        _step_kernel(self.p, self.R, actions, self.action_model.basis, c.dt, c.offsets, indptr,
-                     nbr, wts, self._centres, self._radii, c.v_c, c.w_c, c.collision_radius,
-                     c.avoidance_radius, c.sensing_radius, c.c_att, c.u_cap, c.collisions,
-                     c.n_nearby, c.n_obstacle_slots, self.layout.block("neighbours").slots,
-                     self._force_grid, REWARD_CODES[c.reward_mode], c.reward_scale,
-                     c.effort_weight, c.collision_penalty, active, self.twist, self.obs, self.V,
-                     self.clearance, self.hit, self.e_p, self.e_R, self.rewards)
-        self.t[active] += 1
-        self.collisions[active] += self.hit[active].sum(axis=1)
-        self.terminated[active] = self.hit[active].any(axis=1)
-        self.truncated[active] = (self.t[active] >= c.max_steps) & ~self.terminated[active]
+        auto = active is None
+        if not auto:
+            active = np.asarray(active, dtype=np.bool_)
+            if active.shape != (self.num_envs,):
+                raise ValueError(f"step: active must have shape ({self.num_envs},), got "
+                                 f"{active.shape}")
+        _step_kernel(self.p, self.R, actions, self._no_active if auto else active, auto,
+                     self._fc, self._ic, self.twist, self.obs, self.V, self.clearance, self.hit,
+                     self.e_p, self.e_R, self.rewards, self.t, self.collisions, self.terminated,
+                     self.truncated)
 
     @property
     def synchronized(self) -> np.ndarray:

@@ -1,10 +1,21 @@
 """Synchronization errors (SPEC 7): ``e_p = max_ij |z_i - z_j|``, ``e_R = max_ij angle(R_i^T R_j)``.
 
-Both are diameters of a point set under a metric (Euclidean; the geodesic angle on SO(3)). The
-kernels find them exactly without visiting every pair: sorted by distance ``r_a`` from a reference
-point, a pair can only beat the best diameter ``D`` found so far if ``r_a + r_b > D`` (triangle
-inequality), which prunes nearly all pairs of a compact cloud. The dense functions are the O(n^2)
-reference the tests compare against.
+Both are diameters of a point set: of ``z`` under the Euclidean metric, of the attitudes under the
+rotation angle (computed from unit quaternions, :func:`_dist`). The kernels return exactly the
+largest :func:`_dist` over all pairs, bit for bit what checking every pair gives, without
+checking every pair:
+
+- ``e_p``, and ``e_R`` of a *compact* attitude cloud (all within ``pi/2 - 0.02`` of the first,
+  where the sign-aligned quaternion chord orders pairs as the angle does): triangle-inequality
+  pruning through the centroid (:func:`_pruned`), which leaves a handful of pairs for a compact
+  cloud and degrades gracefully (to all pairs) for adversarial ones such as points on a sphere;
+- ``e_R`` of a *spread* cloud (typical under random actions: the largest angle is then close to
+  pi): the smallest ``|q_a . q_b|`` over all pairs by a vectorized screening count, then an exact
+  look at the few rows it flags (:func:`_spread_angle`); O(n^2) but ~0.3 ns a pair.
+
+Bounds and screens keep margins (``_EVAL``, ``_PRUNE``) far above rounding, so no pair that could
+hold the maximum is skipped. The dense functions are the O(n^2) references the tests compare
+against.
 """
 from __future__ import annotations
 
@@ -51,6 +62,7 @@ def _quat(R, q):
 
 @njit(cache=True)
 def _dist(x, a, b, angular):
+    """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit quaternions."""
     if angular:
         # angle between rotations from unit quaternions, with the half-angle form
         # 2 atan2(|qa - qb|, |qa + qb|) (sign-folded) that keeps full precision near 0
@@ -73,30 +85,258 @@ def _dist(x, a, b, angular):
     return math.sqrt(s)
 
 
+# Relative margins of the exact search, far above rounding (~1e-15) and far below any gap that
+# matters: a pair is evaluated exactly when its key is within _EVAL of the best key so far, and
+# skipped only when a bound puts it below the best by more than _PRUNE.
+_EVAL = 1e-10
+_PRUNE = 2e-10
+# Up to this many points (or survivors of the point filter) every pair is checked.
+_ALL_PAIRS = 32
+# Attitudes whose quaternions all lie within pi/4 - 0.01 of the first one (rotation angle below
+# pi/2 - 0.02) form a compact cloud: signs aligned to the first, every pairwise dot product is
+# above sin(0.02), so the aligned chord |q_a - q_b| orders pairs exactly as their rotation angle.
+_COMPACT_DOT = math.cos(math.pi / 4 - 0.01)
+
+
 @njit(cache=True)
-def _diameter(x, angular):
-    """Exact diameter of points ``x`` (n, d) with triangle-inequality pruning."""
+def _key(x, a, b):
+    """Squared Euclidean distance of rows ``a``, ``b``, summed as :func:`_dist` does."""
+    s = 0.0
+    for k in range(x.shape[1]):
+        u = x[a, k] - x[b, k]
+        s += u * u
+    return s
+
+
+@njit(cache=True)
+def _all_pairs(x, idx, m, angular):
+    """Diameter over the ``m`` points ``x[idx[:m]]`` by checking every pair.
+
+    Euclidean: ``sqrt`` of the largest key. Angular (``x`` sign-aligned quaternions of a compact
+    cloud): the largest :func:`_dist` among pairs whose key is within ``_EVAL`` of the largest."""
+    best = 0.0
+    for ia in range(m - 1):
+        for ib in range(ia + 1, m):
+            k = _key(x, idx[ia], idx[ib])
+            if k > best:
+                best = k
+    if not angular:
+        return math.sqrt(best)
+    val = 0.0
+    thr = (1.0 - _EVAL) * best
+    for ia in range(m - 1):
+        for ib in range(ia + 1, m):
+            if _key(x, idx[ia], idx[ib]) >= thr:
+                d = _dist(x, idx[ia], idx[ib], True)
+                if d > val:
+                    val = d
+    return val
+
+
+@njit(cache=True)
+def _pruned(x, angular, rad, idx, keys):
+    """Exact diameter of the rows of ``x`` (Euclidean keys; see :func:`_all_pairs` for angular).
+
+    Bounds by the triangle inequality through the centroid ``c``: ``|x_a - x_b| <= r_a + r_b``
+    with ``r_a = |x_a - c|``. A lower bound ``D`` from two farthest-point sweeps removes every
+    point with ``r_a + max r < D``; the rest are visited in decreasing ``r`` and a pair is skipped
+    once ``r_a + r_b < D``. Skips use the margin ``_PRUNE``, so no pair within ``_EVAL`` of the
+    true maximum is skipped despite rounding."""
+    n, d = x.shape
+    for a in range(n):
+        idx[a] = a
+    if n <= _ALL_PAIRS:
+        return _all_pairs(x, idx, n, angular)
+    c = np.zeros(d)
+    for a in range(n):
+        for k in range(d):
+            c[k] += x[a, k]
+    for k in range(d):
+        c[k] /= n
+    far = 0
+    for a in range(n):
+        s = 0.0
+        for k in range(d):
+            u = x[a, k] - c[k]
+            s += u * u
+        rad[a] = math.sqrt(s)
+        if rad[a] > rad[far]:
+            far = a
+    rho = rad[far]
+    best = 0.0
+    val = 0.0
+    src = far
+    for _ in range(2):  # farthest-point sweeps: from the farthest from c, then from its farthest
+        nxt = src
+        for b in range(n):
+            keys[b] = _key(x, src, b)
+            if keys[b] > keys[nxt]:
+                nxt = b
+        if keys[nxt] > best:
+            best = keys[nxt]
+        if angular:
+            thr = (1.0 - _EVAL) * best
+            for b in range(n):
+                if keys[b] >= thr:
+                    v = _dist(x, src, b, True)
+                    if v > val:
+                        val = v
+        src = nxt
+    if best == 0.0:
+        return 0.0  # every point equals the farthest one
+    lim = (1.0 - _PRUNE) * best
+    m = 0
+    for a in range(n):
+        s = rad[a] + rho
+        if s * s >= lim:
+            idx[m] = a
+            m += 1
+    if m <= _ALL_PAIRS:
+        v = _all_pairs(x, idx, m, angular)
+        return max(v, math.sqrt(best)) if not angular else max(v, val)
+    order = np.argsort(-rad[idx[:m]])
+    for t in range(m):
+        keys[t] = rad[idx[order[t]]]  # survivors' radii, decreasing
+        order[t] = idx[order[t]]
+    for ia in range(m - 1):
+        a = order[ia]
+        s = keys[ia] + keys[ia + 1]
+        if s * s < lim:
+            break
+        for ib in range(ia + 1, m):
+            s = keys[ia] + keys[ib]
+            if s * s < lim:
+                break
+            b = order[ib]
+            k = _key(x, a, b)
+            if k > best:
+                best = k
+                lim = (1.0 - _PRUNE) * best
+            if angular and k >= (1.0 - _EVAL) * best:
+                v = _dist(x, a, b, True)
+                if v > val:
+                    val = v
+    return val if angular else math.sqrt(best)
+
+
+@njit(cache=True, fastmath=True)
+def _count_near_orthogonal(x0, x1, x2, x3, y0, y1, y2, y3, T):
+    """How many ``b`` have ``|x . y_b| <= T``. Screening only: fastmath's reordering moves each
+    dot product by ~1e-16, far inside the margin its caller leaves."""
+    c = 0
+    for b in range(y0.shape[0]):
+        c += abs(x0 * y0[b] + x1 * y1[b] + x2 * y2[b] + x3 * y3[b]) <= T
+    return c
+
+
+@njit(cache=True)
+def _absdot(q, a, b):
+    return abs(q[a, 0] * q[b, 0] + q[a, 1] * q[b, 1] + q[a, 2] * q[b, 2] + q[a, 3] * q[b, 3])
+
+
+@njit(cache=True)
+def _spread_angle(q, qt, cand_a, cand_b):
+    """Largest pairwise rotation angle of quaternions ``q`` (n, 4) of a spread cloud.
+
+    The angle is ``2 acos(|q_a . q_b|)``, decreasing in ``|q_a . q_b|``: find the smallest
+    ``|dot|`` ``s*`` over all pairs, then evaluate :func:`_dist` on every pair with
+    ``|dot| <= s* + _EVAL`` (only used when some angle exceeds ``pi/2 - 0.02``, where ``acos`` is
+    well conditioned, so no pair outside that set can have a larger angle). Row ``a`` is first
+    screened by a vectorized count of ``b > a`` with ``|dot| <= s + 2 _EVAL`` (``s`` the smallest
+    so far); only rows with a hit (a handful) are scanned exactly. ``qt`` (4, n), ``cand_a``,
+    ``cand_b`` (n,) are scratch."""
+    n = q.shape[0]
+    for a in range(n):
+        for k in range(4):
+            qt[k, a] = q[a, k]
+    best = math.inf
+    nc = 0
+    for a in range(n - 1):
+        if _count_near_orthogonal(qt[0, a], qt[1, a], qt[2, a], qt[3, a], qt[0, a + 1:],
+                                  qt[1, a + 1:], qt[2, a + 1:], qt[3, a + 1:],
+                                  best + 2.0 * _EVAL) == 0:
+            continue
+        for b in range(a + 1, n):
+            s = _absdot(q, a, b)
+            if s <= best + _EVAL:
+                best = min(best, s)
+                if nc == cand_a.shape[0]:
+                    return _spread_angle_all(q)  # many near-ties (clustered attitudes)
+                cand_a[nc] = a
+                cand_b[nc] = b
+                nc += 1
+    val = 0.0
+    for c in range(nc):
+        if _absdot(q, cand_a[c], cand_b[c]) <= best + _EVAL:
+            val = max(val, _dist(q, cand_a[c], cand_b[c], True))
+    return val
+
+
+@njit(cache=True)
+def _spread_angle_all(q):
+    """:func:`_spread_angle` without screening or candidate buffer (any number of near-ties)."""
+    n = q.shape[0]
+    best = math.inf
+    for a in range(n - 1):
+        for b in range(a + 1, n):
+            best = min(best, _absdot(q, a, b))
+    val = 0.0
+    for a in range(n - 1):
+        for b in range(a + 1, n):
+            if _absdot(q, a, b) <= best + _EVAL:
+                val = max(val, _dist(q, a, b, True))
+    return val
+
+
+def errors_workspace(n):
+    """Scratch arrays of :func:`errors_env_ws` for ``n`` bodies (reusable across envs), carved
+    from two buffers."""
+    f = np.empty(17 * n)
+    i = np.empty(2 * n, np.int64)
+    return (f[:4 * n].reshape((n, 4)), f[4 * n:7 * n].reshape((n, 3)), f[7 * n:8 * n], i[:n],
+            f[8 * n:9 * n], f[9 * n:13 * n].reshape((n, 4)), f[13 * n:].reshape((4, n)), i[n:])
+
+
+errors_workspace_jit = njit(cache=True)(errors_workspace)
+
+
+@njit(cache=True)
+def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
+    """Exact diameter of points ``x`` (n, d): Euclidean, or for unit quaternions (n, 4) the largest
+    rotation angle; both equal the largest :func:`_dist` over all pairs. ``rad``, ``keys`` (n,),
+    ``idx``, ``idx2`` (n,) int, ``q`` (n, 4) and ``qt`` (4, n) are scratch."""
     n = x.shape[0]
     if n < 2:
         return 0.0
-    rad = np.empty(n)
+    if not angular:
+        return _pruned(x, False, rad, idx, keys)
+    compact = True
     for a in range(n):
-        rad[a] = _dist(x, a, 0, angular)  # reference: point 0
-    order = np.argsort(-rad)
-    far = order[0]
+        s = x[a, 0] * x[0, 0] + x[a, 1] * x[0, 1] + x[a, 2] * x[0, 2] + x[a, 3] * x[0, 3]
+        sg = 1.0 if s >= 0.0 else -1.0
+        for k in range(4):
+            q[a, k] = sg * x[a, k]  # exact: _dist folds signs, so it sees the same pairs
+        if sg * s < _COMPACT_DOT:
+            compact = False
+    if compact:
+        return _pruned(q, True, rad, idx, keys)
+    return _spread_angle(q, qt, idx, idx2)
+
+
+@njit(cache=True)
+def _diameter(x, angular):
+    """:func:`_diameter_ws` with its own scratch."""
+    n = x.shape[0]
+    return _diameter_ws(x, angular, np.empty(n), np.empty(n, np.int64), np.empty(n),
+                        np.empty((n, 4)), np.empty((4, n)), np.empty(n, np.int64))
+
+
+@njit(cache=True)
+def _diameter_dense(x, angular):
+    """Reference: the largest :func:`_dist` over all pairs, every pair visited."""
     D = 0.0
-    for b in range(n):
-        d = _dist(x, far, b, angular)
-        if d > D:
-            D = d
-    for ia in range(n - 1):
-        a = order[ia]
-        if rad[a] + rad[order[ia + 1]] <= D:
-            break
-        for ib in range(ia + 1, n):
-            b = order[ib]
-            if rad[a] + rad[b] <= D:
-                break
+    for a in range(x.shape[0] - 1):
+        for b in range(a + 1, x.shape[0]):
             d = _dist(x, a, b, angular)
             if d > D:
                 D = d
@@ -104,14 +344,25 @@ def _diameter(x, angular):
 
 
 @njit(cache=True)
-def errors_env(p, R, offsets, quat_buf, z_buf):
-    """``(e_p, e_R)`` for one env (SPEC 7)."""
+def errors_env_ws(p, R, offsets, ws):
+    """``(e_p, e_R)`` for one env (SPEC 7), scratch ``ws`` from :func:`errors_workspace`."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
     n = p.shape[0]
     for i in range(n):
         for k in range(3):
             z_buf[i, k] = p[i, k] + offsets[i, k]
         _quat(R[i], quat_buf[i])
-    return _diameter(z_buf, False), _diameter(quat_buf, True)
+    return (_diameter_ws(z_buf, False, rad, idx, keys, q, qt, idx2),
+            _diameter_ws(quat_buf, True, rad, idx, keys, q, qt, idx2))
+
+
+@njit(cache=True)
+def errors_env(p, R, offsets, quat_buf, z_buf):
+    """``(e_p, e_R)`` for one env (SPEC 7)."""
+    n = p.shape[0]
+    return errors_env_ws(p, R, offsets, (quat_buf, z_buf, np.empty(n), np.empty(n, np.int64),
+                                         np.empty(n), np.empty((n, 4)), np.empty((4, n)),
+                                         np.empty(n, np.int64)))
 
 
 def sync_errors(p, R, offsets) -> tuple:

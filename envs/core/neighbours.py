@@ -1,27 +1,39 @@
 """Fixed-radius neighbour search for one env's bodies: all pairs for few bodies, a cell grid beyond.
 
-Both paths return the same candidates (every ``j != i`` with ``|p_j - p_i|^2 < radius^2``), only in
-a different order; consumers that rank them break ties by index, so results do not depend on which
-path ran.
+Both paths return the same candidates (every ``j != i`` with ``|p_j - p_i|^2 < radius^2``, the
+squared distance computed as ``sum_k (p_jk - p_ik)^2``), only in a different order; consumers that
+rank them break ties by index, so results do not depend on which path ran. All pairs lists them by
+index; the grid by cell (cells in lexicographic order), then by index.
+
+The grid has cell edge ``radius`` and one empty cell of padding on every side, so the 27 cells
+around any occupied cell exist and form 9 columns of 3 cells that are contiguous in key order:
+a body's candidates are 9 windows of the cell-sorted body list. :func:`sweep_windows` moves the 9
+windows monotonically while a caller visits the bodies in sorted order (no search per cell),
+:func:`load_cell` copies the windows' bodies once per cell and :func:`scan` checks them for each
+body of the cell.
 """
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numba import njit
 
-# Below this many bodies checking all pairs beats building a grid (measured with
-# benchmarks/step_speed.py: break-even near 40-60 bodies on these machines).
+# Below this many bodies checking all pairs beats building a grid (measured on the crowd
+# scenario's dense start: the grid costs 5-10% more per step at 16-40 bodies, break-even near 48).
 GRID_MIN_BODIES = 48
 # Cells per axis beyond which linear cell keys could overflow int64: fall back to all pairs.
 _MAX_CELLS_AXIS = 1 << 20
+# Sort by counting when the padded grid has at most this many cells per body, else argsort.
+_COUNTING_CELLS_PER_BODY = 8
 
 
 @njit(cache=True)
 def build_grid(p, radius):
-    """Sort bodies by cell (cell edge ``radius``): returns ``(order, keys_sorted, cell, dims)``,
-    or empty arrays when the bodies are spread too far for 63-bit keys."""
+    """Bodies sorted by cell (edge ``radius``, stable in index): ``(order, keys, rank, dims, ps)``.
+
+    ``order[a]`` is the body at sorted position ``a``, ``keys[a]`` its cell key, ``rank`` the
+    inverse of ``order``, ``dims`` the padded cells per axis, ``ps[a]`` its position. ``order`` is
+    empty when the bodies are spread too far for 63-bit keys, or a coordinate is not finite (then
+    callers check all pairs)."""
     n = p.shape[0]
     cell = np.empty((n, 3), dtype=np.int64)
     lo = np.empty(3, dtype=np.int64)
@@ -29,76 +41,146 @@ def build_grid(p, radius):
     for k in range(3):
         lo[k] = 1 << 62
         hi[k] = -(1 << 62)
+    e = np.empty(0, np.int64)
+    dims = np.empty(3, dtype=np.int64)
     for i in range(n):
         for k in range(3):
-            c = int(math.floor(p[i, k] / radius))
+            f = np.floor(p[i, k] / radius)  # a float (math.floor is an int in numba)
+            if not abs(f) < 2.0**62:  # also NaN: no int64 cell, check all pairs instead
+                return (e, e, e, dims, np.empty((0, 3)))
+            c = int(f)
             cell[i, k] = c
             if c < lo[k]:
                 lo[k] = c
             if c > hi[k]:
                 hi[k] = c
-    dims = np.empty(3, dtype=np.int64)
     for k in range(3):
-        dims[k] = hi[k] - lo[k] + 1
-        if dims[k] > _MAX_CELLS_AXIS:
-            return (np.empty(0, np.int64), np.empty(0, np.int64), cell, dims)
-    keys = np.empty(n, dtype=np.int64)
+        if hi[k] - lo[k] + 1 > _MAX_CELLS_AXIS:
+            return (e, e, e, dims, np.empty((0, 3)))
+        dims[k] = hi[k] - lo[k] + 3
+    raw = np.empty(n, dtype=np.int64)
     for i in range(n):
+        raw[i] = ((cell[i, 0] - lo[0] + 1) * dims[1] + cell[i, 1] - lo[1] + 1) * dims[2] \
+            + cell[i, 2] - lo[2] + 1
+    ncells = dims[0] * dims[1] * dims[2]
+    order = np.empty(n, dtype=np.int64)
+    if ncells <= _COUNTING_CELLS_PER_BODY * n + 64:
+        start = np.zeros(ncells + 1, dtype=np.int64)
+        for i in range(n):
+            start[raw[i] + 1] += 1
+        for c in range(ncells):
+            start[c + 1] += start[c]
+        for i in range(n):  # ascending i: stable, as a merge sort
+            order[start[raw[i]]] = i
+            start[raw[i]] += 1
+    else:
+        order[:] = np.argsort(raw, kind="mergesort")
+    keys = np.empty(n, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int64)
+    ps = np.empty((n, 3))
+    for a in range(n):
+        i = order[a]
+        keys[a] = raw[i]
+        rank[i] = a
         for k in range(3):
-            cell[i, k] -= lo[k]
-        keys[i] = (cell[i, 0] * dims[1] + cell[i, 1]) * dims[2] + cell[i, 2]
-    order = np.argsort(keys, kind="mergesort")
-    return order, keys[order], cell, dims
+            ps[a, k] = p[i, k]
+    return order, keys, rank, dims, ps
 
 
 @njit(cache=True)
-def candidates(p, i, radius2, grid, buf_j, buf_d2):
-    """Write the bodies within ``sqrt(radius2)`` of body ``i`` into ``buf_j``/``buf_d2``; return
-    their count. ``grid`` is :func:`build_grid`'s result, or an empty-order tuple for all pairs."""
-    order, keys, cell, dims = grid
-    n = p.shape[0]
+def _window_key(key, dims, w):
+    """Smallest key of column ``w`` (0..8, ``(ox, oy)`` lexicographic) around cell ``key``."""
+    ox = w // 3 - 1
+    oy = w % 3 - 1
+    return key + (ox * dims[1] + oy) * dims[2] - 1
+
+
+@njit(cache=True)
+def sweep_windows(keys, dims, a, lo, hi):
+    """Advance the windows ``[lo[w], hi[w])`` to the cell of sorted position ``a``.
+
+    Call with ``lo = hi = 0`` for the first cell, then for the first body of each later cell in
+    sorted order: the windows only move forward, so a sweep costs O(n) in all."""
+    n = keys.shape[0]
+    key = keys[a]
+    for w in range(9):
+        k0 = _window_key(key, dims, w)
+        x = lo[w]
+        while x < n and keys[x] < k0:
+            x += 1
+        lo[w] = x
+        y = max(hi[w], x)
+        while y < n and keys[y] < k0 + 3:
+            y += 1
+        hi[w] = y
+
+
+@njit(cache=True)
+def search_windows(keys, dims, a, lo, hi):
+    """The windows of the cell of sorted position ``a`` by binary search (one-off queries)."""
+    key = keys[a]
+    for w in range(9):
+        k0 = _window_key(key, dims, w)
+        lo[w] = np.searchsorted(keys, k0)
+        hi[w] = np.searchsorted(keys, k0 + 3)
+
+
+@njit(cache=True)
+def load_cell(ps, order, lo, hi, nb, nid, npos):
+    """Copy the bodies of the windows (positions into ``nb`` (3, n), indices into ``nid``, sorted
+    positions into ``npos``), in window order; return their count. Done once per cell, it makes
+    every body's :func:`scan` of its cell a contiguous, vectorizable loop."""
+    m = 0
+    for w in range(9):
+        for b in range(lo[w], hi[w]):
+            nb[0, m] = ps[b, 0]
+            nb[1, m] = ps[b, 1]
+            nb[2, m] = ps[b, 2]
+            nid[m] = order[b]
+            npos[m] = b
+            m += 1
+    return m
+
+
+@njit(cache=True)
+def load_all(p, nb, nid, npos):
+    """As :func:`load_cell` for every body, in index order (the all-pairs path)."""
+    for j in range(p.shape[0]):
+        nb[0, j] = p[j, 0]
+        nb[1, j] = p[j, 1]
+        nb[2, j] = p[j, 2]
+        nid[j] = j
+        npos[j] = j
+    return p.shape[0]
+
+
+@njit(cache=True)
+def scan(nb, nid, npos, m, x, me, radius2, d2, buf_j, buf_d2):
+    """Write the loaded bodies within ``sqrt(radius2)`` of point ``x`` (3,), except the one loaded
+    as ``me``, into ``buf_j``/``buf_d2`` in load order; return their count. ``d2`` is scratch."""
+    x0 = x[0]
+    x1 = x[1]
+    x2 = x[2]
+    for t in range(m):
+        dx = nb[0, t] - x0
+        dy = nb[1, t] - x1
+        dz = nb[2, t] - x2
+        d2[t] = dx * dx + dy * dy + dz * dz
     count = 0
-    if order.shape[0] == 0:
-        for j in range(n):
-            if j == i:
-                continue
-            dx = p[j, 0] - p[i, 0]
-            dy = p[j, 1] - p[i, 1]
-            dz = p[j, 2] - p[i, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 < radius2:
-                buf_j[count] = j
-                buf_d2[count] = d2
-                count += 1
-        return count
-    for ox in range(-1, 2):
-        cx = cell[i, 0] + ox
-        if cx < 0 or cx >= dims[0]:
-            continue
-        for oy in range(-1, 2):
-            cy = cell[i, 1] + oy
-            if cy < 0 or cy >= dims[1]:
-                continue
-            for oz in range(-1, 2):
-                cz = cell[i, 2] + oz
-                if cz < 0 or cz >= dims[2]:
-                    continue
-                key = (cx * dims[1] + cy) * dims[2] + cz
-                a = np.searchsorted(keys, key)
-                while a < keys.shape[0] and keys[a] == key:
-                    j = order[a]
-                    a += 1
-                    if j == i:
-                        continue
-                    dx = p[j, 0] - p[i, 0]
-                    dy = p[j, 1] - p[i, 1]
-                    dz = p[j, 2] - p[i, 2]
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 < radius2:
-                        buf_j[count] = j
-                        buf_d2[count] = d2
-                        count += 1
+    for t in range(m):
+        # branch-free compaction: in a dense crowd about one in five loaded bodies is kept
+        buf_j[count] = nid[t]
+        buf_d2[count] = d2[t]
+        count += (d2[t] < radius2) & (npos[t] != me)
     return count
+
+
+def scan_workspace(n):
+    """Scratch of :func:`load_cell` / :func:`scan`: ``(nb, nid, npos, d2)``."""
+    return np.empty((3, n)), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+
+
+scan_workspace_jit = njit(cache=True)(scan_workspace)
 
 
 @njit(cache=True)
@@ -107,19 +189,68 @@ def search_structure(p, radius, force_grid):
     n = p.shape[0]
     if force_grid or n >= GRID_MIN_BODIES:
         return build_grid(p, radius)
-    return (np.empty(0, np.int64), np.empty(0, np.int64), np.empty((n, 3), np.int64),
-            np.empty(3, np.int64))
+    e = np.empty(0, np.int64)
+    return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
+
+
+@njit(cache=True)
+def candidates(p, i, radius2, grid, buf_j, buf_d2):
+    """Write the bodies within ``sqrt(radius2)`` of body ``i`` into ``buf_j``/``buf_d2``; return
+    their count. ``grid`` is :func:`search_structure`'s result. One-off query (binary search)."""
+    order, keys, rank, dims, ps = grid
+    nb, nid, npos, d2 = scan_workspace_jit(p.shape[0])
+    if order.shape[0] == 0:
+        m = load_all(p, nb, nid, npos)
+        return scan(nb, nid, npos, m, p[i], i, radius2, d2, buf_j, buf_d2)
+    lo = np.empty(9, np.int64)
+    hi = np.empty(9, np.int64)
+    search_windows(keys, dims, rank[i], lo, hi)
+    m = load_cell(ps, order, lo, hi, nb, nid, npos)
+    return scan(nb, nid, npos, m, p[i], rank[i], radius2, d2, buf_j, buf_d2)
+
+
+@njit(cache=True)
+def _all_lists(p, radius, force_grid, sweep):
+    n = p.shape[0]
+    grid = search_structure(p, radius, force_grid)
+    order, keys, _, dims, ps = grid
+    r2 = radius * radius
+    buf_j = np.empty(n, np.int64)
+    buf_d2 = np.empty(n)
+    lo = np.zeros(9, np.int64)
+    hi = np.zeros(9, np.int64)
+    nb, nid, npos, d2 = scan_workspace_jit(n)
+    counts = np.zeros(n, np.int64)
+    out_j = np.zeros((n, n), np.int64)
+    out_d2 = np.zeros((n, n))
+    m = 0
+    for a in range(n):
+        if sweep and order.shape[0] > 0:  # as the step visits them
+            i = order[a]
+            if a == 0 or keys[a] != keys[a - 1]:
+                sweep_windows(keys, dims, a, lo, hi)
+                m = load_cell(ps, order, lo, hi, nb, nid, npos)
+            c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
+        else:
+            i = a
+            c = candidates(p, i, r2, grid, buf_j, buf_d2)
+        counts[i] = c
+        out_j[i, :c] = buf_j[:c]
+        out_d2[i, :c] = buf_d2[:c]
+    return counts, out_j, out_d2, order.shape[0] > 0
+
+
+def neighbour_lists(p: np.ndarray, radius: float, force_grid: bool = False, sweep: bool = True):
+    """For tests and analysis: per body, ``(indices, squared distances)`` in search order, and
+    whether the grid ran. ``sweep`` visits bodies in sorted order with :func:`sweep_windows` (as
+    the step does); else one :func:`candidates` query per body."""
+    p = np.ascontiguousarray(p, dtype=float)
+    counts, out_j, out_d2, used = _all_lists(p, float(radius), bool(force_grid), bool(sweep))
+    lists = [(out_j[i, :c].copy(), out_d2[i, :c].copy()) for i, c in enumerate(counts)]
+    return lists, bool(used)
 
 
 def neighbours_within(p: np.ndarray, radius: float, force_grid: bool = False):
     """For tests and analysis: list of sorted neighbour index arrays per body within ``radius``."""
-    p = np.ascontiguousarray(p, dtype=float)
-    grid = search_structure(p, float(radius), bool(force_grid))
-    n = p.shape[0]
-    buf_j = np.empty(n, np.int64)
-    buf_d2 = np.empty(n)
-    out = []
-    for i in range(n):
-        c = candidates(p, i, radius * radius, grid, buf_j, buf_d2)
-        out.append(np.sort(buf_j[:c]))
-    return out
+    lists, _ = neighbour_lists(p, radius, force_grid)
+    return [np.sort(j) for j, _ in lists]

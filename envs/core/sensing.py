@@ -3,6 +3,10 @@
 One pass over a body's graph neighbours, nearby bodies and obstacles writes its observation row
 (float32, in the layout of :mod:`envs.core.layout`), its share ``V_i`` with each ``U`` capped at
 ``u_cap``, its clearance (capped at ``sensing_radius - r``), and whether it collides.
+
+Nearby bodies come from :mod:`envs.core.neighbours` (all pairs, or a cell grid from 48 bodies on);
+``V_i`` adds their ``U`` terms in the search's order, so the two paths may differ in the last bits
+of ``V_i`` and nowhere else (every other output is order-independent).
 """
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .neighbours import candidates, search_structure
+from .neighbours import load_all, load_cell, scan, search_structure, sweep_windows
 from .potentials import avoidance_1
 
 # Field widths of layout.py's blocks, repeated here because numba kernels cannot read dataclasses.
@@ -37,10 +41,96 @@ def _insert(keys, idx, count, k, key, j):
 
 
 @njit(cache=True)
+def _count_below(x, t):
+    c = 0
+    for q in range(x.shape[0]):
+        c += x[q] < t
+    return c
+
+
+@njit(cache=True)
+def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
+    """The ``k`` smallest ``(d^2, j)`` of the ``c`` candidates into ``top_d``/``top_j``,
+    ascending (ties by smaller ``j``); returns how many (``min(c, k)``).
+
+    If at least ``k`` candidates lie within a radius, the ``k`` nearest are among them: the radius
+    starts where about ``1.5 k`` candidates are expected for a uniform density in the sensing
+    ball, and grows until it holds ``k``. The few inside are then ranked by counting, branch-free
+    (or inserted one by one when many)."""
+    if k == 0:
+        return 0
+    thr = math.inf
+    if c > k:
+        f = (1.5 * k / c) ** (2.0 / 3.0)
+        while f < 1.0:
+            if _count_below(buf_d2[:c], f * S2) >= k:
+                thr = f * S2
+                break
+            f *= 1.5874  # twice the volume
+    m = 0
+    for q in range(c):
+        sel_j[m] = buf_j[q]
+        sel_d2[m] = buf_d2[q]
+        m += buf_d2[q] < thr
+    if m <= 32:
+        for q in range(m):
+            dq = sel_d2[q]
+            jq = sel_j[q]
+            rk = 0
+            for t in range(m):
+                rk += (sel_d2[t] < dq) | ((sel_d2[t] == dq) & (sel_j[t] < jq))
+            if rk < k:
+                top_d[rk] = dq
+                top_j[rk] = jq
+        return min(m, k)
+    cnt = 0
+    for q in range(m):
+        d2q = sel_d2[q]
+        # the top-k test of _insert, inline: most candidates are not among the k nearest
+        if cnt < k or d2q < top_d[cnt - 1] or (d2q == top_d[cnt - 1] and sel_j[q] < top_j[cnt - 1]):
+            cnt = _insert(top_d, top_j, cnt, k, d2q, sel_j[q])
+    return cnt
+
+
+def sense_workspace(n, k_near, k_obs):
+    """Scratch arrays of :func:`sense_env_ws` for ``n`` bodies (reusable across envs), carved
+    from one float and one int buffer (two allocations instead of fourteen)."""
+    kn = max(k_near, 1)
+    ko = max(k_obs, 1)
+    a = 2 * n + kn + ko
+    f = np.empty(a + 4 * n)
+    i = np.zeros(a + 18 + 2 * n, np.int64)
+    return (i[:n], f[:n],  # buf_j, buf_d2: a body's candidates
+            i[n:2 * n], f[n:2 * n],  # sel_j, sel_d2: those inside the k-nearest radius
+            f[2 * n:2 * n + kn], i[2 * n:2 * n + kn],  # top_d, top_j: the k nearest
+            f[2 * n + kn:a], i[2 * n + kn:a],  # otop_d, otop_j: the nearest obstacles
+            i[a:a + 9], i[a + 9:a + 18],  # lo, hi: the 9 windows of the grid
+            f[a:a + 3 * n].reshape((3, n)), i[a + 18:a + 18 + n], i[a + 18 + n:],  # a cell's load
+            f[a + 3 * n:])  # scan's squared distances
+
+
+sense_workspace_jit = njit(cache=True)(sense_workspace)
+
+
+@njit(cache=True)
 def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
               r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
               obs, V, clear, hit, force_grid):
     """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses."""
+    sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
+                 u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit, force_grid,
+                 sense_workspace_jit(p.shape[0], k_near, k_obs))
+
+
+@njit(cache=True)
+def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
+                 r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
+                 obs, V, clear, hit, force_grid, ws):
+    """:func:`sense_env` with scratch ``ws`` from :func:`sense_workspace`.
+
+    Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
+    each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
+    candidates only, so the visiting order changes nothing."""
     n = p.shape[0]
     K = centres.shape[0]
     r2 = r * r
@@ -49,14 +139,23 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_nbr = 6
     off_near = off_nbr + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
-    grid = search_structure(p, S, force_grid)
-    buf_j = np.empty(n, np.int64)
-    buf_d2 = np.empty(n)
-    top_d = np.empty(max(k_near, 1))
-    top_j = np.empty(max(k_near, 1), np.int64)
-    otop_d = np.empty(max(k_obs, 1))
-    otop_j = np.empty(max(k_obs, 1), np.int64)
-    for i in range(n):
+    buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
+    order, keys, _, dims, ps = search_structure(p, S, force_grid)
+    use_grid = order.shape[0] > 0
+    lo[:] = 0
+    hi[:] = 0
+    loaded = 0
+    for pos in range(n):
+        if use_grid:
+            i = order[pos]
+            if pos == 0 or keys[pos] != keys[pos - 1]:
+                sweep_windows(keys, dims, pos, lo, hi)
+                loaded = load_cell(ps, order, lo, hi, nb, nid, npos)
+        else:
+            i = pos
+            if pos == 0:
+                loaded = load_all(p, nb, nid, npos)
+        c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
         Ri = R[i]
         row = obs[i]
         row[:] = 0.0
@@ -90,20 +189,22 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             Vi += 0.5 * w * (d0 * d0 + d1 * d1 + d2 * d2) + 0.5 * c_att * w * 0.5 * (3.0 - tr)
         # nearby bodies: avoidance (SPEC 4, 6), clearance, nearest-first slots
         ci = S - r
-        hi = False
-        c = candidates(p, i, S2, grid, buf_j, buf_d2)
-        cnt = 0
+        hit_i = False
+        min_d2 = math.inf
         for q in range(c):
             d2q = buf_d2[q]
-            if collisions:
+            # U = 0 beyond R, and adding 0.0 to V_i (never -0.0) changes no bit: skip the call
+            if collisions and d2q < R2:
                 Vi += 0.25 * min(avoidance_1(d2q, r2, R2), u_cap)
                 if d2q <= r2:
-                    hi = True
-            dq = math.sqrt(d2q) - r
+                    hit_i = True
+            min_d2 = min(min_d2, d2q)
+        cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, top_d, top_j)
+        if c > 0:
+            # sqrt and "- r" are monotone: sqrt(min d^2) - r is the min of sqrt(d^2) - r
+            dq = math.sqrt(min_d2) - r
             if dq < ci:
                 ci = dq
-            if k_near > 0:
-                cnt = _insert(top_d, top_j, cnt, k_near, d2q, buf_j[q])
         for s in range(cnt):
             j = top_j[s]
             d0 = p[j, 0] - p[i, 0]
@@ -122,7 +223,7 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
             ds = dist - radii[k]  # signed distance to the surface
             if ds <= r:
-                hi = True
+                hit_i = True
                 Vi += 0.5 * u_cap
             else:
                 Vi += 0.5 * min(avoidance_1(ds * ds, r2, R2), u_cap)
@@ -143,4 +244,4 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             row[base + 3] = 1.0
         V[i] = Vi
         clear[i] = ci
-        hit[i] = hi
+        hit[i] = hit_i

@@ -1,0 +1,160 @@
+"""SPEC 7 errors (envs/core/metrics.py): the pruned diameter kernels return the exact maxima over
+all pairs, on clouds built to defeat the pruning, and e_R stays accurate near 0 and near pi."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from envs.core.metrics import (
+    _diameter,
+    _diameter_dense,
+    _quat,
+    is_synchronized,
+    sync_errors,
+    sync_errors_dense,
+)
+from envs.core.so3 import exp_so3, random_rotations
+
+
+def quats(R):
+    q = np.empty((len(R), 4))
+    for i, Ri in enumerate(R):
+        _quat(np.ascontiguousarray(Ri), q[i])
+    return q
+
+
+def check_positions(z):
+    """Pruned == every-pair maximum of the same distance, bit for bit; == numpy within 1e-12."""
+    z = np.ascontiguousarray(z, dtype=float)
+    got = _diameter(z, False)
+    assert got == _diameter_dense(z, False)
+    ref = np.linalg.norm(z[:, None] - z[None], axis=-1).max() if len(z) > 1 else 0.0
+    assert abs(got - ref) <= 1e-12 * max(1.0, ref)
+
+
+def check_attitudes(R):
+    R = np.ascontiguousarray(R, dtype=float)
+    q = quats(R)
+    got = _diameter(q, True)
+    assert got == _diameter_dense(q, True)
+    _, ref = sync_errors_dense(np.zeros((len(R), 3)), R, np.zeros((len(R), 3)))
+    assert abs(got - ref) <= 1e-12 * max(1.0, ref)
+    return got
+
+
+def sphere(rng, n, d=3):
+    x = rng.normal(size=(n, d))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def position_clouds():
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 31, 32, 33, 100, 400):
+        yield f"gaussian n={n}", rng.normal(size=(n, 3))
+    yield "cube", rng.uniform(-1, 1, (500, 3))
+    yield "ball", sphere(rng, 500) * rng.uniform(0, 1, (500, 1)) ** (1 / 3)
+    # adversarial for centre-based pruning: every point at the same distance from the centre
+    yield "points on a sphere", sphere(rng, 300) * 7.0
+    ring = np.zeros((300, 3))
+    ang = rng.uniform(0, 2 * np.pi, 300)
+    ring[:, 0], ring[:, 1] = np.cos(ang), np.sin(ang)
+    yield "ring", ring + [3.0, -2.0, 1.0]
+    blob = rng.normal(0, 0.01, (300, 3))
+    blob[0] = [50.0, 0.0, 0.0]
+    yield "one far outlier", blob
+    two = rng.normal(0, 0.1, (300, 3))
+    two[150:] += [0.0, 9.0, 0.0]
+    yield "two clusters", two
+    yield "identical points", np.tile([1.5, -2.0, 0.25], (200, 1))
+    yield "tiny spread far from the origin", 1e3 + rng.normal(0, 1e-9, (200, 3))
+    yield "collinear", np.outer(rng.uniform(-1, 1, 200), [1.0, 2.0, 3.0])
+
+
+@pytest.mark.parametrize("name,z", list(position_clouds()), ids=[c[0] for c in position_clouds()])
+def test_position_diameter_is_exact(name, z):
+    check_positions(z)
+
+
+def attitude_clouds():
+    rng = np.random.default_rng(1)
+    for n in (2, 5, 32, 33, 200):
+        yield f"within pi/4 n={n}", random_rotations(rng, n, np.pi / 4)
+    yield "uniform (spread)", Rotation.random(400, random_state=2).as_matrix()
+    yield "spread to near pi", random_rotations(rng, 300, np.pi - 1e-3)
+    # adversarial for the compact path: every attitude the same angle from the identity
+    axes = sphere(rng, 300)
+    yield "on an angle-0.6 sphere", exp_so3(0.6 * axes)
+    yield "on an angle-1.2 sphere", exp_so3(1.2 * axes)
+    half = np.concatenate([np.tile(np.eye(3), (60, 1, 1)),
+                           np.tile(exp_so3(np.array([np.pi, 0.0, 0.0])), (60, 1, 1))])
+    yield "two clusters a half-turn apart (many exact ties)", half
+    yield "identical", np.tile(exp_so3(np.array([0.3, -0.2, 0.1])), (100, 1, 1))
+    yield "around the compact/spread switch", random_rotations(rng, 150, np.pi / 2 - 0.02)
+    # the first attitude is the compact test's pivot: all within pi/2 - 0.03 of it is compact,
+    # yet pairs reach nearly pi apart
+    wide = random_rotations(rng, 150, np.pi / 2 - 0.03)
+    wide[0] = np.eye(3)
+    yield "compact path, pairs nearly pi apart", wide
+    yield "planar yaws", random_rotations(rng, 150, np.pi, planar=True)
+
+
+@pytest.mark.parametrize("name,R", list(attitude_clouds()), ids=[c[0] for c in attitude_clouds()])
+def test_attitude_diameter_is_exact(name, R):
+    check_attitudes(R)
+
+
+def test_many_random_clouds_both_errors():
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(2, 120))
+        z = rng.normal(size=(n, 3)) * rng.uniform(1e-6, 1e3) + rng.normal(size=3)
+        check_positions(z)
+        check_attitudes(random_rotations(rng, n, rng.uniform(0, np.pi)))
+
+
+@pytest.mark.parametrize("eps", [1e-3, 1e-6, 1e-9])
+def test_attitude_error_accurate_near_zero(eps):
+    """Rotations about one axis with angles in [0, eps]: e_R is their range, to ~1e-9 relative."""
+    rng = np.random.default_rng(4)
+    axis = sphere(rng, 1)[0]
+    ang = rng.uniform(0, eps, 80)
+    ang[:2] = [0.0, eps]
+    got = check_attitudes(exp_so3(ang[:, None] * axis))
+    assert abs(got - eps) <= 1e-9 * eps
+
+
+def test_attitude_error_accurate_near_pi():
+    """Two attitudes a rotation of pi - d apart (about a generic axis), others close to them."""
+    rng = np.random.default_rng(5)
+    axis = sphere(rng, 1)[0]
+    for d in (1e-3, 1e-7):
+        R0 = exp_so3(0.2 * sphere(rng, 1)[0])
+        R = [R0, R0 @ exp_so3((np.pi - d) * axis)]
+        R += [R0 @ exp_so3(rng.uniform(0, 0.3) * axis) for _ in range(40)]
+        got = check_attitudes(np.array(R))
+        assert abs(got - (np.pi - d)) <= 1e-9
+
+
+def test_sync_errors_over_batches_matches_dense():
+    rng = np.random.default_rng(6)
+    p = rng.normal(size=(4, 3, 50, 3))
+    R = random_rotations(rng, 600, 2.0).reshape(4, 3, 50, 3, 3)
+    off = rng.normal(size=(50, 3))
+    ep, eR = sync_errors(p, R, off)
+    ep_d, eR_d = sync_errors_dense(p, R, off)
+    assert ep.shape == eR.shape == (4, 3)
+    np.testing.assert_allclose(ep, ep_d, rtol=1e-12)
+    np.testing.assert_allclose(eR, eR_d, rtol=1e-12, atol=1e-12)
+
+
+def test_offsets_enter_the_position_error():
+    """e_p is over z = p + d: bodies in formation (p_i = -d_i + c) have e_p = 0."""
+    rng = np.random.default_rng(7)
+    off = rng.normal(size=(40, 3))
+    ep, _ = sync_errors(-off + [1.0, 2.0, 3.0], np.tile(np.eye(3), (40, 1, 1)), off)
+    assert ep <= 1e-14
+
+
+def test_is_synchronized_is_strict():
+    assert is_synchronized(0.09, 0.04, 0.1, 0.05)
+    assert not is_synchronized(0.1, 0.04, 0.1, 0.05)
+    assert not is_synchronized(0.09, 0.05, 0.1, 0.05)

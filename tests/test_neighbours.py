@@ -1,0 +1,141 @@
+"""Fixed-radius neighbour search (envs/core/neighbours.py): the cell grid finds exactly what
+checking all pairs finds, for clouds that stress it (clustered, spread past the grid's key range,
+planar, cell boundaries, duplicates, sizes around the grid threshold)."""
+import math
+
+import numpy as np
+import pytest
+
+from envs.core.neighbours import GRID_MIN_BODIES, neighbour_lists, neighbours_within
+
+
+def brute(p, radius):
+    """Every ``j != i`` with ``sum_k (p_jk - p_ik)^2 < radius^2``, by index, with that squared
+    distance summed in the same order (so it matches the kernels bit for bit)."""
+    out = []
+    r2 = radius * radius
+    for i in range(len(p)):
+        js, ds = [], []
+        for j in range(len(p)):
+            dx, dy, dz = (float(p[j, k]) - float(p[i, k]) for k in range(3))
+            d2 = dx * dx + dy * dy + dz * dz
+            if j != i and d2 < r2:
+                js.append(j)
+                ds.append(d2)
+        out.append((np.array(js, dtype=np.int64), np.array(ds)))
+    return out
+
+
+def same_as_sets(lists, ref):
+    for i, ((j, d2), (jr, dr)) in enumerate(zip(lists, ref)):
+        order = np.argsort(j, kind="stable")
+        assert np.array_equal(j[order], jr), f"body {i}"
+        assert np.array_equal(d2[order], dr), f"body {i}: squared distances differ"
+
+
+def clouds():
+    rng = np.random.default_rng(0)
+    yield "uniform dense", rng.uniform(-2, 2, (300, 3)), 0.7
+    yield "uniform sparse", rng.uniform(-50, 50, (200, 3)), 3.0
+    centres = rng.uniform(-20, 20, (5, 3))
+    yield "clustered", (centres[rng.integers(0, 5, 400)] + rng.normal(0, 0.3, (400, 3))), 0.5
+    planar = rng.uniform(-5, 5, (250, 3))
+    planar[:, 2] = 0.0
+    yield "planar", planar, 1.0
+    line = np.zeros((120, 3))
+    line[:, 0] = np.linspace(-3, 3, 120)
+    yield "collinear", line, 0.2
+    # coordinates on multiples of half the radius: half the bodies sit on cell boundaries, and
+    # many pairs are exactly one radius apart (excluded: the test is strict)
+    lattice = np.stack(np.meshgrid(*[np.arange(7) * 0.25] * 3, indexing="ij"), -1).reshape(-1, 3)
+    yield "lattice on cell boundaries", lattice - 1.0, 0.5
+    dup = rng.uniform(-1, 1, (60, 3))
+    dup[30:] = dup[:30]  # coincident pairs: distance 0, still neighbours
+    yield "duplicates", dup, 0.4
+    yield "negative and large offsets", rng.uniform(-1, 1, (100, 3)) + [-1e5, 3e4, -7.0], 0.6
+
+
+@pytest.mark.parametrize("name,p,radius", list(clouds()), ids=[c[0] for c in clouds()])
+def test_grid_finds_the_same_neighbours_as_all_pairs(name, p, radius):
+    ref = brute(p, radius)
+    lists, used = neighbour_lists(p, radius, force_grid=True)
+    assert used, "the grid should handle this cloud"
+    same_as_sets(lists, ref)
+    assert any(len(j) for j, _ in ref) or name == "uniform sparse"
+
+
+@pytest.mark.parametrize("sweep", [True, False], ids=["sweep (as the step)", "one-off queries"])
+def test_grid_lists_candidates_by_cell_then_index(sweep):
+    """The documented order (consumers' sums depend on it): cells lexicographically, then index."""
+    rng = np.random.default_rng(1)
+    p = rng.uniform(-3, 3, (200, 3))
+    radius = 0.9
+    lists, used = neighbour_lists(p, radius, force_grid=True, sweep=sweep)
+    assert used
+    cell = np.floor(p / radius).astype(np.int64)
+    for j, _ in lists:
+        keys = [tuple(cell[x]) + (int(x),) for x in j]
+        assert keys == sorted(keys)
+
+
+def test_all_pairs_path_lists_candidates_by_index():
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-1, 1, (30, 3))
+    lists, used = neighbour_lists(p, 0.8)
+    assert not used
+    for (j, d2), (jr, dr) in zip(lists, brute(p, 0.8)):
+        assert np.array_equal(j, jr) and np.array_equal(d2, dr)
+
+
+def test_bodies_too_spread_for_grid_keys_fall_back_to_all_pairs():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 1, (80, 3))
+    p[:40, 0] += 1e7  # 1e7 cells of edge 1 along x: beyond the 2^20 cells the keys allow
+    lists, used = neighbour_lists(p, 1.0, force_grid=True)
+    assert not used
+    same_as_sets(lists, brute(p, 1.0))
+
+
+@pytest.mark.parametrize("bad", [np.nan, 1e300], ids=["nan", "1e300"])
+def test_coordinates_without_an_int64_cell_fall_back_to_all_pairs(bad):
+    rng = np.random.default_rng(6)
+    p = rng.uniform(-1, 1, (60, 3))
+    p[7, 1] = bad
+    lists, used = neighbour_lists(p, 0.5)
+    assert not used
+    same_as_sets(lists, brute(p, 0.5))
+
+
+@pytest.mark.parametrize("n", [GRID_MIN_BODIES - 1, GRID_MIN_BODIES, GRID_MIN_BODIES + 1])
+@pytest.mark.parametrize("force_grid", [False, True])
+def test_threshold_and_force_grid_choose_the_path_not_the_answer(n, force_grid):
+    rng = np.random.default_rng(n)
+    p = rng.uniform(-1.5, 1.5, (n, 3))
+    lists, used = neighbour_lists(p, 0.8, force_grid=force_grid)
+    assert used == (force_grid or n >= GRID_MIN_BODIES)
+    same_as_sets(lists, brute(p, 0.8))
+
+
+def test_sweep_and_one_off_queries_agree_exactly():
+    rng = np.random.default_rng(4)
+    p = np.concatenate([rng.normal(0, 0.5, (150, 3)), rng.uniform(-6, 6, (150, 3))])
+    a, _ = neighbour_lists(p, 0.6, force_grid=True, sweep=True)
+    b, _ = neighbour_lists(p, 0.6, force_grid=True, sweep=False)
+    for (ja, da), (jb, db) in zip(a, b):
+        assert np.array_equal(ja, jb) and np.array_equal(da, db)
+
+
+def test_neighbours_within_is_sorted_and_symmetric():
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-2, 2, (120, 3))
+    nb = neighbours_within(p, 0.7)
+    for i, js in enumerate(nb):
+        assert np.all(np.diff(js) > 0)
+        for j in js:
+            assert i in nb[j]
+            assert math.dist(p[i], p[j]) < 0.7 + 1e-12
+
+
+def test_single_body_has_no_neighbours():
+    lists, _ = neighbour_lists(np.zeros((1, 3)), 1.0, force_grid=True)
+    assert len(lists) == 1 and len(lists[0][0]) == 0

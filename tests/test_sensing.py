@@ -1,0 +1,186 @@
+"""What a body senses (envs/core/sensing.py, layout in envs/core/layout.py): every observation field,
+the share V_i, the clearance and the collision flags equal their SPEC 4 and 6 definitions computed
+densely in numpy from the poses, on the all-pairs path and on the cell grid."""
+import math
+
+import numpy as np
+import pytest
+
+from envs import ObservationLayout, make_config
+from envs.core.neighbours import GRID_MIN_BODIES
+from envs.core.potentials import closest_obstacle_points, obstacle_distances, potential_shares
+from envs.core.sensing import sense_env
+from envs.core.so3 import random_rotations
+
+
+def sense(cfg, p, R, force_grid=False):
+    """``sense_env`` on poses ``p`` (n, 3), ``R`` (n, 3, 3): ``(obs, V, clearance, hit)``."""
+    n = cfg.n_agents
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    indptr, nbr, wts = cfg.graph.csr()
+    obs = np.full((n, layout.size), np.nan, dtype=np.float32)  # every entry must be written
+    V, clear, hit = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.bool_)
+    sense_env(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
+              cfg.offsets, indptr, nbr, wts, np.ascontiguousarray(cfg.obstacle_centres),
+              np.ascontiguousarray(cfg.obstacle_radii), cfg.v_c, cfg.w_c, cfg.collision_radius,
+              cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att, cfg.u_cap, cfg.collisions,
+              cfg.n_nearby, cfg.n_obstacle_slots, cfg.graph.max_degree, obs, V, clear, hit,
+              force_grid)
+    return obs, V, clear, hit
+
+
+def reference(cfg, p, R):
+    """The same four outputs from the definitions (float64 observations)."""
+    n = cfg.n_agents
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    obs = np.zeros((n, layout.size))
+
+    def put(i, block, slot, field, value):
+        b = layout.block(block)
+        start = b.offset + slot * b.width + b.field_offset(field)
+        value = np.atleast_1d(value)
+        obs[i, start:start + value.size] = value
+
+    W = cfg.graph.weights
+    z = p + cfg.offsets
+    r, S = cfg.collision_radius, cfg.sensing_radius
+    centres, radii = cfg.obstacle_centres, cfg.obstacle_radii
+    ds = obstacle_distances(p, centres, radii)  # (n, K) signed surface distances
+    pt = closest_obstacle_points(p, centres, radii)  # (n, K, 3)
+    clear = np.full(n, S - r)
+    hit = np.zeros(n, dtype=bool)
+    for i in range(n):
+        Rt = R[i].T
+        put(i, "reference", 0, "v_c", Rt @ cfg.v_c)
+        put(i, "reference", 0, "w_c", cfg.w_c)
+        for s, j in enumerate(np.flatnonzero(W[i] > 0)):  # slots in increasing j (layout.py)
+            put(i, "neighbours", s, "offset", Rt @ (z[j] - z[i]))
+            put(i, "neighbours", s, "attitude", (Rt @ R[j]).ravel())
+            put(i, "neighbours", s, "weight", W[i, j])
+            put(i, "neighbours", s, "mask", 1.0)
+        d = np.linalg.norm(p - p[i], axis=1)
+        near = sorted((float(np.sum((p[j] - p[i]) ** 2)), j) for j in range(n)
+                      if j != i and d[j] < S)  # nearest first, ties by index
+        for s, (_, j) in enumerate(near[:cfg.n_nearby]):
+            put(i, "nearby", s, "position", Rt @ (p[j] - p[i]))
+            put(i, "nearby", s, "mask", 1.0)
+        surf = sorted((ds[i, k], k) for k in range(len(radii)) if ds[i, k] < S)
+        for s, (_, k) in enumerate(surf[:cfg.n_obstacle_slots]):
+            put(i, "obstacles", s, "point", Rt @ (pt[i, k] - p[i]))
+            put(i, "obstacles", s, "mask", 1.0)
+        others = np.delete(d, i)
+        clear[i] = min([S - r, *(others - r), *(ds[i] - r)])
+        hit[i] = (cfg.collisions and bool(np.any(others <= r))) or bool(np.any(ds[i] <= r))
+    V = potential_shares(p, R, cfg.offsets, W, r=r, R_avoid=cfg.avoidance_radius,
+                         centres=centres, radii=radii, c_att=cfg.c_att,
+                         collisions=cfg.collisions, u_cap=cfg.u_cap)
+    return obs, V, clear, hit
+
+
+def assert_matches(cfg, p, R, force_grid=False):
+    obs, V, clear, hit = sense(cfg, p, R, force_grid)
+    ref_obs, ref_V, ref_clear, ref_hit = reference(cfg, p, R)
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    scale = 1.0 + float(np.abs(ref_obs).max())
+    for b in layout.blocks:
+        for field, _ in b.fields:
+            np.testing.assert_allclose(layout.get(obs, b.name, field),
+                                       layout.get(ref_obs, b.name, field), rtol=1e-6,
+                                       atol=1e-6 * scale, err_msg=f"{b.name}.{field}")
+    np.testing.assert_allclose(V, ref_V, rtol=1e-9, atol=1e-12, err_msg="V_i")
+    np.testing.assert_allclose(clear, ref_clear, rtol=0, atol=1e-12, err_msg="clearance")
+    assert np.array_equal(hit, ref_hit), "collision flags"
+    return obs, V, clear, hit
+
+
+def random_poses(cfg, rng, box, max_angle=math.pi):
+    n = cfg.n_agents
+    p = rng.uniform(-box, box, (n, 3))
+    if cfg.planar:
+        p[:, 2] = 0.0
+    return p, random_rotations(rng, n, max_angle, planar=cfg.planar)
+
+
+CASES = [
+    # (scenario, overrides, half-width of the box the bodies are drawn in)
+    ("crowd", {"n_agents": 20}, 1.0),  # all pairs, dense: collisions and capped U
+    ("crowd", {"n_agents": GRID_MIN_BODIES + 32}, 1.6),  # the grid
+    ("crowd", {"n_agents": 150, "n_nearby": 10, "sensing_radius": 1.5}, 3.0),
+    ("formation_obstacles", {}, 3.0),  # obstacles, bodies near and inside them
+    ("formation_obstacles", {"n_agents": 60, "n_obstacle_slots": 2, "init_radius": 6.0}, 3.5),
+    ("unicycle", {"n_agents": 12, "collisions": True, "offsets": "circle"}, 1.0),  # planar
+    ("sync", {"v_c": (0.3, -0.2, 0.5), "w_c": (0.1, 0.0, -0.4)}, 1.0),  # directed graph, no U
+    ("nonholonomic", {"n_nearby": 0}, 1.0),  # no nearby slots
+]
+
+
+@pytest.mark.parametrize("scenario,overrides,box", CASES,
+                         ids=[f"{c[0]}-{c[1]}" for c in CASES])
+def test_observations_V_clearance_and_hits_match_their_definitions(scenario, overrides, box):
+    cfg = make_config(scenario, **overrides)
+    rng = np.random.default_rng(len(CASES) + cfg.n_agents)
+    for _ in range(3):
+        p, R = random_poses(cfg, rng, box)
+        assert_matches(cfg, p, R)
+
+
+def test_cases_exercise_collisions_obstacles_and_empty_slots():
+    """The random poses above are not vacuous: hits, capped U and empty slots all occur."""
+    cfg = make_config("formation_obstacles", n_agents=60, n_obstacle_slots=2, init_radius=6.0)
+    p, R = random_poses(cfg, np.random.default_rng(cfg.n_agents + len(CASES)), 3.5)
+    obs, V, _, hit = sense(cfg, p, R)
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    assert hit.any() and not hit.all()
+    assert (V >= 0.5 * cfg.u_cap).any()  # a capped term
+    for block in ("nearby", "obstacles"):
+        mask = layout.get(obs, block, "mask")[..., 0]
+        assert (mask == 1).any() and (mask == 0).any(), block
+
+
+@pytest.mark.parametrize("n", [10, GRID_MIN_BODIES - 1])
+def test_grid_and_all_pairs_give_the_same_outputs(n):
+    """Below the threshold force_grid switches path: the same observations, clearance and hits
+    bit for bit; V_i sums the same terms in another order (equal to rounding)."""
+    cfg = make_config("crowd", n_agents=n)
+    rng = np.random.default_rng(n)
+    for box in (0.8, 2.0):
+        p, R = random_poses(cfg, rng, box)
+        a = sense(cfg, p, R, force_grid=False)
+        b = assert_matches(cfg, p, R, force_grid=True)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2])
+        assert np.array_equal(a[3], b[3])
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-13)
+
+
+def test_nearby_ties_go_to_the_smaller_index():
+    """Six bodies at the same distance from body 0: with 3 slots, bodies 1, 2, 3 in that order."""
+    cfg = make_config("crowd", n_agents=7, n_nearby=3, graph="complete")
+    p = np.zeros((7, 3))
+    p[1:] = 0.5 * np.array([[0, 0, 1], [1, 0, 0], [0, -1, 0], [-1, 0, 0], [0, 1, 0], [0, 0, -1]])
+    R = np.tile(np.eye(3), (7, 1, 1))
+    obs, *_ = assert_matches(cfg, p, R)
+    layout = ObservationLayout(cfg.graph.max_degree, 3, cfg.n_obstacle_slots)
+    np.testing.assert_array_equal(layout.get(obs, "nearby", "position")[0], p[1:4])
+
+
+def test_V_matches_potential_shares_with_u_cap_at_collision():
+    """Two bodies closer than r: U is infinite there, each share gets u_cap / 4 for the pair."""
+    cfg = make_config("crowd", n_agents=20, u_cap=7.5)
+    rng = np.random.default_rng(9)
+    p, R = random_poses(cfg, rng, 4.0)
+    p[1] = p[0] + [0.5 * cfg.collision_radius, 0.0, 0.0]
+    _, V, clear, hit = assert_matches(cfg, p, R)
+    assert hit[0] and hit[1]
+    assert clear[0] == pytest.approx(-0.5 * cfg.collision_radius, abs=1e-12)
+    ref = potential_shares(p, R, cfg.offsets, cfg.graph.weights, r=cfg.collision_radius,
+                           R_avoid=cfg.avoidance_radius, c_att=cfg.c_att, u_cap=cfg.u_cap)
+    np.testing.assert_allclose(V, ref, rtol=1e-12)
+    assert np.all(np.isfinite(V))
+
+
+def test_isolated_body_clearance_is_capped_at_the_sensing_range():
+    cfg = make_config("crowd", n_agents=10)
+    p = np.arange(10)[:, None] * np.array([[100.0, 0.0, 0.0]])
+    R = np.tile(np.eye(3), (10, 1, 1))
+    _, _, clear, hit = assert_matches(cfg, p, R)
+    assert np.all(clear == cfg.sensing_radius - cfg.collision_radius) and not hit.any()
