@@ -123,6 +123,7 @@ class raw_env(ParallelEnv):
         n = cfg.n_agents
         self.possible_agents = [f"body_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._agent_set = frozenset(self.possible_agents)
         self.agents = []
         self._sizes = self.action_model.sizes.tolist()
         self._uniform_size = len(set(self._sizes)) == 1
@@ -257,13 +258,14 @@ class raw_env(ParallelEnv):
         if not isinstance(actions, dict):
             raise ValueError(f"step: actions must be a dict agent -> array, got "
                              f"{type(actions).__name__}")
-        for a in actions:
-            if a not in self._index:
-                raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise KeyError(f"step: no action for {missing}; expected one for every live agent "
-                           f"{self.agents}")
+        if actions.keys() != self._agent_set:  # the common case costs one set comparison
+            for a in actions:
+                if a not in self._index:
+                    raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
+            missing = [a for a in self.agents if a not in actions]
+            if missing:
+                raise KeyError(f"step: no action for {missing}; expected one for every live "
+                               f"agent {self.agents}")
         n = self.config.n_agents
         out = np.zeros((n, 6))
         if self._uniform_size:
@@ -301,15 +303,18 @@ class raw_env(ParallelEnv):
         e_p = float(sim.e_p[0])
         e_R = float(sim.e_R[0])
         V = sim.V[0]
-        pot = float(V.sum())
-        coll = int(sim.collisions[0])
-        sync = bool(e_p < self.config.eps_p and e_R < self.config.eps_R)
-        clear = sim.clearance[0].tolist()
-        shares = V.tolist()
-        return {a: {"position_error": e_p, "attitude_error": e_R, "min_clearance": clear[i],
-                    "collisions": coll, "potential": pot, "potential_share": shares[i],
-                    "synchronized": sync}
-                for i, a in enumerate(self.possible_agents)}
+        base = {"position_error": e_p, "attitude_error": e_R, "min_clearance": 0.0,
+                "collisions": int(sim.collisions[0]), "potential": float(V.sum()),
+                "potential_share": 0.0,
+                "synchronized": bool(e_p < self.config.eps_p and e_R < self.config.eps_R)}
+        out = {}
+        # one shared template copied per agent: a dict literal per agent costs ~1.5x more
+        for a, c, v in zip(self.possible_agents, sim.clearance[0].tolist(), V.tolist()):
+            d = base.copy()
+            d["min_clearance"] = c
+            d["potential_share"] = v
+            out[a] = d
+        return out
 
     # ------------------------------------------------------------------ extras
     def state(self) -> np.ndarray:
@@ -341,8 +346,8 @@ class raw_env(ParallelEnv):
             self._renderer = Renderer(self.config, self._sim.p[0])
         p, R = self._sim.p[0], self._sim.R[0]
         if self.render_mode == "rgb_array":
-            return self._renderer.rgb(p, R)
-        self._renderer.show(p, R)
+            return self._renderer.rgb(p, R, step=self.num_steps)
+        self._renderer.show(p, R, step=self.num_steps)
         return None
 
     def close(self):

@@ -8,6 +8,7 @@ An explicit ``NUMBA_CACHE_DIR`` is respected.
 import hashlib
 import os
 import pathlib
+import shutil
 
 
 def _cache_dir() -> str:
@@ -19,8 +20,13 @@ def _cache_dir() -> str:
     key = f"numba-{digest.hexdigest()[:16]}"
     local = here / "__pycache__"
     if os.access(here, os.W_OK) and (not local.exists() or os.access(local, os.W_OK)):
-        return str(local / key)
-    return str(pathlib.Path.home() / ".cache" / "rigid_body_sync" / key)
+        parent = local
+    else:
+        parent = pathlib.Path.home() / ".cache" / "rigid_body_sync"
+    for old in parent.glob("numba-*"):  # caches of earlier sources can never be used again
+        if old.name != key:
+            shutil.rmtree(old, ignore_errors=True)
+    return str(parent / key)
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):

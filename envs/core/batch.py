@@ -197,23 +197,17 @@ class BatchSim:
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         fixed_p = None if positions is None else np.array(positions, dtype=float)
         fixed_R = None if rotations is None else np.array(rotations, dtype=float)
-        if fixed_p is not None or fixed_R is not None:
-            p0, R0 = sample_poses(self.cfg, rng) if (fixed_p is None or fixed_R is None) \
-                else (None, None)
-            cp = fixed_p if fixed_p is not None else p0
-            cR = fixed_R if fixed_R is not None else R0
-            problem = pose_problem(self.cfg, cp, cR)
+        poses = []
+        for _ in ids:  # draw and validate every env before writing any: state unchanged on error
+            if fixed_p is None or fixed_R is None:
+                ps, Rs = sample_poses(self.cfg, rng)
+            pe = fixed_p if fixed_p is not None else ps
+            Re = fixed_R if fixed_R is not None else Rs
+            problem = pose_problem(self.cfg, pe, Re)
             if problem is not None:
                 raise ValueError(f"reset options: {problem}")
-        for e in ids:
-            if fixed_p is not None and fixed_R is not None:
-                pe, Re = fixed_p, fixed_R
-            else:
-                ps, Rs = sample_poses(self.cfg, rng)
-                pe = fixed_p if fixed_p is not None else ps
-                Re = fixed_R if fixed_R is not None else Rs
-                if pose_problem(self.cfg, pe, Re) is not None:
-                    raise ValueError(f"reset options: {pose_problem(self.cfg, pe, Re)}")
+            poses.append((pe, Re))
+        for e, (pe, Re) in zip(ids, poses):
             self.p[e] = pe
             self.R[e] = Re
         self.twist[ids] = 0.0
