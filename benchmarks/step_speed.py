@@ -6,6 +6,8 @@ Prints, for the ``crowd`` scenario at 10, 100 and 1,000 bodies (``n_agents`` ove
   ``rigid_body_sync_v0.parallel_env``;
 - the core ``BatchSim.step`` with one env, and per env with ``--batch`` envs stepped in one call
   (as an SB3 vector env does);
+- the scripted ``avoidance`` policy's ``act`` (SPEC 5.4) on one step's observations, also as a
+  multiple of the ParallelEnv step;
 
 each as microseconds a step and as a ratio to mpe2's ParallelEnv step measured in the same run
 (the faster of its discrete and continuous variants, so the ratio is the conservative one).
@@ -116,6 +118,27 @@ def time_core(n: int, num_envs: int, steps: int, repeats: int) -> float:
     return _median_per_step(restart, step, steps, repeats) / num_envs
 
 
+def time_policy(n: int, steps: int, repeats: int) -> float:
+    """Seconds per ``avoidance`` policy ``act`` on a ParallelEnv step's observations (issue 3:
+    a policy must cost no more than a few env steps), ``crowd`` with ``n`` bodies."""
+    import baselines
+    from envs import rigid_body_sync_v0
+
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=n, max_steps=10**9)
+    policy = baselines.make("avoidance", env)
+    state = {}
+
+    def restart(r):
+        state["obs"], state["infos"] = env.reset(seed=r)
+
+    def step():
+        policy.act(state["obs"], state["infos"])
+        return 0.0
+
+    _median_per_step(restart, step, 3, 1)
+    return _median_per_step(restart, step, steps, repeats)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and repeats (seconds)")
@@ -146,6 +169,7 @@ def main(argv=None) -> None:
     for n in args.sizes:
         rows.append(("ParallelEnv step (dicts)", n, 1, time_parallel_env(n, steps(n), repeats)))
         rows.append(("BatchSim.step", n, 1, time_core(n, 1, steps(n), repeats)))
+        rows.append(("avoidance policy act", n, 1, time_policy(n, steps(n), repeats)))
         if args.batch > 1 and n * args.batch <= 64_000:
             rows.append(("BatchSim.step batched", n, args.batch,
                          time_core(n, args.batch, steps(n), repeats)))
@@ -164,6 +188,11 @@ def main(argv=None) -> None:
     if core1k:
         checks.append(f"BatchSim.step at 1000 bodies < 2 ms: {core1k[0] * 1e3:.2f} ms "
                       f"({'met' if core1k[0] < 2e-3 else 'NOT met'})")
+    for n in args.sizes:
+        act = [t for name, m, _, t in rows if m == n and name.startswith("avoidance")]
+        env_t = [t for name, m, _, t in rows if m == n and name.startswith("Parallel")]
+        if act and env_t:
+            checks.append(f"policy act at {n} bodies = {act[0] / env_t[0]:.1f} ParallelEnv steps")
     if checks:
         print("\ntargets: " + "; ".join(checks))
 
