@@ -24,4 +24,15 @@ def make(name: str, env, **gains) -> Policy:
     return policy
 
 
-__all__ = ["POLICIES", "Policy", "make"]
+def __getattr__(name):
+    # ``baselines.evaluate`` is both the harness module (``python -m baselines.evaluate``) and,
+    # being a callable module, the function ``evaluate``; imported lazily so that ``-m`` does
+    # not find it already loaded.
+    if name == "evaluate":
+        import importlib
+
+        return importlib.import_module(".evaluate", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["POLICIES", "Policy", "evaluate", "make"]

@@ -54,8 +54,9 @@ SCENARIOS: dict = {
     # longer than that and V_c rose in a step by up to 2 % (11 of 20 seeds); at 0.5 it rose in 7 of
     # 300 seeds, by at most 0.2 % of V_c(0) (none at dt / 2), and the time to sync barely changed
     # (median 8.9 s vs 8.2 s).
-    # avoidance: median 8.9 s, worst 10.7 s; nonholonomic_avoidance with constraints=1: 20.2 s /
-    # 29.4 s, constraints=2: 26.9 s / 31.4 s -> 60 s horizon.
+    # avoidance: median 8.9 s, worst 10.8 s; nonholonomic_avoidance with constraints=1: 20.4 s /
+    # 28.4 s, constraints=2: 25.9 s / 30.6 s (42/50 succeed: twisted equilibria) -> 60 s horizon
+    # (docs/BASELINES.md).
     "crowd": dict(
         n_agents=16, graph="grid", constraints=0, collisions=True, offsets="lattice",
         formation_spacing=1.0, dt=0.05, max_steps=1200, v_max=0.5, w_max=2.0, init="lattice",

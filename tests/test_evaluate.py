@@ -363,3 +363,13 @@ def test_cli_as_a_module_with_a_factory_path(tmp_path):
     assert "sync / toward: 2 episodes" in proc.stdout
     assert proc.stderr.count("episode ") == 2  # one progress line per episode
     assert json.loads((tmp_path / "summary.json").read_text())["summary"]["episodes"] == 2
+
+
+def test_baselines_evaluate_is_callable_as_the_issue_spells_it():
+    import baselines
+
+    res = baselines.evaluate("sync", "passivity", [0], overrides={"max_steps": 5}, record=False)
+    assert res.policy == "passivity" and len(res.rows) == 1
+    direct = baselines.evaluate.evaluate("sync", "passivity", [0], overrides={"max_steps": 5},
+                                         record=False)
+    assert res.rows == direct.rows
