@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.core.so3 import sk
+
 
 class Policy:
     """Base class. ``act(observations, infos) -> actions`` for all bodies of a ParallelEnv."""
@@ -69,12 +71,6 @@ class Policy:
 # ------------------------------------------------------------------ observation algebra
 # Shared by every controller family; each reads the published layout by name only.
 
-# sk(M) = vee((M - M^T)/2) (envs.core.so3.sk) as a linear map of M's 9 row-major entries.
-_SK_ROWMAJOR = np.zeros((9, 3))
-for _k, (_a, _b) in enumerate(((7, 5), (2, 6), (3, 1))):
-    _SK_ROWMAJOR[_a, _k], _SK_ROWMAJOR[_b, _k] = 0.5, -0.5
-
-
 def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
     """``sum_j w_ij R_i^T (z_j - z_i)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4).
 
@@ -90,7 +86,7 @@ def attitude_term(layout, obs: np.ndarray) -> np.ndarray:
     """``sum_j w_ij sk(R_i^T R_j)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4)."""
     M = layout.get(obs, "neighbours", "attitude")  # (..., slots, 9) row-major R_i^T R_j
     w = (layout.get(obs, "neighbours", "weight") * layout.get(obs, "neighbours", "mask"))[..., 0]
-    return np.einsum("...s,...sk->...k", w, M @ _SK_ROWMAJOR)
+    return np.einsum("...s,...sk->...k", w, sk(M.reshape(M.shape[:-1] + (3, 3))))
 
 
 def local_disagreement(layout, obs: np.ndarray) -> np.ndarray:
