@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .core.graph import GRAPH_NAMES, Graph
+from .core.initial import WORLD_LIMIT
 
 REWARD_MODES = ("potential", "progress", "global")
 OFFSET_NAMES = ("none", "circle", "lattice")
@@ -98,6 +99,9 @@ class Config:
         return out
 
 
+# u_cap may stand far above any U reached (an "uncapped" V_c); rewards stay finite below this
+_PENALTY_LIMIT = 1e15
+
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
 # other libraries' names for a field (PettingZoo's max_cycles, MPE's N), for the error hint
 _ALIASES = {"max_cycles": "max_steps", "N": "n_agents"}
@@ -107,7 +111,7 @@ def _fail(name, expected, got):
     raise ValueError(f"config field {name!r}: expected {expected}, got {got!r}")
 
 
-def _positive(name, x, allow_zero=False):
+def _positive(name, x, allow_zero=False, limit=WORLD_LIMIT):
     # float() would also take "0.05" and True: a string or a bool here is a mistake
     if isinstance(x, (str, bytes, bool, np.bool_)):
         _fail(name, "a number", x)
@@ -115,9 +119,10 @@ def _positive(name, x, allow_zero=False):
         x = float(x)
     except (TypeError, ValueError):
         _fail(name, "a number", x)
-    ok = math.isfinite(x) and (x >= 0 if allow_zero else x > 0)
+    ok = math.isfinite(x) and (x >= 0 if allow_zero else x > 0) and x <= limit
     if not ok:
-        _fail(name, "a finite number >= 0" if allow_zero else "a finite number > 0", x)
+        _fail(name, f"a finite number >= 0 and <= {limit:g}" if allow_zero
+              else f"a finite number > 0 and <= {limit:g}", x)
     return x
 
 
@@ -129,8 +134,8 @@ def _int(name, x, lo):
 
 def _vec3(name, x):
     a = _floats(x)
-    if a is None or a.shape != (3,) or not np.all(np.isfinite(a)):
-        _fail(name, "3 finite numbers", x)
+    if a is None or a.shape != (3,) or not np.all(np.abs(a) <= WORLD_LIMIT):
+        _fail(name, f"3 finite numbers of magnitude <= {WORLD_LIMIT:g}", x)
     return a
 
 
@@ -232,6 +237,12 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     max_steps = _int("max_steps", c.get("max_steps", 400), 1)
     v_max = _positive("v_max", c.get("v_max", 1.0))
     w_max = _positive("w_max", c.get("w_max", 1.0))
+    # keep every state, observation and reward finite: bounded reach and turn per step
+    if v_max * dt * max_steps > WORLD_LIMIT:
+        _fail("v_max", f"v_max * dt * max_steps <= {WORLD_LIMIT:g} (a body's reach in an episode)",
+              v_max)
+    if w_max * dt > 1e3:
+        _fail("w_max", "w_max * dt <= 1000 rad (the turn in one step)", w_max)
     v_c = _vec3("v_c", c.get("v_c", (0.0, 0.0, 0.0)))
     w_c = _vec3("w_c", c.get("w_c", (0.0, 0.0, 0.0)))
     if planar and (v_c[2] != 0 or w_c[0] != 0 or w_c[1] != 0):
@@ -255,8 +266,9 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         _fail("init_spacing", f"init_spacing * (1 - 2 init_jitter) > collision_radius = {r}, so "
               "that initial bodies never overlap", init_spacing)
     fill = _positive("init_fill", c.get("init_fill", 0.1))
-    if fill > 1:
-        _fail("init_fill", "a fraction in (0, 1]", fill)
+    if fill > 1 or n / fill > 1e7:
+        _fail("init_fill", f"a fraction in [n_agents / 1e7, 1] = [{n / 1e7:g}, 1] (lattice sites "
+              "are ceil(n_agents / init_fill))", fill)
     att = _positive("init_attitude", c.get("init_attitude", math.pi / 4), allow_zero=True)
     if att > math.pi:
         _fail("init_attitude", "a maximal angle in [0, pi]", att)
@@ -273,8 +285,8 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         reward_mode=mode, reward_scale=_positive("reward_scale", c.get("reward_scale", 1.0)),
         effort_weight=_positive("effort_weight", c.get("effort_weight", 0.0), allow_zero=True),
         collision_penalty=_positive("collision_penalty", c.get("collision_penalty", 100.0),
-                                    allow_zero=True),
-        u_cap=_positive("u_cap", c.get("u_cap", 100.0)),
+                                    allow_zero=True, limit=_PENALTY_LIMIT),
+        u_cap=_positive("u_cap", c.get("u_cap", 100.0), limit=_PENALTY_LIMIT),
         eps_p=_positive("eps_p", c.get("eps_p", 0.1)),
         eps_R=_positive("eps_R", c.get("eps_R", 0.05)),
         init=init, init_center=centre, init_spacing=init_spacing, init_fill=fill,
@@ -310,8 +322,8 @@ def _obstacles(obs, planar):
         arr = arr.reshape(0, 4) if arr.size == 0 else arr
     if arr.ndim != 2 or arr.shape[1] != 4:
         _fail("obstacles", "rows (x, y, z, radius) or {'centres': ..., 'radii': ...}", obs)
-    if not np.all(np.isfinite(arr)) or np.any(arr[:, 3] <= 0):
-        _fail("obstacles", "finite centres and radii > 0", obs)
+    if not np.all(np.abs(arr) <= WORLD_LIMIT) or np.any(arr[:, 3] <= 0):
+        _fail("obstacles", f"finite centres and radii > 0, of magnitude <= {WORLD_LIMIT:g}", obs)
     if planar and np.any(arr[:, 2] != 0):
         _fail("obstacles", "centres in the plane z = 0 in the planar variant", obs)
     return np.ascontiguousarray(arr)
@@ -337,7 +349,7 @@ def _offsets(spec, n, spacing, planar):
             d[:, :2] -= d[:, :2].mean(axis=0)
         return np.ascontiguousarray(d)
     d = _floats(spec)
-    if d is None or d.shape != (n, 3) or not np.all(np.isfinite(d)):
+    if d is None or d.shape != (n, 3) or not np.all(np.abs(d) <= WORLD_LIMIT):
         _fail("offsets", f"a finite {n} x 3 array (or one of {OFFSET_NAMES})", spec)
     if planar and np.any(d[:, 2] != 0):
         _fail("offsets", "z = 0 in the planar variant", spec)

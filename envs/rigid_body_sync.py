@@ -57,8 +57,8 @@ field of `envs.config.Config` as an override, e.g. `n_agents`, `graph`, `constra
 `w_max`, `v_c`, `w_c`, `reward_mode`, ... A misspelled one raises `KeyError`.
 
 ## Infos
-`position_error`, `attitude_error` (SPEC 7, global), `min_clearance` (this body, now; capped at
-`sensing_radius - r`), `collisions` (bodies in collision so far), `potential` (`V_c`, capped U),
+`position_error`, `attitude_error` (SPEC 7, global), `min_clearance` (this body, now: distance
+minus r to the nearest obstacle surface, or body when `collisions`; capped at `sensing_radius - r`), `collisions` (bodies in collision so far), `potential` (`V_c`, capped U),
 `potential_share` (`V_i`), `synchronized`.
 
 ## Version history
@@ -66,6 +66,7 @@ field of `envs.config.Config` as an override, e.g. `n_agents`, `graph`, `constra
 """
 from __future__ import annotations
 
+import difflib
 import warnings
 
 import numpy as np
@@ -203,8 +204,13 @@ class raw_env(ParallelEnv):
             raise ValueError(f"reset: options must be a dict with keys {list(_OPTION_KEYS)}, "
                              f"got {type(options).__name__}")
         unknown = [k for k in options if k not in _OPTION_KEYS]
+        for k in unknown:
+            close = difflib.get_close_matches(str(k), _OPTION_KEYS, n=1, cutoff=0.8)
+            if close:  # a misspelt pose must not silently become a random start
+                raise KeyError(f"reset: unknown option {k!r}; did you mean {close[0]!r}? Known: "
+                               f"{list(_OPTION_KEYS)}")
         if unknown:
-            # pettingzoo.test passes {"options": 1}; ignore, but do not hide a typo
+            # pettingzoo.test passes {"options": 1}: other names are ignored, with a warning
             warnings.warn(f"reset: ignoring unknown options {unknown}; known: "
                           f"{list(_OPTION_KEYS)}", stacklevel=2)
         n = self.config.n_agents

@@ -332,12 +332,22 @@ def test_options_that_are_not_a_dict_are_rejected(options):
 
 
 def test_unknown_option_warns_naming_it():
-    """pettingzoo.test passes ``{"options": 1}``, so unknown keys warn rather than raise."""
+    """pettingzoo.test passes ``{"options": 1}``, so unrelated unknown keys warn, not raise."""
     env, twin = make(), make()
-    with pytest.warns(UserWarning, match=r"ignoring unknown options \['positons'\]"):
-        env.reset(seed=4, options={"positons": np.zeros((4, 3))})
+    with pytest.warns(UserWarning, match=r"ignoring unknown options \['options'\]"):
+        env.reset(seed=4, options={"options": 1})
     twin.reset(seed=4)
     assert_unchanged(env, twin)
+
+
+@pytest.mark.parametrize("typo,meant", [("positons", "positions"), ("Positions", "positions"),
+                                        ("rotation", "rotations"), ("rotatoins", "rotations")])
+def test_misspelt_pose_option_is_a_keyerror_with_a_suggestion(typo, meant):
+    env, twin = make(), make()
+    env.reset(seed=2)
+    twin.reset(seed=2)
+    check_rejected(env, twin, lambda e: e.reset(options={typo: np.zeros((4, 3))}), KeyError,
+                   [typo, f"did you mean {meant!r}"])
 
 
 # ---------------------------------------------------------------------------- clipping
@@ -463,3 +473,11 @@ def test_no_warnings_from_a_clean_episode():
         rng = np.random.default_rng(0)
         while env.agents:
             env.step(good_actions(env, rng))
+
+
+def test_reset_positions_beyond_the_world_limit_are_rejected():
+    env, twin = make(), make()
+    p, R = env.unwrapped.poses()
+    p[3] = (1e160, 0.0, 0.0)
+    check_rejected(env, twin, lambda e: e.reset(options={"positions": p}), ValueError,
+                   ["body_3", "positions", "1e+09"])

@@ -255,6 +255,16 @@ def test_avoidance_never_collides_and_Vc_increases_only_by_discretisation(scenar
             assert r["synchronized"][-1]
 
 
+@pytest.mark.parametrize("scenario", sorted(AVOIDANCE_SEEDS))
+def test_avoidance_never_collides_on_fresh_seeds(scenario):
+    """No collision in any seed (issue 3): seeds no other test or document uses, preset config,
+    whole preset horizon; docs/BASELINES.md has the 50-seed run."""
+    for seed in range(1000, 1008):
+        r = rollout("avoidance", scenario, seed)
+        assert r["collisions"][-1] == 0, seed
+        assert len(r["collisions"]) == r["config"].max_steps + 1, seed  # ran to the horizon
+
+
 @pytest.mark.parametrize("scenario", ["formation_obstacles", "crowd"])
 def test_nonholonomic_avoidance_never_collides_and_respects_constraints(scenario):
     for seed, m in ((0, 1), (1, 1), (2, 2)):

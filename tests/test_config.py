@@ -320,3 +320,23 @@ def test_formation_offsets_closer_than_R_rejected_with_collisions_on():
     assert make_config("formation_obstacles", formation_spacing=R).formation_spacing == R
     loose = make_config("formation_obstacles", formation_spacing=0.1, collisions=False)
     assert loose.formation_spacing == 0.1
+
+
+# ---------------------------------------------------------------------------- finite world
+@pytest.mark.parametrize("override,field", [
+    (dict(v_max=1e8, dt=1.0, max_steps=100), "v_max"),       # reach 1e10 > 1e9
+    (dict(w_max=1e5, dt=0.05), "w_max"),                      # 5000 rad in one step
+    (dict(dt=1e200), "dt"),
+    (dict(init_center=(1e160, 0.0, 0.0)), "init_center"),
+    (dict(offsets=np.full((4, 3), 1e12)), "offsets"),
+    (dict(obstacles=[(1e12, 0.0, 0.0, 1.0)]), "obstacles"),
+    (dict(init_fill=1e-9), "init_fill"),                      # 4e9 lattice sites
+])
+def test_values_that_could_overflow_the_state_are_rejected(override, field):
+    with pytest.raises(ValueError, match=f"'{field}'"):
+        make_config("sync", **override)
+
+
+def test_reach_at_the_limit_is_accepted():
+    cfg = make_config("sync", v_max=1e3, dt=1.0, max_steps=10**6)  # reach exactly 1e9
+    assert cfg.v_max * cfg.dt * cfg.max_steps == 1e9

@@ -236,12 +236,12 @@ def dense_shares(cfg, p, R):
 
 
 def dense_clearance(cfg, p):
-    """``min(d) - r`` over other bodies and obstacle surfaces, capped at ``S - r`` (SPEC 7), and
-    whether an obstacle decides it."""
+    """``min(d) - r`` over obstacle surfaces and, when bodies can collide, other bodies, capped at
+    ``S - r`` (SPEC 7), and whether an obstacle decides it."""
     n = cfg.n_agents
     d = np.linalg.norm(p[:, None] - p[None], axis=-1)
     d[np.arange(n), np.arange(n)] = np.inf
-    gaps = [np.full(n, cfg.sensing_radius), d.min(axis=1)]
+    gaps = [np.full(n, cfg.sensing_radius), d.min(axis=1) if cfg.collisions else np.full(n, np.inf)]
     if len(cfg.obstacles):
         gaps.append(obstacle_distances(p, cfg.obstacle_centres, cfg.obstacle_radii).min(axis=1))
     gaps = np.array(gaps)
@@ -432,3 +432,20 @@ def test_truncation_exactly_at_max_steps(horizon):
         env.step({})
     env.reset()
     assert env.agents == env.possible_agents and env.num_steps == 0
+
+
+def test_min_clearance_ignores_bodies_that_cannot_collide():
+    """With collisions off (rendezvous) coincident bodies are no obstacle: clearance stays at its
+    cap; with collisions on it is the distance to the nearest body minus r."""
+    base = dict(n_agents=2, graph="complete", max_steps=5)
+    p = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    R = np.tile(np.eye(3), (2, 1, 1))
+    off = rigid_body_sync_v0.parallel_env("sync", **base, collisions=False, graph_weight=1.0)
+    _, infos = off.reset(options={"positions": p, "rotations": R})
+    cfg = off.unwrapped.config
+    assert infos["body_0"]["min_clearance"] == pytest.approx(cfg.sensing_radius
+                                                             - cfg.collision_radius)
+    on = rigid_body_sync_v0.parallel_env("sync", **base, collisions=True,
+                                         offsets=[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    _, infos = on.reset(options={"positions": p, "rotations": R})
+    assert infos["body_0"]["min_clearance"] == pytest.approx(0.5 - cfg.collision_radius)

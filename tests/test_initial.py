@@ -136,7 +136,7 @@ def test_pose_problem_non_finite(valid, field, body, value):
         p[body, 1] = value
     else:
         R[body, 2, 0] = value
-    assert pose_problem(cfg, p, R) == f"'{field}' of body_{body} must be finite"
+    assert pose_problem(cfg, p, R).startswith(f"'{field}' of body_{body} must be finite")
 
 
 def test_pose_problem_wrong_shape(valid):

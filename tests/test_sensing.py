@@ -69,7 +69,8 @@ def reference(cfg, p, R):
             put(i, "obstacles", s, "point", Rt @ (pt[i, k] - p[i]))
             put(i, "obstacles", s, "mask", 1.0)
         others = np.delete(d, i)
-        clear[i] = min([S - r, *(others - r), *(ds[i] - r)])
+        bodies = others - r if cfg.collisions else []  # bodies that may coincide do not count
+        clear[i] = min([S - r, *bodies, *(ds[i] - r)])
         hit[i] = (cfg.collisions and bool(np.any(others <= r))) or bool(np.any(ds[i] <= r))
     V = potential_shares(p, R, cfg.offsets, W, r=r, R_avoid=cfg.avoidance_radius,
                          centres=centres, radii=radii, c_att=cfg.c_att,

@@ -1,35 +1,56 @@
 """Array core: batched state and compiled kernels; imports neither Gymnasium nor PettingZoo.
 
-Numba's on-disk cache (``cache=True``) only notices edits to a kernel's own file, not to the
-kernels it calls from other files, so a stale cached step could survive an edit of ``so3.py``.
-Keying the cache folder by a hash of this package's sources makes any edit start a fresh cache.
-An explicit ``NUMBA_CACHE_DIR`` is respected.
+Numba's on-disk cache (``cache=True``) stamps a kernel with its own file only, so editing a
+function that a kernel calls from another file (``so3.py`` for the step) would leave the stale
+compiled step in use. The locators below, which serve only this package's files, add a digest of
+every source here to the stamp: any edit of the core recompiles what depends on it, in numba's
+usual cache folders, and numba's handling of every other package is left as it was.
 """
 import hashlib
 import os
 import pathlib
-import shutil
+
+_HERE = pathlib.Path(__file__).resolve().parent
 
 
-def _cache_dir() -> str:
-    here = pathlib.Path(__file__).resolve().parent
+def _sources_digest() -> str:
     digest = hashlib.sha1()
-    for src in sorted(here.glob("*.py")):
+    for src in sorted(_HERE.glob("*.py")):
         digest.update(src.name.encode())
         digest.update(src.read_bytes())
-    key = f"numba-{digest.hexdigest()[:16]}"
-    local = here / "__pycache__"
-    if os.access(here, os.W_OK) and (not local.exists() or os.access(local, os.W_OK)):
-        parent = local
-    else:
-        parent = pathlib.Path.home() / ".cache" / "rigid_body_sync"
-    for old in parent.glob("numba-*"):  # caches of earlier sources can never be used again
-        if old.name != key:
-            shutil.rmtree(old, ignore_errors=True)
-    return str(parent / key)
+    return digest.hexdigest()
 
 
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    import numba
+def _install_cache_locators() -> None:
+    from numba.core import caching
 
-    numba.config.CACHE_DIR = _cache_dir()
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    names = ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")
+    bases = [getattr(caching, n, None) or getattr(caching, "_" + n, None) for n in names]
+    if impl is None or None in bases:
+        return  # numba moved its internals: per-file stamps only (clear __pycache__ by hand)
+    if any(getattr(c, "_rigid_body_sync", False) for c in impl._locator_classes):
+        return
+    digest = _sources_digest()
+    here = str(_HERE)
+
+    def scoped(base):
+        class Locator(base):
+            _rigid_body_sync = True
+
+            def get_source_stamp(self):
+                return (base.get_source_stamp(self), digest)
+
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                if os.path.dirname(os.path.abspath(py_file)) != here:
+                    return None
+                return super().from_function(py_func, py_file)
+
+        Locator.__name__ = Locator.__qualname__ = f"Core{base.__name__.lstrip('_')}"
+        return Locator
+
+    impl._locator_classes[:0] = [scoped(b) for b in bases]
+
+
+_install_cache_locators()

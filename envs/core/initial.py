@@ -14,9 +14,12 @@ import math
 
 import numpy as np
 
+from .potentials import obstacle_distances
 from .so3 import random_rotations, rotation_defect
 
 _ROTATION_TOL = 1e-6
+#: largest coordinate or length accepted anywhere: keeps V_c, observations and rewards finite
+WORLD_LIMIT = 1e9
 
 
 def sample_poses(cfg, rng: np.random.Generator):
@@ -44,8 +47,8 @@ def _lattice(cfg, rng):
             sites[:, k] = grids[k].ravel()
         sites += cfg.init_center
         if len(cfg.obstacles):
-            gap = np.linalg.norm(sites[:, None] - cfg.obstacle_centres[None], axis=-1) \
-                - cfg.obstacle_radii - cfg.collision_radius - a
+            gap = obstacle_distances(sites, cfg.obstacle_centres, cfg.obstacle_radii) \
+                - cfg.collision_radius - a
             sites = sites[(gap > 0).all(axis=1)]
         if len(sites) >= n:
             break
@@ -81,9 +84,10 @@ def pose_problem(cfg, p, R):
     if R.shape != (n, 3, 3):
         return f"'rotations' must have shape ({n}, 3, 3), got {R.shape}"
     for name, arr in (("positions", p), ("rotations", R)):
-        bad = ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
+        bad = ~(np.abs(arr.reshape(n, -1)) <= WORLD_LIMIT).all(axis=1)
         if bad.any():
-            return f"'{name}' of body_{int(np.flatnonzero(bad)[0])} must be finite"
+            return (f"'{name}' of body_{int(np.flatnonzero(bad)[0])} must be finite, of "
+                    f"magnitude <= {WORLD_LIMIT:g}")
     defect = rotation_defect(R)
     if (defect > _ROTATION_TOL).any():
         i = int(np.argmax(defect))
@@ -106,8 +110,7 @@ def pose_problem(cfg, p, R):
         return (f"body_{i} and body_{j} overlap: |p_{i} - p_{j}| = {d[i, j]:.4g} <= "
                 f"collision_radius = {r}")
     if len(cfg.obstacles):
-        gap = np.linalg.norm(p[:, None] - cfg.obstacle_centres[None], axis=-1) \
-            - cfg.obstacle_radii
+        gap = obstacle_distances(p, cfg.obstacle_centres, cfg.obstacle_radii)
         if gap.min() <= r:
             i, k = np.unravel_index(np.argmin(gap), gap.shape)
             return (f"body_{i} is inside obstacle {k} or touches it: |p_{i} - o_{k}| - rho_{k} = "

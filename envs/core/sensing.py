@@ -2,7 +2,8 @@
 
 One pass over a body's graph neighbours, nearby bodies and obstacles writes its observation row
 (float32, in the layout of :mod:`envs.core.layout`), its share ``V_i`` with each ``U`` capped at
-``u_cap``, its clearance (capped at ``sensing_radius - r``), and whether it collides.
+``u_cap``, its clearance (distance minus ``r`` to the nearest body, when ``collisions``, or
+obstacle surface; capped at ``sensing_radius - r``), and whether it collides.
 
 Nearby bodies come from :mod:`envs.core.neighbours` (all pairs, or a cell grid from 48 bodies on);
 ``V_i`` adds their ``U`` terms in the search's order, so the two paths may differ in the last bits
@@ -15,13 +16,18 @@ import math
 import numpy as np
 from numba import njit
 
+from .layout import NEARBY_FIELDS, NEIGHBOUR_FIELDS, OBSTACLE_FIELDS
 from .neighbours import load_all, load_cell, scan, search_structure, sweep_windows
 from .potentials import avoidance_1
 
-# Field widths of layout.py's blocks, repeated here because numba kernels cannot read dataclasses.
+# Field widths of layout.py's blocks, repeated here because numba kernels cannot read dataclasses;
+# checked against the published layout at import.
 NBR_W = 14
 NEAR_W = 4
 OBS_W = 4
+if (NBR_W, NEAR_W, OBS_W) != tuple(sum(size for _, size in f)
+                                   for f in (NEIGHBOUR_FIELDS, NEARBY_FIELDS, OBSTACLE_FIELDS)):
+    raise ImportError("envs.core.sensing: field widths disagree with envs.core.layout")
 
 
 @njit(cache=True)
@@ -200,7 +206,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                     hit_i = True
             min_d2 = min(min_d2, d2q)
         cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, top_d, top_j)
-        if c > 0:
+        if collisions and c > 0:
+            # bodies that may coincide (collisions off) are no obstacle to each other.
             # sqrt and "- r" are monotone: sqrt(min d^2) - r is the min of sqrt(d^2) - r
             dq = math.sqrt(min_d2) - r
             if dq < ci:

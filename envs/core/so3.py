@@ -70,25 +70,6 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
 
 
 @njit(cache=True)
-def relative_angle_1(Ra, Rb):
-    """Angle of ``Ra^T Rb`` in [0, pi] via atan2(|sk|, (tr - 1)/2): exact near 0 and pi (SPEC 7)."""
-    tr = 0.0
-    for k in range(3):
-        tr += Ra[0, k] * Rb[0, k] + Ra[1, k] * Rb[1, k] + Ra[2, k] * Rb[2, k]
-    # M = Ra^T Rb; sk(M) = vee((M - M^T)/2), M[r, s] = sum_k Ra[k, r] Rb[k, s]
-    m21 = Ra[0, 2] * Rb[0, 1] + Ra[1, 2] * Rb[1, 1] + Ra[2, 2] * Rb[2, 1]
-    m12 = Ra[0, 1] * Rb[0, 2] + Ra[1, 1] * Rb[1, 2] + Ra[2, 1] * Rb[2, 2]
-    m02 = Ra[0, 0] * Rb[0, 2] + Ra[1, 0] * Rb[1, 2] + Ra[2, 0] * Rb[2, 2]
-    m20 = Ra[0, 2] * Rb[0, 0] + Ra[1, 2] * Rb[1, 0] + Ra[2, 2] * Rb[2, 0]
-    m10 = Ra[0, 1] * Rb[0, 0] + Ra[1, 1] * Rb[1, 0] + Ra[2, 1] * Rb[2, 0]
-    m01 = Ra[0, 0] * Rb[0, 1] + Ra[1, 0] * Rb[1, 1] + Ra[2, 0] * Rb[2, 1]
-    sx = 0.5 * (m21 - m12)
-    sy = 0.5 * (m02 - m20)
-    sz = 0.5 * (m10 - m01)
-    return math.atan2(math.sqrt(sx * sx + sy * sy + sz * sz), 0.5 * (tr - 1.0))
-
-
-@njit(cache=True)
 def _se3_step_batch(R, p, v, w, dt):
     n = R.shape[0]
     R_out = np.empty_like(R)
