@@ -36,6 +36,9 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:.*observation space value is -?infinity"),
     pytest.mark.filterwarnings("ignore:.*state space value is -?infinity"),
     pytest.mark.filterwarnings(r"ignore:reset. ignoring unknown options \['options'\]"),
+    # mixed constraints per body give bodies different action sizes on purpose (SPEC 4);
+    # pettingzoo >= 1.28 warns about it
+    pytest.mark.filterwarnings("ignore:Agents have different action space sizes"),
 ]
 
 HORIZON = 12  # max_steps: short episodes, so every test also sees truncation and a reset
