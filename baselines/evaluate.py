@@ -27,7 +27,6 @@ import ast
 import csv
 import io
 import json
-import math
 import os
 import sys
 import time
@@ -36,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
+from .report import (NotApplicable, jsonable, markdown_table, plain, progress_line, seed_text,
+                     summary_lines, write_text)
 
 #: config fields copied into every result (what a reader needs to interpret the numbers)
 _CONFIG_KEYS = ("n_agents", "dt", "max_steps", "eps_p", "eps_R", "collisions", "planar",
@@ -66,9 +67,9 @@ class EvalResult:
 
     def to_json(self, path: str | None = None) -> str:
         """The result (without series) as strict JSON (NaN and inf become null)."""
-        text = json.dumps(_jsonable(self.to_dict()), indent=2, allow_nan=False)
+        text = json.dumps(jsonable(self.to_dict()), indent=2, allow_nan=False)
         if path is not None:
-            _write(path, text + "\n")
+            write_text(path, text + "\n")
         return text
 
     def to_csv(self, path: str | None = None) -> str:
@@ -79,15 +80,15 @@ class EvalResult:
         for r in self.rows:
             w.writerow({k: r[k] for k in ROW_FIELDS})
         if path is not None:
-            _write(path, buf.getvalue())
+            write_text(path, buf.getvalue())
         return buf.getvalue()
 
     def table(self) -> str:
         """The summary as aligned text."""
         s = self.summary
         lines = [(f"{self.scenario} / {self.policy}: {s['episodes']} episodes, seeds "
-                 f"{_seed_text(self.seeds)}")]
-        for label, text in _summary_cells(s, self.config):
+                 f"{seed_text(self.seeds)}")]
+        for label, text in summary_lines(s, self.config):
             lines.append(f"  {label:<26} {text}")
         return "\n".join(lines)
 
@@ -265,15 +266,15 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
             if record:
                 series.append(s)
             if progress:
-                print(_progress_line(f"{scenario}/{name}", k, len(seeds), row,
+                print(progress_line(f"{scenario}/{name}", k, len(seeds), row,
                                      time.perf_counter() - t0), file=sys.stderr, flush=True)
     finally:
         env.close()
-    config = {k: _plain(getattr(cfg, k)) for k in _CONFIG_KEYS}
+    config = {k: plain(getattr(cfg, k)) for k in _CONFIG_KEYS}
     config["horizon"] = cfg.max_steps * cfg.dt
     config["obstacles"] = int(np.asarray(cfg.obstacles).reshape(-1, 4).shape[0])
     return EvalResult(scenario=scenario, policy=name, seeds=seeds,
-                      overrides={k: _plain(v) for k, v in overrides.items()}, rows=rows,
+                      overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
                       summary=aggregate(rows), config=config, series=series, cfg=cfg)
 
 
@@ -285,13 +286,6 @@ def policy_names() -> list:
 
 
 # ---------------------------------------------------------------------- tables
-@dataclass
-class NotApplicable:
-    scenario: str
-    policy: str
-    reason: str
-
-
 def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: int = 0,
                   overrides: dict | None = None, gains: dict | None = None,
                   out: str | None = None, plots: bool = True, gif: bool = False,
@@ -328,128 +322,11 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                     res.series = []
     md = markdown_table(results, overrides=overrides)
     if out is not None:
-        _write(os.path.join(out, "results.md"), md)
+        write_text(os.path.join(out, "results.md"), md)
         data = [r.to_dict() if isinstance(r, EvalResult) else vars(r) for r in results]
-        _write(os.path.join(out, "results.json"),
-               json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+        write_text(os.path.join(out, "results.json"),
+               json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
     return md, results
-
-
-_MD_HEADER = ("scenario", "policy", "episodes", "success", "synced", ("time to sync (s) "
-              "median [IQR]"), "collision rate", "min clearance", "final e_p median",
-              "final e_R median", "effort / body")
-
-
-def markdown_table(results: list, overrides: dict | None = None) -> str:
-    """A markdown table of :class:`EvalResult` rows, then the pairs that do not apply."""
-    lines = ["| " + " | ".join(_MD_HEADER) + " |", "|" + "---|" * len(_MD_HEADER)]
-    skipped = []
-    for r in results:
-        if isinstance(r, NotApplicable):
-            skipped.append(r)
-            continue
-        s = r.summary
-        cells = [r.scenario, r.policy, str(s["episodes"]), _pct(s["success_rate"]),
-                 _pct(s["sync_rate"]), _tts(s), _pct(s["collision_rate"]),
-                 _num(s["min_clearance"]), _num(s["final_e_p_median"]),
-                 _num(s["final_e_R_median"]), _num(s["effort_per_body_mean"])]
-        lines.append("| " + " | ".join(cells) + " |")
-    if overrides:
-        lines += ["", "Config overrides: " + ", ".join(f"`{k}={v}`" for k, v in
-                                                       overrides.items())]
-    if skipped:
-        lines += ["", "Not applicable (the policy refuses the scenario):", ""]
-        lines += [f"- {r.scenario} / {r.policy}: {r.reason}" for r in skipped]
-    return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------- formatting
-def _num(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "-"
-    return f"{x:.{digits}g}"
-
-
-def _pct(x) -> str:
-    return f"{100.0 * x:.0f} %"
-
-
-def _tts(s) -> str:
-    if not math.isfinite(s["time_to_sync_median"]):
-        return "-"
-    return (f"{_num(s['time_to_sync_median'])} [{_num(s['time_to_sync_q25'])}, "
-            f"{_num(s['time_to_sync_q75'])}]")
-
-
-def _summary_cells(s: dict, config: dict) -> list:
-    E = s["episodes"]
-    synced = round(s["sync_rate"] * E)
-    return [
-        ("success rate", f"{_pct(s['success_rate'])} ({round(s['success_rate'] * E)}/{E})"),
-        ("synchronized at the end", f"{_pct(s['sync_rate'])} ({synced}/{E})"),
-        ("time to sync (s)", (f"median {_num(s['time_to_sync_median'])}, IQR "
-                             f"[{_num(s['time_to_sync_q25'])}, {_num(s['time_to_sync_q75'])}]"
-                             f" over {synced} synced; horizon {_num(config['horizon'])}")),
-        ("final e_p", (f"median {_num(s['final_e_p_median'])}, IQR "
-                      f"[{_num(s['final_e_p_q25'])}, {_num(s['final_e_p_q75'])}]"
-                      f" (eps_p {_num(config['eps_p'])})")),
-        ("final e_R (rad)", (f"median {_num(s['final_e_R_median'])}, IQR "
-                            f"[{_num(s['final_e_R_q25'])}, {_num(s['final_e_R_q75'])}]"
-                            f" (eps_R {_num(config['eps_R'])})")),
-        ("collision rate", (f"{_pct(s['collision_rate'])} (body-body "
-                           f"{_pct(s['body_collision_rate'])}, obstacle "
-                           f"{_pct(s['obstacle_collision_rate'])}; {s['collisions_total']} "
-                           f"colliding pairs)")),
-        ("min clearance", (f"{_num(s['min_clearance'])} (median over episodes "
-                          f"{_num(s['min_clearance_median'])})")),
-        ("effort per body", f"mean {_num(s['effort_per_body_mean'])}"),
-        ("constraint violation", f"max {_num(s['constraint_violation_max'])}"),
-        ("max V_c increase / step", _num(s["max_potential_increase"])),
-    ]
-
-
-def _seed_text(seeds) -> str:
-    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
-        return f"{seeds[0]}..{seeds[-1]}"
-    return ", ".join(map(str, seeds))
-
-
-def _progress_line(label, k, E, row, secs) -> str:
-    state = "success" if row["success"] else ("collision" if row["collided"] else "not synced")
-    tts = row["time_to_sync"]
-    tts = f"{tts:.2f} s" if math.isfinite(tts) else "-"
-    return (f"[{label}] episode {k + 1}/{E} seed {row['seed']}: {state}, time to sync {tts}, "
-            f"e_p {row['final_e_p']:.3g}, e_R {row['final_e_R']:.3g}, {row['steps']} steps, "
-            f"{secs:.1f} s")
-
-
-def _plain(v):
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    if hasattr(v, "weights"):  # a Graph
-        return v.weights.tolist()
-    return v
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    x = _plain(x)
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, (list, tuple)):
-        return _jsonable(x)
-    return x
-
-
-def _write(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
 
 
 # ---------------------------------------------------------------------- CLI

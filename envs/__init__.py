@@ -8,4 +8,14 @@ from .core.graph import Graph
 from .core.layout import ObservationLayout
 from .scenarios import SCENARIOS, make_config
 
-__all__ = ["Config", "Graph", "ObservationLayout", "SCENARIOS", "make_config"]
+__all__ = ["Config", "Graph", "ObservationLayout", "SCENARIOS", "make_config",
+           "rigid_body_sync_v0"]
+
+
+def __getattr__(name):
+    # ``envs.rigid_body_sync_v0`` on first use, so that ``import envs`` stays free of PettingZoo
+    if name == "rigid_body_sync_v0":
+        import importlib
+
+        return importlib.import_module(".rigid_body_sync_v0", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

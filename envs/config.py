@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .core.graph import GRAPH_NAMES, Graph
+from .core.graph import Graph
 from .core.initial import WORLD_LIMIT
 
 REWARD_MODES = ("potential", "progress", "global")

@@ -9,7 +9,6 @@ infinite bounds (relative positions are unbounded) and the unknown ``{"options":
 """
 from __future__ import annotations
 
-import importlib.util
 import math
 import os
 import types
@@ -188,10 +187,6 @@ def test_the_module_entry_points_follow_pettingzoo():
     assert par.config.scenario == "sync"
 
 
-_HAS_RENDER = importlib.util.find_spec("envs.render") is not None
-
-
-@pytest.mark.skipif(not _HAS_RENDER, reason="envs/render.py not written yet")
 @pytest.mark.parametrize("name", RENDERED)
 def test_render(name):
     def env_fn(render_mode):
