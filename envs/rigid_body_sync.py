@@ -233,7 +233,7 @@ class raw_env(ParallelEnv):
         if self._renderer is not None:
             self._renderer.reset(self._sim.p[0])
         obs = self._sim.obs[0].copy()
-        return ({a: obs[i] for i, a in enumerate(self.possible_agents)}, self._infos())
+        return dict(zip(self.possible_agents, obs)), self._infos()
 
     def step(self, actions: dict):
         if not self._started:
@@ -248,7 +248,7 @@ class raw_env(ParallelEnv):
         rew = sim.rewards[0].tolist()
         term = bool(sim.terminated[0])
         trunc = bool(sim.truncated[0])
-        observations = {a: obs[i] for i, a in enumerate(agents)}
+        observations = dict(zip(agents, obs))  # row views of a fresh copy
         rewards = dict(zip(agents, rew))
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)

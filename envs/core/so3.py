@@ -41,32 +41,59 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
     uz = w[2] * dt
     t = math.sqrt(ux * ux + uy * uy + uz * uz)
     a, b, c = exp_coefficients(t)
-    # hat(u) and hat(u)^2 entries, written out so the kernel allocates nothing.
-    h = np.empty((3, 3))
-    h[0, 0] = 0.0
-    h[0, 1] = -uz
-    h[0, 2] = uy
-    h[1, 0] = uz
-    h[1, 1] = 0.0
-    h[1, 2] = -ux
-    h[2, 0] = -uy
-    h[2, 1] = ux
-    h[2, 2] = 0.0
-    E = np.empty((3, 3))  # exp(hat(u))
-    J = np.empty((3, 3))  # left Jacobian J(u)
-    for r in range(3):
-        for s in range(3):
-            h2 = h[r, 0] * h[0, s] + h[r, 1] * h[1, s] + h[r, 2] * h[2, s]
-            eye = 1.0 if r == s else 0.0
-            E[r, s] = eye + a * h[r, s] + b * h2
-            J[r, s] = eye + b * h[r, s] + c * h2
-    d0 = (J[0, 0] * v[0] + J[0, 1] * v[1] + J[0, 2] * v[2]) * dt
-    d1 = (J[1, 0] * v[0] + J[1, 1] * v[1] + J[1, 2] * v[2]) * dt
-    d2 = (J[2, 0] * v[0] + J[2, 1] * v[1] + J[2, 2] * v[2]) * dt
-    for r in range(3):
-        p_out[r] = p[r] + R[r, 0] * d0 + R[r, 1] * d1 + R[r, 2] * d2
-        for s in range(3):
-            R_out[r, s] = R[r, 0] * E[0, s] + R[r, 1] * E[1, s] + R[r, 2] * E[2, s]
+    # hat(u), exp(hat(u)) = E and J(u) as scalars h_rs, E_rs, J_rs, term for term the loops
+    # I + a hat + b hat^2 and I + b hat + c hat^2 written out: no array is allocated per body.
+    h00 = 0.0
+    h01 = -uz
+    h02 = uy
+    h10 = uz
+    h11 = 0.0
+    h12 = -ux
+    h20 = -uy
+    h21 = ux
+    h22 = 0.0
+    q = h00 * h00 + h01 * h10 + h02 * h20
+    E00 = 1.0 + a * h00 + b * q
+    J00 = 1.0 + b * h00 + c * q
+    q = h00 * h01 + h01 * h11 + h02 * h21
+    E01 = 0.0 + a * h01 + b * q
+    J01 = 0.0 + b * h01 + c * q
+    q = h00 * h02 + h01 * h12 + h02 * h22
+    E02 = 0.0 + a * h02 + b * q
+    J02 = 0.0 + b * h02 + c * q
+    q = h10 * h00 + h11 * h10 + h12 * h20
+    E10 = 0.0 + a * h10 + b * q
+    J10 = 0.0 + b * h10 + c * q
+    q = h10 * h01 + h11 * h11 + h12 * h21
+    E11 = 1.0 + a * h11 + b * q
+    J11 = 1.0 + b * h11 + c * q
+    q = h10 * h02 + h11 * h12 + h12 * h22
+    E12 = 0.0 + a * h12 + b * q
+    J12 = 0.0 + b * h12 + c * q
+    q = h20 * h00 + h21 * h10 + h22 * h20
+    E20 = 0.0 + a * h20 + b * q
+    J20 = 0.0 + b * h20 + c * q
+    q = h20 * h01 + h21 * h11 + h22 * h21
+    E21 = 0.0 + a * h21 + b * q
+    J21 = 0.0 + b * h21 + c * q
+    q = h20 * h02 + h21 * h12 + h22 * h22
+    E22 = 1.0 + a * h22 + b * q
+    J22 = 1.0 + b * h22 + c * q
+    d0 = (J00 * v[0] + J01 * v[1] + J02 * v[2]) * dt
+    d1 = (J10 * v[0] + J11 * v[1] + J12 * v[2]) * dt
+    d2 = (J20 * v[0] + J21 * v[1] + J22 * v[2]) * dt
+    p_out[0] = p[0] + R[0, 0] * d0 + R[0, 1] * d1 + R[0, 2] * d2
+    p_out[1] = p[1] + R[1, 0] * d0 + R[1, 1] * d1 + R[1, 2] * d2
+    p_out[2] = p[2] + R[2, 0] * d0 + R[2, 1] * d1 + R[2, 2] * d2
+    R_out[0, 0] = R[0, 0] * E00 + R[0, 1] * E10 + R[0, 2] * E20
+    R_out[0, 1] = R[0, 0] * E01 + R[0, 1] * E11 + R[0, 2] * E21
+    R_out[0, 2] = R[0, 0] * E02 + R[0, 1] * E12 + R[0, 2] * E22
+    R_out[1, 0] = R[1, 0] * E00 + R[1, 1] * E10 + R[1, 2] * E20
+    R_out[1, 1] = R[1, 0] * E01 + R[1, 1] * E11 + R[1, 2] * E21
+    R_out[1, 2] = R[1, 0] * E02 + R[1, 1] * E12 + R[1, 2] * E22
+    R_out[2, 0] = R[2, 0] * E00 + R[2, 1] * E10 + R[2, 2] * E20
+    R_out[2, 1] = R[2, 0] * E01 + R[2, 1] * E11 + R[2, 2] * E21
+    R_out[2, 2] = R[2, 0] * E02 + R[2, 1] * E12 + R[2, 2] * E22
 
 
 @njit(cache=True)
