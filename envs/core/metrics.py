@@ -29,7 +29,8 @@ from .so3 import rotation_angle
 
 @njit(cache=True)
 def _quat(R, q):
-    """Unit quaternion of rotation ``R`` (Shepperd's method; sign arbitrary)."""
+    """Unit quaternion of rotation ``R`` (Shepperd's method; sign arbitrary). Written here because
+    scipy's ``Rotation.from_matrix`` cannot be called from a numba kernel."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
