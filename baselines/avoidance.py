@@ -14,7 +14,7 @@ import numpy as np
 from envs.core.potentials import avoidance_g
 
 from .base import Policy, attitude_term, consensus_term, project, steering, twist
-from .nonholonomic import LocalSwitch
+from .nonholonomic import LocallySwitched, LocalSwitch
 
 
 class _AvoidanceBase(Policy):
@@ -78,7 +78,7 @@ class Avoidance(_AvoidanceBase):
         return twist(self.velocity(obs), w)
 
 
-class NonholonomicAvoidance(_AvoidanceBase):
+class NonholonomicAvoidance(LocallySwitched, _AvoidanceBase):
     """SPEC 5.5: ``v_i = P_i u_i``, ``w_i = k_w cross(q_i, u_i / |u_i|)`` with ``u_i`` of 5.4;
     then, as 5.2's step 2, attitudes with ``v_i = 0``, ``w_i = k_w sum_j w_ij sk(R_i^T R_j)``.
 
@@ -95,14 +95,6 @@ class NonholonomicAvoidance(_AvoidanceBase):
     @classmethod
     def default_gains(cls) -> dict:
         return {"k": 1.0, "k_w": 1.0, **LocalSwitch.GAINS}
-
-    def __init__(self, env, **gains):
-        super().__init__(env, **gains)
-        self.switch = LocalSwitch(self.config, self.gains)
-
-    def reset(self) -> None:
-        if hasattr(self, "switch"):
-            self.switch.reset()
 
     def twists(self, obs, infos=None):
         L, g = self.layout, self.gains

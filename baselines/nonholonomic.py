@@ -141,15 +141,9 @@ def graph_diameter(graph) -> int:
     return max(1, int(hops.max()))
 
 
-class NonholonomicLocal(_TwoStep):
-    """SPEC 5.2 with the local :class:`LocalSwitch`: a distributed controller (each body decides
-    from its own observation only)."""
-
-    name = "nonholonomic_local"
-
-    @classmethod
-    def default_gains(cls) -> dict:
-        return {"k_p": 1.0, "k_w": 1.0, **LocalSwitch.GAINS}
+class LocallySwitched:
+    """Mixin for a policy whose bodies enter step 2 by a :class:`LocalSwitch` built from its gains
+    (list it before the :class:`baselines.base.Policy` subclass)."""
 
     def __init__(self, env, **gains):
         super().__init__(env, **gains)
@@ -158,6 +152,17 @@ class NonholonomicLocal(_TwoStep):
     def reset(self) -> None:
         if hasattr(self, "switch"):
             self.switch.reset()
+
+
+class NonholonomicLocal(LocallySwitched, _TwoStep):
+    """SPEC 5.2 with the local :class:`LocalSwitch`: a distributed controller (each body decides
+    from its own observation only)."""
+
+    name = "nonholonomic_local"
+
+    @classmethod
+    def default_gains(cls) -> dict:
+        return {"k_p": 1.0, "k_w": 1.0, **LocalSwitch.GAINS}
 
     def step2_mask(self, obs, infos, u):
         return self.switch(self.layout, obs, u)

@@ -86,14 +86,21 @@ def _pose_option(options: dict, key: str, shape: tuple):
     value = options.get(key)
     if value is None:
         return None
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.dtype.kind not in _REAL_KINDS:
+    arr = _real_array(value)
+    if arr is None:
         raise ValueError(f"reset options: {key!r} must be a real array of shape {shape}, got "
                          f"{value!r}")
     return arr.astype(np.float64)
+
+
+def _real_array(value):
+    """``value`` as a numpy array of real numbers, or ``None`` (a float cast would take "0.5" and
+    drop imaginary parts)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        return None
+    return arr if arr.dtype.kind in _REAL_KINDS else None
 
 
 def _options_config(scenario: str, overrides: dict):
@@ -291,11 +298,8 @@ class raw_env(ParallelEnv):
 
     @staticmethod
     def _one_action(agent, act, size):
-        try:
-            x = np.asarray(act)
-        except (TypeError, ValueError):
-            x = None
-        if x is None or x.dtype.kind not in _REAL_KINDS:
+        x = _real_array(act)
+        if x is None:
             raise ValueError(f"step: action of {agent} must be real numbers, shape ({size},); "
                              f"got {act!r}")
         if x.shape != (size,):
