@@ -13,7 +13,8 @@ import numpy as np
 
 from envs.core.potentials import avoidance_g
 
-from .base import Policy, attitude_term, consensus_term, project, steering, twist
+from .base import (Policy, attitude_term, consensus_term, project, require_holonomic, steering,
+                   twist)
 from .nonholonomic import LocallySwitched, LocalSwitch
 
 
@@ -66,10 +67,7 @@ class Avoidance(_AvoidanceBase):
         return {"k": 1.0, "k_e": 1.0}
 
     def check_env(self) -> None:
-        m = self.action_model.m
-        if self.config.planar or np.any(m != 0):
-            raise ValueError(f"{self.name}: SPEC 5.4 assumes holonomic bodies (m_i = 0 for every "
-                             f"body, 3D); this env has constraints m = {m.tolist()}")
+        require_holonomic(self, "SPEC 5.4")
         super().check_env()
 
     def twists(self, obs, infos=None):

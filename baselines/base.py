@@ -71,6 +71,17 @@ class Policy:
 # ------------------------------------------------------------------ observation algebra
 # Shared by every controller family; each reads the published layout by name only.
 
+def require_holonomic(policy, spec: str) -> None:
+    """Raise ``ValueError`` unless every body of ``policy``'s env is holonomic and 3D (m_i = 0),
+    the assumption of ``spec`` (SPEC 5.1, 5.4)."""
+    m = policy.action_model.m
+    if policy.config.planar or np.any(m != 0):
+        raise ValueError(
+            f"{policy.name}: {spec} assumes holonomic bodies (m_i = 0 for every body, 3D); this "
+            f"env has constraints m = {m.tolist()}"
+            + (" (planar variant)" if policy.config.planar else ""))
+
+
 def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
     """``sum_j w_ij R_i^T (z_j - z_i)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4).
 

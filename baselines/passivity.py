@@ -1,9 +1,8 @@
 """SPEC 5.1: passivity-based output synchronization (holonomic bodies, graph A2)."""
 from __future__ import annotations
 
-import numpy as np
 
-from .base import Policy, attitude_term, consensus_term, twist
+from .base import Policy, attitude_term, consensus_term, require_holonomic, twist
 
 
 class Passivity(Policy):
@@ -23,12 +22,7 @@ class Passivity(Policy):
         return {"k_p": 1.0, "k_e": 1.0}
 
     def check_env(self) -> None:
-        m = self.action_model.m
-        if self.config.planar or np.any(m != 0):
-            raise ValueError(
-                f"{self.name}: SPEC 5.1 assumes holonomic bodies (m_i = 0 for every body, 3D); "
-                f"this env has constraints m = {m.tolist()}"
-                + (" (planar variant)" if self.config.planar else ""))
+        require_holonomic(self, "SPEC 5.1")
 
     def twists(self, obs, infos=None):
         L, g = self.layout, self.gains
