@@ -1,7 +1,6 @@
 """SPEC 5.1: passivity-based output synchronization (holonomic bodies, graph A2)."""
 from __future__ import annotations
 
-
 from .base import Policy, attitude_term, consensus_term, require_holonomic, twist
 
 
