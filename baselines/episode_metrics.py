@@ -3,7 +3,7 @@
 An :class:`EpisodeRecorder` samples an env after ``reset`` and after every ``step`` into an
 :class:`EpisodeSeries` (time ``t_k = k dt``, ``k = 0..T``); :func:`summarize` turns a series into
 one row of per-episode metrics and :func:`aggregate` rows into a summary. The pure functions
-(:func:`time_to_sync`, :func:`effort_per_step`, :func:`constraint_violation`,
+(:func:`time_to_sync`, :func:`first_sync`, :func:`effort_per_step`, :func:`constraint_violation`,
 :func:`body_clearance`, :func:`obstacle_clearance`) take plain arrays, so hand-made trajectories
 test them.
 
@@ -11,7 +11,9 @@ Choices where SPEC 7 is silent (stated once, here):
 
 - *Synchronized* at ``t_k``: ``e_p < eps_p and e_R < eps_R`` (the env's ``infos``). *Time to sync*:
   the first ``t_k`` from which every later sample is synchronized; NaN when the last one is not.
-  *Success*: synchronized at the end of the episode and no collision (the env stops at the first
+  *First time synchronized*: the first synchronized sample; *fraction after first*: the share of
+  samples from then on that are synchronized (1 for a policy that stays). *Success*: synchronized
+  at the end of the episode and no collision (the env stops at the first
   collision, so a colliding episode never reaches the horizon).
 - *Collisions* count the colliding pairs (body-body, ``|p_i - p_j| <= r``, only when the config's
   ``collisions`` is on) and body-obstacle pairs (``|p_i - o_k| <= rho_k + r``, always) summed over
@@ -46,6 +48,18 @@ def time_to_sync(e_p, e_R, eps_p: float, eps_R: float, dt: float) -> float:
     bad = np.flatnonzero(~sync)
     k = 0 if bad.size == 0 else int(bad[-1]) + 1
     return k * float(dt)
+
+
+def first_sync(e_p, e_R, eps_p: float, eps_R: float, dt: float) -> tuple:
+    """``(first time t_k synchronized, fraction of the samples from then on that are)``; NaN for
+    both if never synchronized. A policy that reaches the thresholds early and then hovers
+    across them has an early first time, a late :func:`time_to_sync` and a fraction below 1."""
+    sync = (np.asarray(e_p) < eps_p) & (np.asarray(e_R) < eps_R)
+    hits = np.flatnonzero(sync)
+    if hits.size == 0:
+        return NAN, NAN
+    k = int(hits[0])
+    return k * float(dt), float(sync[k:].mean())
 
 
 def effort_per_step(twists, dt: float) -> np.ndarray:
@@ -189,6 +203,7 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
     obst_coll = int(s.obstacle_hits.sum())
     collided = body_coll + obst_coll > 0 or s.env_collisions > 0
     tts = time_to_sync(s.e_p, s.e_R, cfg.eps_p, cfg.eps_R, s.dt)
+    first, frac = first_sync(s.e_p, s.e_R, cfg.eps_p, cfg.eps_R, s.dt)
     synced = bool(s.e_p[-1] < cfg.eps_p and s.e_R[-1] < cfg.eps_R)
     dV = np.diff(s.potential)
     return {
@@ -196,6 +211,8 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
         "success": bool(synced and not collided),
         "synchronized": synced,
         "time_to_sync": tts,
+        "first_sync_time": first,
+        "sync_fraction_after_first": frac,
         "steps": s.steps,
         "duration": s.steps * s.dt,
         "final_e_p": float(s.e_p[-1]),
@@ -219,7 +236,8 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
 
 #: the keys of a :func:`summarize` row, in CSV column order
 ROW_FIELDS = (
-    "seed", "success", "synchronized", "time_to_sync", "steps", "duration", "final_e_p",
+    "seed", "success", "synchronized", "time_to_sync", "first_sync_time",
+    "sync_fraction_after_first", "steps", "duration", "final_e_p",
     "final_e_R", "collided", "collisions", "body_collisions", "obstacle_collisions",
     "env_collisions", "min_clearance", "min_body_clearance", "min_obstacle_clearance", "effort",
     "effort_per_body", "constraint_violation", "initial_potential", "final_potential",
@@ -246,6 +264,8 @@ def aggregate(rows: list) -> dict:
         return sum(bool(r[key]) for r in rows) / E
 
     tts, tts25, tts75 = _quantiles([r["time_to_sync"] for r in rows])
+    first, first25, first75 = _quantiles([r["first_sync_time"] for r in rows])
+    frac = _quantiles([r["sync_fraction_after_first"] for r in rows])[0]
     ep, ep25, ep75 = _quantiles([r["final_e_p"] for r in rows])
     eR, eR25, eR75 = _quantiles([r["final_e_R"] for r in rows])
     clear_med = _quantiles([r["min_clearance"] for r in rows])[0]
@@ -254,6 +274,9 @@ def aggregate(rows: list) -> dict:
         "success_rate": rate("success"),
         "sync_rate": rate("synchronized"),
         "time_to_sync_median": tts, "time_to_sync_q25": tts25, "time_to_sync_q75": tts75,
+        "first_sync_time_median": first, "first_sync_time_q25": first25,
+        "first_sync_time_q75": first75,
+        "sync_fraction_after_first_median": frac,
         "collision_rate": rate("collided"),
         "body_collision_rate": sum(r["body_collisions"] > 0 for r in rows) / E,
         "obstacle_collision_rate": sum(r["obstacle_collisions"] > 0 for r in rows) / E,

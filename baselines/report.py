@@ -55,6 +55,10 @@ def _pct(x) -> str:
     return f"{100.0 * x:.0f} %"
 
 
+def _pct_or_dash(x) -> str:
+    return "-" if x is None or not math.isfinite(x) else _pct(x)
+
+
 def _tts(s) -> str:
     if not math.isfinite(s["time_to_sync_median"]):
         return "-"
@@ -71,6 +75,11 @@ def summary_lines(s: dict, config: dict) -> list:
         ("time to sync (s)", (f"median {_num(s['time_to_sync_median'])}, IQR "
                              f"[{_num(s['time_to_sync_q25'])}, {_num(s['time_to_sync_q75'])}]"
                              f" over {synced} synced; horizon {_num(config['horizon'])}")),
+        ("first synchronized (s)", (
+            f"median {_num(s['first_sync_time_median'])}, IQR "
+            f"[{_num(s['first_sync_time_q25'])}, {_num(s['first_sync_time_q75'])}]; "
+            f"synchronized after it: median {_pct_or_dash(s['sync_fraction_after_first_median'])}"
+            " of the time")),
         ("final e_p", (f"median {_num(s['final_e_p_median'])}, IQR "
                       f"[{_num(s['final_e_p_q25'])}, {_num(s['final_e_p_q75'])}]"
                       f" (eps_p {_num(config['eps_p'])})")),

@@ -16,7 +16,7 @@ import numpy as np
 from .core.graph import Graph
 from .core.initial import WORLD_LIMIT
 
-REWARD_MODES = ("potential", "progress", "global")
+REWARD_MODES = ("potential", "progress", "global", "log_progress")
 OFFSET_NAMES = ("none", "circle", "lattice")
 INIT_NAMES = ("lattice", "ring")
 
@@ -51,6 +51,7 @@ class Config:
     w_c: object = (0.0, 0.0, 0.0)
     c_att: float = 1.0
     reward_mode: str = "potential"
+    log_progress_c: float = 1e-3
     reward_scale: float = 1.0
     effort_weight: float = 0.0
     collision_penalty: float = 100.0
@@ -282,7 +283,9 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         avoidance_radius=R, collisions=collisions, sensing_radius=S, n_nearby=k_near,
         n_obstacle_slots=k_obs, dt=dt, max_steps=max_steps, v_max=v_max, w_max=w_max, v_c=v_c,
         w_c=w_c, c_att=_positive("c_att", c.get("c_att", 1.0), allow_zero=True),
-        reward_mode=mode, reward_scale=_positive("reward_scale", c.get("reward_scale", 1.0)),
+        reward_mode=mode,
+        log_progress_c=_positive("log_progress_c", c.get("log_progress_c", 1e-3)),
+        reward_scale=_positive("reward_scale", c.get("reward_scale", 1.0)),
         effort_weight=_positive("effort_weight", c.get("effort_weight", 0.0), allow_zero=True),
         collision_penalty=_positive("collision_penalty", c.get("collision_penalty", 100.0),
                                     allow_zero=True, limit=_PENALTY_LIMIT),

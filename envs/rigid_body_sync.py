@@ -37,7 +37,9 @@ Read fields by name: `env.unwrapped.obs_layout.get(obs, "neighbours", "attitude"
 ## Rewards
 Built from the body's share `-V_i` of the potential `V_c` (SPEC 6), each avoidance term capped at
 `u_cap`; modes `potential` (default, `-V_i dt`), `progress` (`V_i(t) - V_i(t + dt)`), `global`
-(`-mean V dt` to everyone); scaled by `reward_scale`, minus `effort_weight (|v|^2 + |w|^2) dt`, minus
+(`-mean V dt` to everyone), `log_progress` (`log(V_i(t) + c) - log(V_i(t + dt) + c)`, `c =
+log_progress_c`, default 1e-3: the mode that trains to the thresholds, since `V` is quadratic and
+the other modes pay almost nothing for the last factor of ten of precision); scaled by `reward_scale`, minus `effort_weight (|v|^2 + |w|^2) dt`, minus
 `collision_penalty` for a body in a collision. Always finite.
 
 ## Starting state

@@ -376,7 +376,12 @@ def _expected_rewards(cfg, V, V_prev, hit, effort):
     if cfg.reward_mode == "global":
         tot = np.sum(s * V * dt + cfg.effort_weight * effort + cfg.collision_penalty * hit)
         return np.full(len(V), -tot / len(V))
-    x = -s * V * dt if cfg.reward_mode == "potential" else s * (V_prev - V)
+    if cfg.reward_mode == "potential":
+        x = -s * V * dt
+    elif cfg.reward_mode == "progress":
+        x = s * (V_prev - V)
+    else:
+        x = s * (np.log(V_prev + cfg.log_progress_c) - np.log(V + cfg.log_progress_c))
     return x - cfg.effort_weight * effort - cfg.collision_penalty * hit
 
 
@@ -406,7 +411,7 @@ CRASHES = {
 }
 
 
-@pytest.mark.parametrize("mode", ["potential", "progress", "global"])
+@pytest.mark.parametrize("mode", ["potential", "progress", "global", "log_progress"])
 @pytest.mark.parametrize("crash", list(CRASHES))
 def test_collision_is_finite_penalised_and_terminates_everyone(mode, crash):
     start, actions, extra, hit = CRASHES[crash]

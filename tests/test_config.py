@@ -106,6 +106,7 @@ FIELDS = {
     "w_c": ((0.0, 0.0, 0.3), [0.0, 0.0, 0.3], {}, [(1, 2, 3, 4), (0, math.inf, 0)]),
     "c_att": (0.0, None, {}, [-1.0]),
     "reward_mode": ("progress", None, {}, ["reward", None, 0]),
+    "log_progress_c": (1e-2, None, {}, [0.0, -1e-3, math.inf, "0.001"]),
     "reward_scale": (2.0, None, {}, [0.0, -1.0]),
     "effort_weight": (0.1, None, {}, [-0.1]),
     "collision_penalty": (0.0, None, {}, [-1.0]),

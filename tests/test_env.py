@@ -316,7 +316,7 @@ def test_synchronized_formation_reports_zero_errors():
     assert all(abs(r) < 1e-20 for r in rew.values())
 
 
-@pytest.mark.parametrize("mode", ["potential", "progress", "global"])
+@pytest.mark.parametrize("mode", ["potential", "progress", "global", "log_progress"])
 def test_rewards_follow_the_documented_mode(mode):
     """``envs/core/batch.py``'s reward of each mode, from the shares and twists (SPEC 6)."""
     env = make("formation_obstacles", reward_mode=mode, effort_weight=0.3, reward_scale=1.7,
@@ -334,6 +334,10 @@ def test_rewards_follow_the_documented_mode(mode):
                 exp = -cfg.reward_scale * V * cfg.dt - cfg.effort_weight * effort
             elif mode == "progress":
                 exp = cfg.reward_scale * (prev - V) - cfg.effort_weight * effort
+            elif mode == "log_progress":
+                c = cfg.log_progress_c
+                exp = cfg.reward_scale * (np.log(prev + c) - np.log(V + c)) \
+                    - cfg.effort_weight * effort
             else:
                 exp = np.full(len(V), -np.mean(cfg.reward_scale * V * cfg.dt
                                                + cfg.effort_weight * effort

@@ -118,6 +118,22 @@ def test_time_to_sync_is_first_time_from_which_it_stays_synchronized():
     assert math.isnan(em.time_to_sync([0.1], [0.0], 0.1, 0.05, dt))
 
 
+def test_first_sync_is_the_first_synchronized_sample_and_the_share_after_it():
+    dt = 0.1
+    # enters the band at k = 1, leaves at k = 2-3, re-enters at k = 4: 4 of the 6 samples from
+    # k = 1 on are synchronized
+    e_p = np.array([1.0, 0.05, 0.2, 0.2, 0.05, 0.01, 0.0])
+    first, frac = em.first_sync(e_p, np.zeros(7), 0.1, 0.05, dt)
+    assert first == pytest.approx(1 * dt) and frac == pytest.approx(4 / 6)
+    assert em.first_sync(np.zeros(3), np.zeros(3), 0.1, 0.05, dt) == (0.0, 1.0)
+    # attitudes count too; the thresholds are strict; never synchronized gives NaN for both
+    first, frac = em.first_sync(e_p, np.full(7, 0.05), 0.1, 0.05, dt)
+    assert math.isnan(first) and math.isnan(frac)
+    # a policy that syncs and then leaves for good still has a first time
+    first, frac = em.first_sync([1.0, 0.0, 0.5, 0.5], np.zeros(4), 0.1, 0.05, dt)
+    assert first == pytest.approx(dt) and frac == pytest.approx(1 / 3)
+
+
 def test_effort_is_the_exact_integral_of_held_twists():
     rng = np.random.default_rng(3)
     T, n, dt = 7, 3, 0.05

@@ -86,7 +86,7 @@ COMBOS = {
     # reward modes (with effort and a large penalty)
     **{f"reward-{mode}": dict(scenario="formation_obstacles", reward_mode=mode,
                               effort_weight=0.1, collision_penalty=1e4)
-       for mode in ("potential", "progress", "global")},
+       for mode in ("potential", "progress", "global", "log_progress")},
     # collisions on/off at density
     "collisions-on": dict(scenario="crowd", n_agents=10, collisions=True),
     "collisions-off": dict(scenario="crowd", n_agents=10, collisions=False),

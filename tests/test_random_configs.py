@@ -23,7 +23,7 @@ def draw_config(rng):
     if sc != "unicycle" and rng.random() < 0.4:
         kw["constraints"] = [int(x) for x in rng.integers(0, 3, n)]
     if rng.random() < 0.4:
-        kw["reward_mode"] = str(rng.choice(["potential", "progress", "global"]))
+        kw["reward_mode"] = str(rng.choice(["potential", "progress", "global", "log_progress"]))
     if rng.random() < 0.3:
         kw["dt"] = float(rng.uniform(0.01, 0.3))
     if rng.random() < 0.3:

@@ -9,12 +9,18 @@ constants are packed into one float and one int array (:func:`_pack`): each arra
 - ``potential``: ``r_i = -reward_scale * V_i * dt`` (a running cost);
 - ``progress``: ``r_i = reward_scale * (V_i(t) - V_i(t + dt))`` (potential-based shaping);
 - ``global``: every body gets ``-reward_scale * mean_j V_j * dt`` (fully cooperative);
+- ``log_progress``: ``r_i = reward_scale * (log(V_i(t) + c) - log(V_i(t + dt) + c))`` with
+  ``c = log_progress_c`` (SPEC 6, for learning: ``V`` is quadratic in the errors, so under the two
+  modes above the last factor of ten of precision that ``eps_p``/``eps_R`` demand is worth almost
+  nothing; the log makes every halving of ``V_i`` worth the same, ``log 2``, down to ``V_i ~ c``);
 
 each ``U`` in ``V_i`` capped at ``u_cap``; then minus ``effort_weight * (|v_i|^2 + |w_i|^2) dt``
 and minus ``collision_penalty`` for each body in a collision (``global``: the mean of both over
 bodies). A collision terminates the env; ``max_steps`` truncates it.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -26,13 +32,14 @@ from .metrics import errors_env, errors_env_ws, errors_workspace_jit
 from .sensing import sense_env, sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_1
 
-REWARD_CODES = {"potential": 0, "progress": 1, "global": 2}
+REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
 
 
 # Layout of the packed constants (the kernel takes few arguments: each costs ~50 ns to unbox).
-_F_DT, _F_R, _F_RAVOID, _F_S, _F_CATT, _F_UCAP, _F_SCALE, _F_EFFORT, _F_PENALTY = range(9)
-_F_VC = 9  # v_c (3), then w_c (3)
-_F_ARRAYS = 15  # then basis (n, 6, 6), offsets (n, 3), weights (nnz), centres (K, 3), radii (K)
+_F_DT, _F_R, _F_RAVOID, _F_S, _F_CATT, _F_UCAP, _F_SCALE, _F_EFFORT, _F_PENALTY, _F_LOGC = \
+    range(10)
+_F_VC = 10  # v_c (3), then w_c (3)
+_F_ARRAYS = 16  # then basis (n, 6, 6), offsets (n, 3), weights (nnz), centres (K, 3), radii (K)
 _I_COLL, _I_KNEAR, _I_KOBS, _I_MAXDEG, _I_GRID, _I_MODE, _I_MAXSTEPS, _I_K, _I_NNZ = range(9)
 _I_ARRAYS = 9  # then indptr (n + 1), nbr (nnz)
 
@@ -42,7 +49,8 @@ def _pack(cfg, basis, csr, force_grid):
     indptr, nbr, wts = csr
     fc = np.concatenate([
         [cfg.dt, cfg.collision_radius, cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att,
-         cfg.u_cap, cfg.reward_scale, cfg.effort_weight, cfg.collision_penalty],
+         cfg.u_cap, cfg.reward_scale, cfg.effort_weight, cfg.collision_penalty,
+         cfg.log_progress_c],
         cfg.v_c, cfg.w_c, np.ravel(basis), np.ravel(cfg.offsets), wts,
         np.ravel(cfg.obstacle_centres), cfg.obstacle_radii]).astype(np.float64)
     ic = np.concatenate([
@@ -66,6 +74,7 @@ def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit,
     scale = fc[_F_SCALE]
     effort_w = fc[_F_EFFORT]
     penalty = fc[_F_PENALTY]
+    log_c = fc[_F_LOGC]
     v_c = fc[_F_VC:_F_VC + 3]
     w_c = fc[_F_VC + 3:_F_VC + 6]
     collisions = ic[_I_COLL] != 0
@@ -134,8 +143,10 @@ def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit,
             for i in range(n):
                 if mode == 0:
                     x = -scale * V[e, i] * dt
-                else:
+                elif mode == 1:
                     x = scale * (Vprev[i] - V[e, i])
+                else:
+                    x = scale * (math.log(Vprev[i] + log_c) - math.log(V[e, i] + log_c))
                 x -= effort_w * effort[i]
                 if hit[e, i]:
                     x -= penalty
@@ -147,6 +158,12 @@ def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit,
         ncoll[e] += nh
         terminated[e] = nh > 0
         truncated[e] = t[e] >= max_steps and nh == 0
+
+
+def seeded_rng(seed: int) -> np.random.Generator:
+    """The generator of ``gymnasium.utils.seeding.np_random(seed)`` (PCG64 on
+    ``SeedSequence(seed)``), without Gymnasium: what ``ParallelEnv.reset(seed=seed)`` draws from."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
 
 
 class BatchSim:
@@ -187,20 +204,39 @@ class BatchSim:
         self.truncated = np.zeros(E, dtype=np.bool_)
 
     # ------------------------------------------------------------------ reset
-    def reset(self, rng: np.random.Generator, env_ids=None, positions=None, rotations=None):
-        """Reset the envs ``env_ids`` (default all): sampled from ``rng``, or the given poses.
+    def reset(self, rng=None, env_ids=None, positions=None, rotations=None):
+        """Reset the envs ``env_ids`` (default all): sampled, or the given poses.
 
-        Given ``positions`` (n, 3) / ``rotations`` (n, 3, 3) apply to every reset env and are
-        validated first (``ValueError`` names the body; nothing changes on error). A missing one
-        is sampled.
+        ``rng``: one ``np.random.Generator`` drawn from for every reset env in turn, or a
+        sequence of generators, one per reset env (how a vector env keeps each env's stream
+        apart). :func:`seeded_rng` gives the generator ``ParallelEnv.reset(seed=s)`` uses, so an
+        env reset from ``seeded_rng(s)`` starts as that env does. Given ``positions`` (n, 3) /
+        ``rotations`` (n, 3, 3) apply to every reset env and are validated first (``ValueError``
+        names the body; nothing changes on error). A missing one is sampled.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
+        if ids.dtype.kind not in "iu" or ids.ndim != 1 or \
+                np.any((ids < 0) | (ids >= self.num_envs)):
+            raise ValueError(f"reset: env_ids must be integers in [0, {self.num_envs}), got "
+                             f"{env_ids!r}")
         fixed_p = None if positions is None else np.array(positions, dtype=float)
         fixed_R = None if rotations is None else np.array(rotations, dtype=float)
-        poses = []
-        for _ in ids:  # draw and validate every env before writing any: state unchanged on error
+        if isinstance(rng, np.random.Generator):
+            rngs = [rng] * len(ids)
+        elif rng is None:
             if fixed_p is None or fixed_R is None:
-                ps, Rs = sample_poses(self.cfg, rng)
+                raise ValueError("reset: give rng (a numpy Generator, or one per reset env) to "
+                                 "sample the missing positions or rotations")
+            rngs = [None] * len(ids)
+        else:
+            rngs = list(rng)
+            if len(rngs) != len(ids) or not all(isinstance(g, np.random.Generator) for g in rngs):
+                raise ValueError(f"reset: rng must be a numpy Generator or {len(ids)} of them (one "
+                                 f"per reset env), got {rng!r}")
+        poses = []
+        for g in rngs:  # draw and validate every env before writing any: state unchanged on error
+            if fixed_p is None or fixed_R is None:
+                ps, Rs = sample_poses(self.cfg, g)
             pe = fixed_p if fixed_p is not None else ps
             Re = fixed_R if fixed_R is not None else Rs
             problem = pose_problem(self.cfg, pe, Re)
