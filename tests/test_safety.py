@@ -1,0 +1,155 @@
+"""The safety filter (baselines/safety.py): no collision from any policy, the per-step gap bound,
+and what it leaves alone."""
+import numpy as np
+import pytest
+
+import baselines
+from baselines.base import Policy
+from baselines.safety import SafetyFilter
+from envs import rigid_body_sync_v0
+
+
+class RandomPolicy(Policy):
+    """Full-speed random actions (a worst case for the filter), seeded."""
+
+    name = "random"
+
+    def __init__(self, env, seed=0):
+        super().__init__(env)
+        self.rng = np.random.default_rng(seed)
+
+    def act_array(self, obs, infos=None):
+        obs = np.asarray(obs)
+        return np.sign(self.rng.uniform(-1, 1, obs.shape[:-1] + (6,)))
+
+
+class Charge(Policy):
+    """Every body heads at full speed for the nearest thing it sees (body or obstacle)."""
+
+    name = "charge"
+
+    def twists(self, obs, infos=None):
+        L = self.layout
+        parts = []
+        for block, field in (("nearby", "position"), ("obstacles", "point")):
+            if L.block(block).slots:
+                x = L.get(obs, block, field)[..., 0, :]
+                parts.append(np.where(L.get(obs, block, "mask")[..., 0, :] > 0, x, 0.0))
+        v = sum(parts) if parts else np.zeros(obs.shape[:-1] + (3,))
+        v = 10.0 * v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+        return np.concatenate([v, np.zeros_like(v)], axis=-1)
+
+
+def pair_gaps(env):
+    """Distances minus r of every body pair (when collisions count) and body-obstacle pair."""
+    cfg = env.unwrapped.config
+    p, _ = env.unwrapped.poses()
+    out = []
+    if cfg.collisions:
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        out.append(d[np.triu_indices(len(p), 1)])
+    if len(cfg.obstacles):
+        c, rho = cfg.obstacle_centres, cfg.obstacle_radii
+        out.append((np.linalg.norm(p[:, None] - c[None], axis=-1) - rho).ravel())
+    return np.concatenate(out) - cfg.collision_radius
+
+
+CASES = {
+    "crowd-random": ("crowd", dict(max_steps=150), RandomPolicy),
+    "crowd-charge": ("crowd", dict(max_steps=150), Charge),
+    "obstacles-charge": ("formation_obstacles", dict(max_steps=200, v_max=2.0), Charge),
+    "obstacles-m2-random": ("formation_obstacles", dict(max_steps=150, constraints=2), RandomPolicy),
+    "crowd-few-slots": ("crowd", dict(max_steps=150, n_nearby=2), Charge),
+    "passivity-crowd": ("crowd", dict(max_steps=300), "passivity"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("seed", [0, 1234])
+def test_filtered_policies_never_collide_and_gaps_shrink_by_at_most_the_rate(case, seed):
+    scenario, overrides, inner = CASES[case]
+    env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
+    pol = inner if isinstance(inner, str) else None
+    base = baselines.make(pol, env) if pol else inner(env)
+    f = SafetyFilter(env, base)
+    beta, r_s = f.gains["rate"], f.r_s - env.unwrapped.config.collision_radius
+    obs, infos = env.reset(seed=seed)
+    f.reset()
+    gaps = pair_gaps(env)
+    while env.agents:
+        obs, _, term, _, infos = env.step(f.act(obs, infos))
+        new = pair_gaps(env)
+        assert not any(term.values()), "a filtered policy collided"
+        # SPEC 2 + the barrier: every gap above r_s shrinks at most by the factor 1 - rate;
+        # a gap below r_s (only at the start) never shrinks. Rounding: float32 observations.
+        above = gaps > r_s
+        bound = np.where(above, r_s + (1 - beta) * (gaps - r_s), gaps)
+        # pairs seen by neither body (beyond the sensing radius) are far: no bound needed
+        far = gaps > env.unwrapped.config.sensing_radius - env.unwrapped.config.collision_radius
+        assert np.all((new >= bound - 1e-5) | far)
+        gaps = new
+    assert infos["body_0"]["collisions"] == 0
+
+
+def test_the_filter_leaves_free_bodies_and_angular_velocity_alone():
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles")
+    obs, _ = env.reset(seed=3)
+    O = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    f = SafetyFilter(env)
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (len(O), 6))
+    out = f.filter_actions(O, acts)
+    np.testing.assert_array_equal(out[:, 3:], acts[:, 3:])  # angular part untouched
+    L = env.unwrapped.obs_layout
+    free = (L.get(O, "nearby", "mask")[..., 0].sum(-1) == 0) & \
+        (L.get(O, "obstacles", "mask")[..., 0].sum(-1) == 0)
+    assert free.any()
+    np.testing.assert_allclose(out[free], acts[free], rtol=0, atol=1e-15)
+
+
+def test_constraint_rows_are_the_displacement_of_the_exact_step():
+    """``a . v`` (the filter's row) equals ``u . (body-frame displacement over the step)`` of
+    the env's exact SE(3) step (SPEC 2), for any held twist."""
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", dt=0.15)
+    obs, _ = env.reset(seed=5)
+    f = SafetyFilter(env)
+    rng = np.random.default_rng(1)
+    p0, R0 = env.unwrapped.poses()
+    acts = rng.uniform(-1, 1, (env.unwrapped.config.n_agents, 6))
+    tw = env.unwrapped.action_model.decode(acts)
+    env.step({a: acts[i] for i, a in enumerate(env.possible_agents)})
+    p1, _ = env.unwrapped.poses()
+    disp = np.einsum("nji,nj->ni", R0, p1 - p0)  # body-frame displacement
+    from baselines.safety import displacement_row
+    from envs.core.so3 import exp_coefficients
+
+    for i in range(len(acts)):
+        u = tw[i, 3:] * f.dt
+        _, b, c = exp_coefficients(float(np.linalg.norm(u)))
+        for axis in np.eye(3):
+            a = np.array(displacement_row(*axis, *u, b, c, f.dt))
+            assert a @ tw[i, :3] == pytest.approx(axis @ disp[i], abs=1e-12)
+
+
+def test_nonholonomic_bodies_stay_nonholonomic_under_the_filter():
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", constraints=2, max_steps=100)
+    f = SafetyFilter(env, RandomPolicy(env, seed=2))
+    obs, infos = env.reset(seed=4)
+    am = env.unwrapped.action_model
+    while env.agents:
+        obs, *_, infos = env.step(f.act(obs, infos))
+        tw = env.unwrapped.twists
+        qv = np.einsum("nkl,nk->nl", am.forbidden, tw[:, :3])
+        assert np.abs(qv).max() < 1e-12
+
+
+def test_bad_gains_and_blind_configs_are_refused():
+    env = rigid_body_sync_v0.parallel_env("crowd")
+    with pytest.raises(ValueError, match="rate"):
+        SafetyFilter(env, rate=1.5)
+    with pytest.raises(KeyError, match="unknown gains"):
+        SafetyFilter(env, rtae=0.5)
+    with pytest.raises(ValueError, match="n_nearby = 0"):
+        SafetyFilter(rigid_body_sync_v0.parallel_env("crowd", n_nearby=0))
+    with pytest.raises(ValueError, match="sensing_radius"):
+        SafetyFilter(rigid_body_sync_v0.parallel_env("crowd", v_max=20.0, dt=0.05))
