@@ -1,0 +1,202 @@
+"""The SB3 vector env over the batched core (training/vec_env.py), against SB3's expectations."""
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from envs import rigid_body_sync_v0  # noqa: E402
+from envs.core.batch import BatchSim, seeded_rng  # noqa: E402
+from training import make_vec_env  # noqa: E402
+
+
+def parallel_rollout(scenario, seed, actions, **overrides):
+    """Observations (T + 1, n, D), rewards (T, n) of the ParallelEnv under ``actions`` (T, n, k)."""
+    env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
+    obs, _ = env.reset(seed=seed)
+    agents = env.possible_agents
+    out, rew = [np.stack([obs[a] for a in agents])], []
+    for a in actions:
+        obs, r, *_ = env.step(dict(zip(agents, a)))
+        out.append(np.stack([obs[x] for x in agents]))
+        rew.append([r[x] for x in agents])
+    return np.array(out), np.array(rew)
+
+
+def test_slot_e_n_plus_i_is_body_i_of_env_e_and_env_e_starts_as_seed_plus_e():
+    E, seed = 3, 40
+    v = make_vec_env("formation_obstacles", E, seed=seed, reward_mode="log_progress")
+    n = v.n_agents
+    assert v.num_envs == E * n and v.batch_size == E
+    obs = v.reset()
+    assert obs.shape == (E * n, v.observation_space.shape[0]) and obs.dtype == np.float32
+    rng = np.random.default_rng(0)
+    T = 6
+    acts = rng.uniform(-1, 1, (T, E, n, v.action_size)).astype(np.float32)
+    got_obs, got_rew = [obs], []
+    for t in range(T):
+        o, r, d, _ = v.step(acts[t].reshape(E * n, -1))
+        assert not d.any()
+        got_obs.append(o)
+        got_rew.append(r)
+    for e in range(E):
+        ref_obs, ref_rew = parallel_rollout("formation_obstacles", seed + e, acts[:, e],
+                                            reward_mode="log_progress")
+        for t in range(T + 1):
+            assert np.array_equal(got_obs[t][e * n:(e + 1) * n], ref_obs[t])
+        for t in range(T):
+            np.testing.assert_array_equal(got_rew[t][e * n:(e + 1) * n],
+                                          ref_rew[t].astype(np.float32))
+
+
+def test_truncation_auto_resets_with_terminal_observation_and_timelimit_flag():
+    E, seed, T = 2, 7, 4
+    v = make_vec_env("sync", E, seed=seed, max_steps=T)
+    n = v.n_agents
+    v.reset()
+    zeros = np.zeros((E * n, v.action_size), np.float32)
+    ret = np.zeros(E * n)
+    for t in range(T):
+        obs, rew, dones, infos = v.step(zeros)
+        ret += rew
+    assert dones.all() and dones.dtype == np.bool_
+    ref_obs, ref_rew = parallel_rollout("sync", seed + 1, np.zeros((T, n, v.action_size)),
+                                        max_steps=T)
+    for i in range(n):
+        info = infos[n + i]
+        assert info["TimeLimit.truncated"] is True
+        assert np.array_equal(info["terminal_observation"], ref_obs[-1][i])
+        assert info["episode"]["l"] == T
+        assert info["episode"]["r"] == pytest.approx(ref_rew[:, i].sum(), rel=1e-6)
+        assert info["is_success"] in (True, False)
+    assert "metrics" in infos[0] and "metrics" in infos[n] and "metrics" not in infos[1]
+    # the returned observation is the next start: env 1's second draw from its own stream
+    sim = BatchSim(v.config, num_envs=1)
+    rng = seeded_rng(seed + 1)
+    sim.reset(rng)
+    sim.reset(rng)
+    assert np.array_equal(obs[n:2 * n], sim.obs[0])
+    assert not np.array_equal(obs[n:2 * n], ref_obs[0])
+
+
+def test_termination_by_collision_is_not_flagged_as_truncation():
+    v = make_vec_env("formation_obstacles", 1, seed=0)
+    n = v.n_agents
+    v.reset()
+    # body 0 starts 0.3 outside obstacle 0's surface (r = 0.2) and drives straight at it
+    p, R = v.sim.p[0].copy(), np.tile(np.eye(3), (n, 1, 1))
+    o = v.config.obstacles[0]
+    p[0] = o[:3] + np.array([o[3] + 0.3, 0.0, 0.0])
+    v.sim.reset(positions=p, rotations=R, env_ids=[0])
+    act = np.zeros((n, v.action_size), np.float32)
+    act[0, 0] = -1.0
+    for _ in range(10):
+        obs, rew, dones, infos = v.step(act)
+        if dones.any():
+            break
+    assert dones.all()
+    assert all(info["TimeLimit.truncated"] is False for info in infos)
+    assert all(info["is_success"] is False for info in infos)
+    assert infos[0]["metrics"]["collided"] == 1.0
+    assert infos[0]["episode"]["l"] < v.config.max_steps
+
+
+def test_same_seed_same_trajectory_and_seed_takes_effect_at_next_reset():
+    def run(seed_call=None):
+        v = make_vec_env("crowd", 2, seed=3, max_steps=20)
+        if seed_call is not None:
+            v.seed(seed_call)
+        obs = [v.reset()]
+        rng = np.random.default_rng(1)
+        for _ in range(30):  # crosses an auto-reset
+            o, r, d, _ = v.step(rng.uniform(-1, 1, (v.num_envs, v.action_size)))
+            obs.append(o.copy())
+        return np.array(obs)
+
+    a, b = run(), run()
+    assert np.array_equal(a, b)
+    assert np.array_equal(run(3), a)  # seed(3) is the constructor's seed
+    c = run(11)
+    assert not np.array_equal(c[0], a[0])
+    assert np.array_equal(c[0][16:], run(12)[0][:16])  # env 1 of seed 11 is env 0 of seed 12
+    v = make_vec_env("crowd", 2, seed=11)
+    w = make_vec_env("crowd", 2, seed=0)
+    seeds = w.seed(11)
+    assert seeds == [11] * 16 + [12] * 16
+    assert np.array_equal(v.reset(), w.reset())
+
+
+def test_attribute_access_acts_on_the_shared_batched_env():
+    v = make_vec_env("sync", 2)
+    N = v.num_envs
+    assert v.get_attr("config") == [v.config] * N
+    assert v.get_attr("n_agents", indices=[0, 3]) == [4, 4]
+    assert v.env_is_wrapped(object) == [False] * N
+    assert v.env_method("seed", 5, indices=[1]) == [v.seed(5)]
+    v.set_attr("action_filter", None)
+    with pytest.raises(ValueError, match="every slot"):
+        v.set_attr("action_filter", None, indices=[0])
+    with pytest.raises(AttributeError):
+        v.set_attr("no_such_thing", 1)
+    with pytest.raises(AttributeError):
+        v.get_attr("no_such_thing")
+
+
+def test_mixed_constraints_are_refused_with_the_bodies_named():
+    with pytest.raises(ValueError, match="parameter sharing.*body_0"):
+        make_vec_env("nonholonomic", 2, constraints=[0, 1, 2, 1, 0])
+
+
+@pytest.mark.parametrize("bad", ["nan", "shape", "type"])
+def test_bad_actions_raise_and_change_nothing(bad):
+    v = make_vec_env("sync", 2, seed=0)
+    v.reset()
+    p0, t0 = v.sim.p.copy(), v.sim.t.copy()
+    act = np.zeros((v.num_envs, v.action_size), np.float32)
+    if bad == "nan":
+        act[5, 2] = np.nan
+        match = r"slot 5 \(env 1, body_1\)"
+    elif bad == "shape":
+        act = act[:, :3]
+        match = "shape"
+    else:
+        act = act.astype(str)
+        match = "real numbers"
+    with pytest.raises(ValueError, match=match):
+        v.step(act)
+    assert np.array_equal(v.sim.p, p0) and np.array_equal(v.sim.t, t0)
+    v.step(np.zeros((v.num_envs, v.action_size)))  # still usable
+
+
+@pytest.mark.parametrize("bad", [dict(num_envs=0), dict(num_envs=2.5), dict(seed=-1),
+                                 dict(seed=True)])
+def test_bad_construction_arguments_raise(bad):
+    kw = {"num_envs": 2, "seed": 0, **bad}
+    with pytest.raises(ValueError, match="num_envs|seed"):
+        make_vec_env("sync", kw.pop("num_envs"), **kw)
+
+
+def test_get_images_renders_every_env():
+    pytest.importorskip("matplotlib")
+    v = make_vec_env("formation_obstacles", 2, render_mode="rgb_array")
+    v.reset()
+    imgs = v.get_images()
+    assert len(imgs) == 2 and imgs[0].ndim == 3 and imgs[0].shape[2] == 3
+    assert v.render().shape[2] == 3  # SB3 tiles them
+    v.close()
+
+
+def test_supersuit_recipe_runs_on_the_parallel_env():
+    """What many users try first. SuperSuit's markov vector env drops truncation: on a time
+    limit its infos carry no ``TimeLimit.truncated`` (docs/RESULTS.md says so)."""
+    ss = pytest.importorskip("supersuit")
+    from stable_baselines3 import PPO
+
+    env = rigid_body_sync_v0.parallel_env("sync", max_steps=5)
+    venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0,
+                                 base_class="stable_baselines3")
+    assert venv.num_envs == 8
+    venv.reset()
+    for _ in range(5):
+        obs, rew, dones, infos = venv.step(np.zeros((8, 6), np.float32))
+    assert dones.all() and "terminal_observation" in infos[0]
+    PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1).learn(64)

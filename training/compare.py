@@ -1,0 +1,259 @@
+"""Learned vs scripted: every shipped policy beside every applicable baseline, same seeds, same
+harness, same SPEC 7 metrics. Needs numpy (and matplotlib for plots), not torch.
+
+    python -m training.compare                       # every shipped policy, 10 seeds each
+    python -m training.compare --scenario crowd --episodes 50 --out runs/compare
+    python -m training.compare --policy nonholonomic_m2 --n-agents 4 5 8 12
+
+For each shipped policy (:func:`training.shipped.shipped_policies`) on its scenario and config
+overrides, over seeds ``seed .. seed + episodes - 1`` (training starts from seeds of at least
+1,000,000, so these were never trained on): the learned policy; the learned policy behind the
+safety filter (:class:`baselines.safety.SafetyFilter`) where bodies can collide; every scripted
+baseline that accepts the env (``baselines.POLICIES``), and the shipped baseline behind the filter
+too. One table per policy (success, first time synchronized, time to sync, share of time
+synchronized after first, final errors, collisions, clearance, effort), printed and, with
+``--out``, written with plots that put learned and analytic on the same axes. ``--n-agents`` also
+runs the learned policy and its baseline at other numbers of bodies (parameter sharing).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+from .shipped import shipped_meta, shipped_policies
+
+COLUMNS = (
+    ("policy", None), ("success", "success_rate"), ("collided", "collision_rate"),
+    ("first synced (s)", "first_sync_time_median"), ("time to sync (s)", "time_to_sync_median"),
+    ("synced after first", "sync_fraction_after_first_median"),
+    ("final e_p (m)", "final_e_p_median"), ("final e_R (rad)", "final_e_R_median"),
+    ("min clearance (m)", "min_clearance"), ("effort / body", "effort_per_body_mean"),
+)
+_PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median"}
+
+
+def entries(name: str) -> list:
+    """``[(label, factory env -> policy), ...]`` compared for shipped policy ``name``."""
+    import baselines
+    from baselines.safety import SafetyFilter
+
+    from .policy import load_policy
+
+    scenario, overrides, path, baseline = shipped_policies()[name]
+    out = [(f"learned ({name})", lambda env: load_policy(path, env, name=f"learned ({name})"))]
+    out.append((f"learned ({name}) + filter",
+                lambda env: SafetyFilter(env, load_policy(path, env, name=f"learned ({name})"))))
+    for b in baselines.POLICIES:
+        out.append((b, b))
+    if baseline:
+        out.append((f"{baseline} + filter",
+                    lambda env: SafetyFilter(env, baselines.make(baseline, env))))
+    return out
+
+
+def needs_filter(cfg) -> bool:
+    """The filter changes nothing where nothing can collide (rendezvous without obstacles)."""
+    return bool(cfg.collisions or len(cfg.obstacles))
+
+
+def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None = None,
+                progress: bool = True, plots: bool = True) -> list:
+    """Evaluate every entry of shipped policy ``name`` on ``seeds``; returns the list of
+    ``EvalResult`` / ``NotApplicable`` (``extra``: more config overrides, e.g. ``n_agents``)."""
+    from baselines.evaluate import PolicyNotApplicable, evaluate
+    from baselines.report import NotApplicable
+    from envs.scenarios import make_config
+
+    scenario, overrides, _, _ = shipped_policies()[name]
+    overrides = dict(overrides, **(extra or {}))
+    cfg = make_config(scenario, **overrides)
+    results = []
+    for label, factory in entries(name):
+        if "+ filter" in label and not needs_filter(cfg):
+            continue
+        try:
+            res = evaluate(scenario, factory, seeds, overrides=overrides, record=plots,
+                           progress=progress, label=label)
+        except PolicyNotApplicable as err:
+            results.append(NotApplicable(scenario, label, str(err)))
+            continue
+        results.append(res)
+    if out is not None:
+        write_comparison(name, results, out, plots=plots)
+    return results
+
+
+def fmt(key, x) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    if key in _PCT:
+        return f"{100 * x:.0f} %"
+    return f"{x:.3g}"
+
+
+def table(name: str, results: list, extra: dict | None = None) -> str:
+    """One markdown table of ``results`` (``NotApplicable`` rows listed below it)."""
+    from baselines.report import NotApplicable
+
+    meta = shipped_meta(name)
+    ok = [r for r in results if not isinstance(r, NotApplicable)]
+    head = (f"### {name}: `{meta['scenario']}` with "
+            f"{', '.join(f'{k}={v}' for k, v in {**meta['overrides'], **(extra or {})}.items())}"
+            f"; {ok[0].summary['episodes'] if ok else 0} seeds "
+            f"({ok[0].seeds[0] if ok else 0}..{ok[0].seeds[-1] if ok else 0})")
+    lines = [head, "", "| " + " | ".join(c for c, _ in COLUMNS) + " |",
+             "|" + "---|" * len(COLUMNS)]
+    for r in ok:
+        s = r.summary
+        lines.append("| " + " | ".join([r.policy] + [fmt(k, s[k]) for _, k in COLUMNS[1:]])
+                     + " |")
+    skipped = [r for r in results if isinstance(r, NotApplicable)]
+    if skipped:
+        lines += ["", "Not applicable: " + "; ".join(f"{r.policy} ({r.reason.split(';')[0]})"
+                                                    for r in skipped)]
+    return "\n".join(lines) + "\n"
+
+
+def write_comparison(name: str, results: list, out: str, plots: bool = True) -> list:
+    """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths."""
+    from baselines.report import NotApplicable, jsonable
+
+    folder = os.path.join(out, name)
+    os.makedirs(folder, exist_ok=True)
+    written = [os.path.join(folder, "results.md"), os.path.join(folder, "results.json")]
+    with open(written[0], "w", encoding="utf-8") as f:
+        f.write(table(name, results))
+    ok = [r for r in results if not isinstance(r, NotApplicable)]
+    with open(written[1], "w", encoding="utf-8") as f:
+        json.dump(jsonable({"policy": name, "results": [r.to_dict() for r in ok]}), f, indent=1,
+                  allow_nan=False)
+    if plots and ok and ok[0].series:
+        written += overlay_plots(ok, folder, title=name)
+    return written
+
+
+def overlay_plots(results: list, folder: str, title: str) -> list:
+    """Median (line) and 25-75 % band of e_p, e_R and clearance over time, one colour per
+    policy, on shared axes."""
+    from matplotlib.figure import Figure
+
+    from baselines.plots import band
+
+    cfg = results[0].config
+    keys = [("e_p", "position spread $e_p$ (m)", True, cfg["eps_p"]),
+            ("e_R", "attitude spread $e_R$ (rad)", True, cfg["eps_R"]),
+            ("clearance", "smallest clearance $\\min d - r$ (m)", False, 0.0)]
+    written = []
+    for key, ylabel, log, hline in keys:
+        fig = Figure(figsize=(7.0, 4.2), layout="constrained")
+        ax = fig.add_subplot()
+        drawn = False
+        for r in results:
+            arr = r.series_arrays(hold=True)
+            vals = arr[key]
+            if not np.isfinite(vals).any():
+                continue
+            med, lo, hi = band(vals)
+            if log:
+                floor = 1e-6
+                med, lo, hi = (np.maximum(x, floor) for x in (med, lo, hi))
+            line, = ax.plot(arr["t"], med, linewidth=1.4, label=r.policy)
+            ax.fill_between(arr["t"], lo, hi, alpha=0.15, linewidth=0, color=line.get_color())
+            drawn = True
+        if not drawn:
+            continue
+        ax.axhline(hline, color="k", linestyle="--", linewidth=0.8)
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title}: median and 25-75 % over {results[0].summary['episodes']} seeds",
+                     fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+        path = os.path.join(folder, f"compare_{key}.png")
+        fig.savefig(path, dpi=100)
+        written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    names = sorted(shipped_policies())
+    scen = sorted({v[0] for v in shipped_policies().values()})
+    p = argparse.ArgumentParser(prog="python -m training.compare",
+                                description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", action="append", default=[],
+                   help=f"only shipped policies of this scenario (repeatable): {scen}")
+    p.add_argument("--policy", action="append", default=[],
+                   help=f"only this shipped policy (repeatable): {names}")
+    p.add_argument("--episodes", type=int, default=10, help="seeds per policy (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--n-agents", type=int, nargs="+", default=None,
+                   help="also run at these numbers of bodies (parameter sharing)")
+    p.add_argument("--out", default=None, help="write tables and plots here")
+    p.add_argument("--overwrite", action="store_true", help="replace what --out holds")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no per-episode progress on stderr")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    shipped = shipped_policies()
+    if not shipped:
+        print("error: no shipped policies under training/policies/", file=sys.stderr)
+        return 2
+    names = [n for n in shipped if (not args.policy or n in args.policy)
+             and (not args.scenario or shipped[n][0] in args.scenario)]
+    unknown = [n for n in args.policy if n not in shipped] + \
+        [s for s in args.scenario if s not in {v[0] for v in shipped.values()}]
+    if unknown or not names:
+        print(f"error: nothing shipped matches {unknown or args.policy + args.scenario}; shipped "
+              f"policies: {sorted(shipped)}", file=sys.stderr)
+        return 2
+    if args.episodes < 1 or args.seed < 0:
+        print("error: --episodes must be >= 1 and --seed >= 0", file=sys.stderr)
+        return 2
+    if args.out is not None:
+        if os.path.exists(args.out) and not os.path.isdir(args.out):
+            print(f"error: --out {args.out!r} is a file", file=sys.stderr)
+            return 2
+        if os.path.isdir(args.out) and os.listdir(args.out) and not args.overwrite:
+            print(f"error: --out {args.out!r} is not empty; pass --overwrite", file=sys.stderr)
+            return 2
+    seeds = range(args.seed, args.seed + args.episodes)
+    md = []
+    for name in names:
+        extras = [None] + [{"n_agents": n} for n in (args.n_agents or [])]
+        for extra in extras:
+            at = "" if extra is None else f" at n_agents={extra['n_agents']}"
+            print(f"== {name}{at}: {len(seeds)} seeds", file=sys.stderr, flush=True)
+            try:
+                res = compare_one(name, seeds, extra=extra, progress=not args.quiet,
+                                  plots=args.out is not None and not args.no_plots,
+                                  out=None if args.out is None else (
+                                      args.out if extra is None else
+                                      os.path.join(args.out, f"n{extra['n_agents']}")))
+            except (KeyError, ValueError) as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
+            text = table(name, res, extra)
+            print(text)
+            md.append(text)
+    if args.out is not None:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "results.md"), "w", encoding="utf-8") as f:
+            f.write("\n".join(md))
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,11 @@
+# SPEC 5.2 with bodies that cannot side-slip (m = 1) on the 5-ring, compared with the two-step
+# law (oracle switch; the local switch is reported beside it), which stalls in twisted
+# attitude equilibria in 2-4 of 50 starts. n_nearby = 0: bodies do not collide here, so the
+# nearby block carries nothing, and without it the layout does not depend on n_agents (the
+# policy transfers to other ring sizes). effort_weight: without it learned policies used 2-9x
+# the analytic effort in the first probe.
+scenario: nonholonomic
+overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.01}
+baseline: nonholonomic
+timesteps: 30000000
+num_envs: 32

@@ -1,0 +1,8 @@
+# SPEC 5.1's set-up (4 bodies, the seed's directed graph, holonomic, rendezvous), compared with
+# the passivity law. log_progress: V is quadratic, so -V dt and V(t) - V(t + dt) pay almost
+# nothing for the last factor of ten of precision that eps_p / eps_R demand (SPEC 6).
+scenario: sync
+overrides: {reward_mode: log_progress}
+baseline: passivity
+timesteps: 20000000
+num_envs: 32

@@ -1,0 +1,368 @@
+"""Train a shared policy with stable-baselines3 PPO on the batched core, and its CLI.
+
+    python -m training.train --scenario sync --out runs/sync
+    python -m training.train --config training/configs/nonholonomic_m2.yaml --out runs/nh2 \\
+        [--timesteps N] [--num-envs K] [--seed S] [--override constraints=2] \\
+        [--set ppo.learning_rate=1e-4] [--residual avoidance] [--resume | --overwrite]
+
+``--scenario S`` takes the shipped config ``training/configs/S.yaml`` (``--config`` any other).
+``--out`` receives, as training goes: ``config.yaml`` (every setting, as run), ``curve.csv`` (the
+learning curve: SPEC 7 figures of the episodes finished in each rollout), ``tb/`` (TensorBoard:
+SB3's own figures plus ``spec7/success``, ``spec7/e_p``, ``spec7/e_R``, ``spec7/collided``,
+``spec7/min_clearance``), ``checkpoints/`` (model and ``VecNormalize`` statistics every
+``checkpoint_every`` agent-steps); at the end ``model.zip``, ``vecnormalize.pkl``, the torch-free
+``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command, wall time, throughput,
+versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. eval_seeds - 1``,
+which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
+least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
+newest checkpoint up to ``timesteps``) or ``--overwrite`` (clear what this tool wrote there).
+
+Timesteps count agent-steps, as SB3 counts slots: one env step of ``n`` bodies is ``n``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from .config import config_path, dump, load_config
+
+#: what this tool writes into --out (all that --overwrite may clear)
+OUTPUTS = ("config.yaml", "curve.csv", "tb", "checkpoints", "model.zip", "vecnormalize.pkl",
+           "policy.npz", "train_info.json", "eval.json")
+CURVE_FIELDS = ("timesteps", "wall_s", "episodes", "success_rate", "collision_rate",
+                "e_p_median", "e_R_median", "min_clearance_min", "first_sync_time_median",
+                "return_mean", "agent_steps_per_s")
+
+
+def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
+    """Check ``out`` before any work: a directory (created), empty, unless ``resume`` (must hold
+    a run) or ``overwrite`` (this tool's files in it are removed)."""
+    if resume and overwrite:
+        raise ValueError("give --resume or --overwrite, not both")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"--out {out!r} is a file, not a directory")
+    present = sorted(os.listdir(out)) if os.path.isdir(out) else []
+    if resume:
+        if "config.yaml" not in present:
+            raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
+        return
+    if present and not overwrite:
+        raise ValueError(f"--out {out!r} is not empty ({', '.join(present[:5])}"
+                         f"{', ...' if len(present) > 5 else ''}); pass --resume to continue the "
+                         f"run in it or --overwrite to replace it")
+    foreign = [p for p in present if p not in OUTPUTS]
+    if foreign:
+        raise ValueError(f"--overwrite: {out!r} holds files this tool did not write "
+                         f"({', '.join(foreign[:5])}); choose another --out")
+    for name in present:
+        path = os.path.join(out, name)
+        shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    os.makedirs(out, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise ValueError(f"--out {out!r} is not writable")
+
+
+def latest_checkpoint(out: str):
+    """``(steps, model path, vecnormalize path)`` of the newest checkpoint, or ``None``."""
+    folder = os.path.join(out, "checkpoints")
+    if not os.path.isdir(folder):
+        return None
+    steps = sorted(int(f[6:-4]) for f in os.listdir(folder)
+                   if f.startswith("model_") and f.endswith(".zip") and f[6:-4].isdigit())
+    for s in reversed(steps):
+        vn = os.path.join(folder, f"vecnormalize_{s}.pkl")
+        if os.path.exists(vn):
+            return s, os.path.join(folder, f"model_{s}.zip"), vn
+    return None
+
+
+def action_filter(cfg: dict, venv):
+    """The map from the policy's output to the env's action during training: the residual's
+    base action (``residual``) and/or the safety filter (``safety_filter``); ``None`` if
+    neither."""
+    maps = []
+    if cfg["residual"]:
+        import baselines
+
+        from .policy import residual_action
+
+        base = baselines.make(cfg["residual"], venv)
+        k = venv.action_size
+        scale = float(cfg["residual_scale"])
+
+        def residual(obs, padded):
+            out = padded.copy()
+            out[..., :k] = residual_action(base.act_array(obs)[..., :k], padded[..., :k], scale)
+            return out
+
+        maps.append(residual)
+    if cfg["safety_filter"]:
+        from baselines.safety import SafetyFilter
+
+        maps.append(SafetyFilter.for_env(venv).filter_actions)
+    if not maps:
+        return None
+
+    def composed(obs, padded):
+        for f in maps:
+            padded = f(obs, padded)
+        return padded
+
+    return composed
+
+
+def _make_callback(out: str, checkpoint_every: int, t_start: float):
+    """The training callback (built here: SB3's ``BaseCallback`` needs torch)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TrainingCallback(BaseCallback):
+        """SPEC 7 figures of finished episodes to TensorBoard and ``curve.csv`` at every rollout
+        end, and checkpoints every ``checkpoint_every`` agent-steps."""
+
+        def __init__(self):
+            super().__init__()
+            self.episodes = []
+            self.returns = []
+            self.next_ckpt = None
+            self.curve = os.path.join(out, "curve.csv")
+            self.last = (time.time(), 0)
+
+        def _on_training_start(self) -> None:
+            if checkpoint_every:
+                done = self.model.num_timesteps
+                self.next_ckpt = (done // checkpoint_every + 1) * checkpoint_every
+            if not os.path.exists(self.curve):
+                with open(self.curve, "w", newline="") as f:
+                    csv.writer(f).writerow(CURVE_FIELDS)
+            self.last = (time.time(), self.model.num_timesteps)
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                m = info.get("metrics")
+                if m is not None:
+                    self.episodes.append(m)
+                ep = info.get("episode")
+                if ep is not None:
+                    self.returns.append(ep["r"])
+            if self.next_ckpt is not None and self.model.num_timesteps >= self.next_ckpt:
+                self.save_checkpoint()
+                self.next_ckpt += checkpoint_every
+            return True
+
+        def save_checkpoint(self) -> None:
+            folder = os.path.join(out, "checkpoints")
+            os.makedirs(folder, exist_ok=True)
+            steps = self.model.num_timesteps
+            self.model.save(os.path.join(folder, f"model_{steps}.zip"))
+            self.model.get_vec_normalize_env().save(
+                os.path.join(folder, f"vecnormalize_{steps}.pkl"))
+
+        def _on_rollout_end(self) -> None:
+            eps = self.episodes
+            now, steps = time.time(), self.model.num_timesteps
+            rate = (steps - self.last[1]) / max(now - self.last[0], 1e-9)
+            self.last = (now, steps)
+            row = {"timesteps": steps, "wall_s": round(now - t_start, 2), "episodes": len(eps),
+                   "agent_steps_per_s": round(rate)}
+            if eps:
+                def med(key):
+                    x = [e[key] for e in eps if math.isfinite(e[key])]
+                    return float(np.median(x)) if x else float("nan")
+
+                row.update(success_rate=float(np.mean([e["success"] for e in eps])),
+                           collision_rate=float(np.mean([e["collided"] for e in eps])),
+                           e_p_median=med("e_p"), e_R_median=med("e_R"),
+                           min_clearance_min=float(min(e["min_clearance"] for e in eps)),
+                           first_sync_time_median=med("first_sync_time"),
+                           return_mean=float(np.mean(self.returns)) if self.returns else None)
+                for key, name in (("success_rate", "success"), ("collision_rate", "collided"),
+                                  ("e_p_median", "e_p"), ("e_R_median", "e_R"),
+                                  ("min_clearance_min", "min_clearance"),
+                                  ("first_sync_time_median", "first_sync_time")):
+                    if row[key] is not None and math.isfinite(row[key]):
+                        self.logger.record(f"spec7/{name}", row[key])
+            with open(self.curve, "a", newline="") as f:
+                csv.writer(f).writerow([_fmt(row.get(k)) for k in CURVE_FIELDS])
+            self.episodes = []
+            self.returns = []
+
+    return TrainingCallback()
+
+
+def _fmt(x):
+    if x is None:
+        return ""
+    if isinstance(x, float):
+        return "" if not math.isfinite(x) else f"{x:.6g}"
+    return x
+
+
+def policy_meta(cfg: dict, venv, timesteps: int) -> dict:
+    """What :func:`training.load_policy` needs to know of the run (stored in policy.npz)."""
+    return {"name": cfg["name"], "scenario": cfg["scenario"], "overrides": cfg["overrides"],
+            "layout": venv.obs_layout.as_dict(), "obs_size": int(venv.obs_layout.size),
+            "action_size": int(venv.action_size), "residual": cfg["residual"],
+            "residual_scale": float(cfg["residual_scale"]) if cfg["residual"] else 0.0,
+            "safety_filter": bool(cfg["safety_filter"]), "baseline": cfg["baseline"],
+            "timesteps": int(timesteps), "seed": int(cfg["seed"])}
+
+
+def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
+          progress_bar: bool = True, verbose: int = 0, command: str | None = None) -> dict:
+    """Run the training ``cfg`` (from :func:`training.config.load_config`) into ``out``;
+    returns the ``train_info`` dict (see the module docstring for the files)."""
+    prepare_out(out, resume=resume, overwrite=overwrite)
+    if resume:
+        saved = load_config(os.path.join(out, "config.yaml"))
+        saved["timesteps"] = cfg["timesteps"]  # the one setting a resume may change
+        cfg = saved
+    else:
+        dump(cfg, os.path.join(out, "config.yaml"))
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .export import export_policy
+    from .vec_env import make_vec_env
+
+    torch.set_num_threads(cfg["torch_threads"])
+    venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"], **cfg["overrides"])
+    venv.action_filter = action_filter(cfg, venv)
+    ppo = dict(cfg["ppo"])
+    ckpt = latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        raise ValueError(f"--resume: {out!r} has no checkpoint to resume from")
+    if ckpt is not None:
+        norm = VecNormalize.load(ckpt[2], venv)
+        model = PPO.load(ckpt[1], env=norm, device="cpu")
+    else:
+        norm = VecNormalize(venv, gamma=ppo["gamma"], **cfg["vec_normalize"])
+        pol = cfg["policy"]
+        policy_kwargs = dict(net_arch=list(pol["net_arch"]), log_std_init=pol["log_std_init"],
+                             activation_fn={"tanh": torch.nn.Tanh,
+                                            "relu": torch.nn.ReLU}[pol["activation"]])
+        model = PPO("MlpPolicy", norm, seed=cfg["seed"], device="cpu", verbose=verbose,
+                    policy_kwargs=policy_kwargs, **ppo)
+    model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
+    t0 = time.time()
+    start = model.num_timesteps
+    callback = _make_callback(out, cfg["checkpoint_every"], t0)
+    remaining = max(cfg["timesteps"] - start, 0)
+    model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress_bar,
+                reset_num_timesteps=False)
+    wall = time.time() - t0
+    callback.save_checkpoint()
+    model.save(os.path.join(out, "model.zip"))
+    norm.save(os.path.join(out, "vecnormalize.pkl"))
+    export_policy(model, norm, policy_meta(cfg, venv, model.num_timesteps),
+                  os.path.join(out, "policy.npz"), overwrite=True)
+    info = _train_info(cfg, out, command, start, model.num_timesteps, wall)
+    if cfg["eval_seeds"]:
+        info["eval"] = quick_eval(cfg, out)
+    with open(os.path.join(out, "train_info.json"), "w", encoding="utf-8") as f:
+        json.dump(info, f, indent=2, default=str)
+    venv.close()
+    return info
+
+
+def _train_info(cfg, out, command, start, end, wall) -> dict:
+    import numba
+    import stable_baselines3
+    import torch
+
+    prev = {}
+    path = os.path.join(out, "train_info.json")
+    if os.path.exists(path):  # a resumed run adds to the earlier segments
+        with open(path, encoding="utf-8") as f:
+            prev = json.load(f)
+    segments = prev.get("segments", []) + [{
+        "command": command, "from_timesteps": int(start), "to_timesteps": int(end),
+        "wall_s": round(wall, 1), "agent_steps_per_s": round((end - start) / max(wall, 1e-9)),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}]
+    return {"name": cfg["name"], "scenario": cfg["scenario"], "timesteps": int(end),
+            "wall_s": round(sum(s["wall_s"] for s in segments), 1), "segments": segments,
+            "versions": {"python": platform.python_version(), "torch": torch.__version__,
+                         "stable_baselines3": stable_baselines3.__version__,
+                         "numpy": np.__version__, "numba": numba.__version__},
+            "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+            "torch_threads": cfg["torch_threads"]}
+
+
+def quick_eval(cfg: dict, out: str) -> dict:
+    """The harness (:mod:`baselines.evaluate`) on seeds ``0 .. eval_seeds - 1`` with the exported
+    numpy policy; summary into ``eval.json``."""
+    from baselines.evaluate import evaluate
+
+    from .policy import load_policy
+
+    seeds = range(cfg["eval_seeds"])
+    res = evaluate(cfg["scenario"], lambda env: load_policy(out, env, name=cfg["name"]), seeds,
+                   overrides=cfg["overrides"], record=False)
+    with open(os.path.join(out, "eval.json"), "w", encoding="utf-8") as f:
+        f.write(res.to_json())
+    return res.summary
+
+
+# ---------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split(
+        "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenario", help="use the shipped config training/configs/SCENARIO.yaml")
+    src.add_argument("--config", help="a training config YAML file")
+    p.add_argument("--out", required=True, help="output directory (refused if not empty)")
+    p.add_argument("--algo", choices=["ppo"], default=None)
+    p.add_argument("--timesteps", type=int, default=None, help="total agent-steps")
+    p.add_argument("--num-envs", type=int, default=None, help="simulated envs in the batch")
+    p.add_argument("--seed", type=int, default=None, help="training seed (env e: seed + e)")
+    p.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
+                   help="an envs.config field for the env (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a training setting, dotted (ppo.learning_rate=1e-4; repeatable)")
+    p.add_argument("--residual", default=None, metavar="POLICY",
+                   help="learn a correction on top of this scripted policy's action")
+    p.add_argument("--safety-filter", action="store_true", default=None,
+                   help="train through the safety filter (baselines.safety)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from .config import dotted
+
+        path = config_path(args.scenario) if args.scenario else args.config
+        overrides = dotted(args.override, "--override")
+        cfg = load_config(path, sets=args.set, overrides=overrides, algo=args.algo,
+                          timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
+                          residual=args.residual, safety_filter=args.safety_filter)
+        command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
+        info = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite,
+                     progress_bar=not args.no_progress, command=command)
+    except (KeyError, ValueError, FileNotFoundError, FileExistsError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    summary = info.get("eval")
+    print(f"trained {info['timesteps']} agent-steps in {info['wall_s']:.0f} s -> {args.out}")
+    if summary:
+        print(f"evaluation on seeds 0..{cfg['eval_seeds'] - 1}: success "
+              f"{summary['success_rate']:.0%}, collisions {summary['collision_rate']:.0%}, "
+              f"median time to sync {summary['time_to_sync_median']:.3g} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
