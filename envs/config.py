@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,6 +103,12 @@ class Config:
 
 # u_cap may stand far above any U reached (an "uncapped" V_c); rewards stay finite below this
 _PENALTY_LIMIT = 1e15
+# n_agents: the graph is a dense n x n matrix and gamma an SVD of it (1 GB and ~80 s at 4000)
+MAX_AGENTS = 5000
+# max_steps: step counts are int64 in the kernel and t = k dt must stay exact in float64
+MAX_STEPS = 2**53
+# n_obstacle_slots: 4 floats per slot per body in every observation
+MAX_OBSTACLE_SLOTS = 1024
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
 # other libraries' names for a field (PettingZoo's max_cycles, MPE's N), for the error hint
@@ -109,17 +116,25 @@ _ALIASES = {"max_cycles": "max_steps", "N": "n_agents"}
 
 
 def _fail(name, expected, got):
-    raise ValueError(f"config field {name!r}: expected {expected}, got {got!r}")
+    raise ValueError(f"config field {name!r}: expected {expected}, got {_short(got)}")
+
+
+def _short(x, limit=200) -> str:
+    """``repr(x)`` on one line, at most ``limit`` characters (a matrix's repr spans lines)."""
+    text = " ".join(repr(x).split())
+    return text if len(text) <= limit else text[: limit - 5] + " ...)"
 
 
 def _positive(name, x, allow_zero=False, limit=WORLD_LIMIT):
-    # float() would also take "0.05" and True: a string or a bool here is a mistake
-    if isinstance(x, (str, bytes, bool, np.bool_)):
-        _fail(name, "a number", x)
+    if isinstance(x, np.ndarray) and x.ndim == 0:
+        x = x[()]
+    # float() would also take "0.05", True, a one-element array, and drop an imaginary part
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
+        _fail(name, "a real number", x)
     try:
         x = float(x)
-    except (TypeError, ValueError):
-        _fail(name, "a number", x)
+    except (TypeError, ValueError, OverflowError):
+        _fail(name, f"a finite real number <= {limit:g}", x)
     ok = math.isfinite(x) and (x >= 0 if allow_zero else x > 0) and x <= limit
     if not ok:
         _fail(name, f"a finite number >= 0 and <= {limit:g}" if allow_zero
@@ -127,10 +142,18 @@ def _positive(name, x, allow_zero=False, limit=WORLD_LIMIT):
     return x
 
 
-def _int(name, x, lo):
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < lo:
-        _fail(name, f"an integer >= {lo}", x)
+def _int(name, x, lo, hi=None, why=""):
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < lo \
+            or (hi is not None and x > hi):
+        _fail(name, f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}") + why, x)
     return int(x)
+
+
+def _name(name, x, names):
+    # a 0-d string array passes `in` but is no name (unhashable where it is looked up)
+    if not isinstance(x, str) or x not in names:
+        _fail(name, f"one of {names}", x)
+    return str(x)
 
 
 def _vec3(name, x):
@@ -140,13 +163,21 @@ def _vec3(name, x):
     return a
 
 
-def _floats(x):
-    """``x`` as a float array, or ``None`` if it is not real numbers (strings, ragged, complex)."""
+def real_array(x, kinds: str = "fiu"):
+    """``np.asarray(x)`` if its dtype kind is in ``kinds`` (real numbers), else ``None``: strings,
+    ragged lists, complex numbers, objects such as dicts (a float cast would take "0.5" and drop
+    imaginary parts)."""
     try:
         a = np.asarray(x)
     except (TypeError, ValueError):
         return None
-    return a.astype(float) if a.dtype.kind in "fiu" else None
+    return a if a.dtype.kind in kinds else None
+
+
+def _floats(x, kinds="fiu"):
+    """``x`` as a float array, or ``None`` if it is not real numbers (:func:`real_array`)."""
+    a = real_array(x, kinds)
+    return None if a is None else a.astype(float)
 
 
 def check_names(overrides: dict) -> None:
@@ -163,7 +194,8 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     """Validate ``raw`` field values and return the normalised :class:`Config`."""
     check_names(raw)
     c = dict(raw)
-    n = _int("n_agents", c.get("n_agents", 4), 2)
+    n = _int("n_agents", c.get("n_agents", 4), 2, MAX_AGENTS, " (the graph is a dense n x n "
+             "matrix)")
     planar = c.get("planar", False)
     if not isinstance(planar, (bool, np.bool_)):
         _fail("planar", "True or False", planar)
@@ -183,12 +215,15 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     weight = _positive("graph_weight", c.get("graph_weight", 1.0))
     g = c.get("graph", "ring")
     if isinstance(g, str):
-        graph = Graph.named(g, n, weight)
+        graph = Graph.named(str(g), n, weight)
     elif isinstance(g, Graph):
         graph = g
     else:
+        W = _floats(g, kinds="fiub")  # an adjacency of booleans is a weight matrix of ones
+        if W is None:
+            _fail("graph", "a graph name, a Graph, or a real n x n weight matrix", g)
         try:
-            graph = Graph(g)
+            graph = Graph(W)
         except ValueError as err:
             raise ValueError(f"config field 'graph': {err}") from None
     if graph.n != n:
@@ -229,13 +264,16 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         _fail("sensing_radius", f">= avoidance_radius = {R}, so that a body senses every body "
               "that repels it", S)
     k_near = c.get("n_nearby", None)
-    k_near = min(n - 1, 12) if k_near is None else _int("n_nearby", k_near, 0)
+    # capped at n - 1: a body never senses more bodies than there are others
+    k_near = min(n - 1, 12) if k_near is None else \
+        min(n - 1, _int("n_nearby", k_near, 0))
     k_obs = c.get("n_obstacle_slots", None)
-    k_obs = min(len(obstacles), 4) if k_obs is None else _int("n_obstacle_slots", k_obs, 0)
+    k_obs = min(len(obstacles), 4) if k_obs is None else \
+        _int("n_obstacle_slots", k_obs, 0, MAX_OBSTACLE_SLOTS)
 
     # time, speeds, reference motion
     dt = _positive("dt", c.get("dt", 0.05))
-    max_steps = _int("max_steps", c.get("max_steps", 400), 1)
+    max_steps = _int("max_steps", c.get("max_steps", 400), 1, MAX_STEPS)
     v_max = _positive("v_max", c.get("v_max", 1.0))
     w_max = _positive("w_max", c.get("w_max", 1.0))
     # keep every state, observation and reward finite: bounded reach and turn per step
@@ -251,14 +289,10 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
               (v_c.tolist(), w_c.tolist()))
 
     # reward and metrics
-    mode = c.get("reward_mode", "potential")
-    if mode not in REWARD_MODES:
-        _fail("reward_mode", f"one of {REWARD_MODES}", mode)
+    mode = _name("reward_mode", c.get("reward_mode", "potential"), REWARD_MODES)
 
     # initial poses
-    init = c.get("init", "lattice")
-    if init not in INIT_NAMES:
-        _fail("init", f"one of {INIT_NAMES}", init)
+    init = _name("init", c.get("init", "lattice"), INIT_NAMES)
     init_spacing = _positive("init_spacing", c.get("init_spacing", 1.0))
     jitter = _positive("init_jitter", c.get("init_jitter", 0.25), allow_zero=True)
     if jitter >= 0.5:
@@ -311,9 +345,9 @@ def _obstacles(obs, planar):
         if cen is not None and cen.shape == (3,):
             cen = cen[None]  # one obstacle
         if cen is None or cen.ndim != 2 or cen.shape[1] != 3:
-            _fail("obstacles", "'centres' of shape (K, 3)", obs)
+            _fail("obstacles", "real 'centres' of shape (K, 3)", obs)
         if rad is None or rad.ndim > 1:
-            _fail("obstacles", "'radii' of shape (K,)", obs)
+            _fail("obstacles", "real 'radii' of shape (K,)", obs)
         rad = rad.reshape(-1)
         if cen.shape[0] != rad.shape[0]:
             _fail("obstacles", "as many radii as centres", obs)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from envs import SCENARIOS, Config, make_config
-from envs.config import FIELD_NAMES
+from envs.config import FIELD_NAMES, MAX_AGENTS, MAX_OBSTACLE_SLOTS
 from envs.core.graph import SEED_LAPLACIAN, Graph
 
 BASE = "nonholonomic"  # 5 bodies, ring, m = 1, collisions off: every field can vary from here
@@ -341,3 +341,48 @@ def test_values_that_could_overflow_the_state_are_rejected(override, field):
 def test_reach_at_the_limit_is_accepted():
     cfg = make_config("sync", v_max=1e3, dt=1.0, max_steps=10**6)  # reach exactly 1e9
     assert cfg.v_max * cfg.dt * cfg.max_steps == 1e9
+
+
+# ---------------------------------------------------------------------------- hostile values
+@pytest.mark.parametrize("field, bad", [
+    ("max_steps", 2**63), ("max_steps", 2**64 - 1), ("max_steps", 10**30),  # int64 wraps
+    ("n_agents", 10**30), ("n_agents", MAX_AGENTS + 1),                     # dense n x n graph
+    ("n_obstacle_slots", 10**30), ("n_obstacle_slots", MAX_OBSTACLE_SLOTS + 1),
+], ids=lambda x: x if isinstance(x, str) else f"{x:.3g}")
+def test_integer_fields_are_bounded_naming_the_field(field, bad):
+    # tiny reach per step, so that only the integer bound can refuse max_steps
+    with pytest.raises(ValueError, match=f"config field '{field}': expected an integer >= \\d+ "
+                                         "and <= \\d+"):
+        make_config(BASE, v_max=1e-12, dt=1e-6, **{field: bad})
+
+
+def test_n_nearby_is_capped_at_n_minus_one():
+    for k in (4, 10**6, 10**30):
+        assert make_config("sync", n_nearby=k).n_nearby == 3  # 4 bodies: 3 others to sense
+    assert make_config("crowd", n_nearby=5).n_nearby == 5
+
+
+@pytest.mark.parametrize("field, bad", [
+    ("graph", {"a": 1}),
+    ("graph", np.array("ring")),
+    ("graph", (np.ones((5, 5)) - np.eye(5)) * (1 + 1j)),  # imaginary parts must not be dropped
+    ("reward_mode", np.array("potential")),
+    ("reward_mode", np.array(["potential"])),
+    ("init", np.array("lattice")),
+    ("init", np.array(["lattice", "ring"])),
+    ("dt", np.complex128(0.05)),
+    ("dt", np.array([0.05])),
+    ("dt", 10**400),
+    ("obstacles", {"centres": [[5, 5, 5]], "radii": [1 + 1j]}),
+], ids=lambda x: x if isinstance(x, str) else type(x).__name__)
+def test_values_of_the_wrong_kind_are_a_valueerror_naming_the_field(field, bad):
+    with pytest.raises(ValueError) as err:
+        make_config(BASE, **{field: bad})
+    msg = str(err.value)
+    assert f"config field '{field}': expected" in msg and "\n" not in msg, msg
+    assert len(msg) < 400, msg  # a matrix's repr is cut short
+
+
+def test_a_boolean_adjacency_is_a_weight_matrix_of_ones():
+    A = Graph.named("ring", 5).weights > 0
+    assert make_config(BASE, graph=A).graph == Graph.named("ring", 5)
