@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.config import real_array
 from envs.core.so3 import sk
 
 
@@ -27,6 +28,7 @@ class Policy:
         self.layout = self.env.obs_layout
         self.action_model = self.env.action_model
         self.agents = list(self.env.possible_agents)
+        self._agent_set = frozenset(self.agents)
         unknown = set(gains) - set(self.default_gains())
         if unknown:
             raise KeyError(f"{self.name}: unknown gains {sorted(unknown)}; expected "
@@ -55,17 +57,54 @@ class Policy:
         return self.action_model.encode(self.twists(np.asarray(obs, dtype=np.float64), infos))
 
     def act(self, observations: dict, infos: dict | None = None) -> dict:
-        """Actions for every live agent of ``observations`` (a ParallelEnv step's dict)."""
-        live = [a for a in self.agents if a in observations]
-        if not live:
+        """Actions for every live agent of ``observations`` (a ParallelEnv step's dict of
+        finite real arrays of the layout's width; ``ValueError``/``KeyError`` naming the body
+        otherwise, before anything is computed)."""
+        obs = self._stacked(observations)
+        if obs is None:
             return {}
-        obs = np.stack([observations[a] for a in self.agents]) if len(live) == len(self.agents) \
-            else np.stack([observations.get(a, np.zeros(self.layout.size, np.float32))
-                           for a in self.agents])
         padded = self.act_array(obs, infos)
         sizes = self.action_model.sizes
         return {a: padded[i, : sizes[i]].astype(np.float32)
                 for i, a in enumerate(self.agents) if a in observations}
+
+    def _stacked(self, observations) -> np.ndarray | None:
+        """The checked observations (n, D), a missing body's row zero; ``None`` if none live."""
+        if not isinstance(observations, dict):
+            raise ValueError(f"{self.name}: observations must be a dict agent -> array, got "
+                             f"{type(observations).__name__}")
+        if len(observations) == len(self.agents):  # the common case: one vectorised check
+            try:
+                obs = np.asarray([observations[a] for a in self.agents])
+            except (KeyError, TypeError, ValueError):
+                obs = None
+            if obs is not None and obs.shape == (len(self.agents), self.layout.size) \
+                    and obs.dtype.kind in "fiu" and np.isfinite(obs).all():
+                return obs
+        for a in observations:  # slow path: name the culprit
+            if a not in self._agent_set:
+                raise KeyError(f"{self.name}: unknown agent {a!r} in observations; agents are "
+                               f"body_0 ... body_{len(self.agents) - 1}")
+        if not observations:
+            return None
+        zero = np.zeros(self.layout.size)
+        return np.stack([zero if a not in observations else
+                         self._one_observation(a, observations[a]) for a in self.agents])
+
+    def _one_observation(self, agent, x) -> np.ndarray:
+        D = self.layout.size
+        arr = real_array(x)
+        if arr is None:
+            raise ValueError(f"{self.name}: observation of {agent} must be real numbers, shape "
+                             f"({D},); got {type(x).__name__}")
+        if arr.shape != (D,):
+            raise ValueError(f"{self.name}: observation of {agent} must have shape ({D},), got "
+                             f"{arr.shape}")
+        if not np.isfinite(arr).all():
+            bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+            raise ValueError(f"{self.name}: observation of {agent} must be finite, got "
+                             f"{arr[bad]} at index {bad}")
+        return arr
 
 
 # ------------------------------------------------------------------ observation algebra

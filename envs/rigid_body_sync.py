@@ -76,6 +76,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from .config import real_array
 from .core.batch import BatchSim
 from .scenarios import make_config
 
@@ -96,13 +97,19 @@ def _pose_option(options: dict, key: str, shape: tuple):
 
 
 def _real_array(value):
-    """``value`` as a numpy array of real numbers, or ``None`` (a float cast would take "0.5" and
-    drop imaginary parts)."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
+    """``value`` as a numpy array of real numbers (booleans too), or ``None``."""
+    return real_array(value, _REAL_KINDS)
+
+
+def check_seed(seed, where: str = "reset", allow_none: bool = True):
+    """``seed`` as a Python int (``None`` stays ``None`` if allowed); ``ValueError`` naming it
+    unless it is an integer >= 0 (a bool is not: ``True`` would silently be seed 1)."""
+    if seed is None and allow_none:
         return None
-    return arr if arr.dtype.kind in _REAL_KINDS else None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        what = "None or an integer >= 0" if allow_none else "an integer >= 0"
+        raise ValueError(f"{where}: seed must be {what}, got {seed!r}")
+    return int(seed)
 
 
 def _options_config(scenario: str, overrides: dict):
@@ -207,6 +214,7 @@ class raw_env(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
         if options is None:
             options = {}
         elif not isinstance(options, dict):

@@ -486,3 +486,87 @@ def test_reset_positions_beyond_the_world_limit_are_rejected():
     p[3] = (1e160, 0.0, 0.0)
     check_rejected(env, twin, lambda e: e.reset(options={"positions": p}), ValueError,
                    ["body_3", "positions", "1e+09"])
+
+
+# ---------------------------------------------------------------------------- seeds
+@pytest.mark.parametrize("seed", [-1, -(2**70), True, False, np.True_, 1.5, 2.0, "3", [1],
+                                  np.float64(2.0)], ids=repr)
+def test_bad_seed_is_a_valueerror_naming_it(seed):
+    env, twin = make(), make()
+    check_rejected(env, twin, lambda e: e.reset(seed=seed), ValueError,
+                   ["reset: seed must be None or an integer >= 0", f"got {seed!r}"])
+
+
+def test_a_numpy_integer_seed_is_that_seed():
+    env, twin = make(steps=0), make(steps=0)
+    o1, _ = env.reset(seed=np.int64(5))
+    o2, _ = twin.reset(seed=5)
+    assert all(np.array_equal(o1[a], o2[a]) for a in o1)
+
+
+# ---------------------------------------------------------------------------- policies
+def _policy_env(name):
+    """An env of the first scenario that policy ``name`` accepts."""
+    import baselines
+    from envs import SCENARIOS
+
+    for sc in SCENARIOS:
+        env = rigid_body_sync_v0.parallel_env(sc, max_steps=20)
+        try:
+            return env, baselines.make(name, env)
+        except ValueError:
+            continue
+    raise AssertionError(f"no scenario fits {name}")
+
+
+def _policy_names():
+    import baselines
+
+    return list(baselines.POLICIES)
+
+
+def _obs_with(agent, value):
+    def build(obs):
+        bad = {a: o.copy() for a, o in obs.items()}
+        bad[agent] = value(obs[agent])
+        return bad
+    return build
+
+
+OBS_CASES = {
+    "nan": (_obs_with("body_1", lambda o: np.r_[o[:-1], np.nan]), ValueError,
+            ["observation of body_1 must be finite"]),
+    "inf": (_obs_with("body_2", lambda o: np.full_like(o, np.inf)), ValueError,
+            ["observation of body_2 must be finite"]),
+    "short": (_obs_with("body_0", lambda o: o[:-1]), ValueError,
+              ["observation of body_0 must have shape"]),
+    "2d": (_obs_with("body_3", lambda o: o[None]), ValueError,
+           ["observation of body_3 must have shape"]),
+    "string": (_obs_with("body_1", lambda o: "near"), ValueError,
+               ["observation of body_1 must be real numbers"]),
+    "complex": (_obs_with("body_0", lambda o: o + 1j), ValueError,
+                ["observation of body_0 must be real numbers"]),
+    "none": (_obs_with("body_2", lambda o: None), ValueError,
+             ["observation of body_2 must be real numbers"]),
+    "unknown_agent": (lambda obs: dict(obs, body_99=obs["body_0"]), KeyError,
+                      ["unknown agent 'body_99'"]),
+    "list": (lambda obs: list(obs.values()), ValueError, ["observations must be a dict"]),
+    "array": (lambda obs: np.stack(list(obs.values())), ValueError,
+              ["observations must be a dict"]),
+}
+
+
+@pytest.mark.parametrize("case", list(OBS_CASES))
+@pytest.mark.parametrize("name", _policy_names())
+def test_policy_act_rejects_bad_observations_naming_the_body(name, case):
+    env, policy = _policy_env(name)
+    obs, infos = env.reset(seed=0)
+    build, exc, words = OBS_CASES[case]
+    with pytest.raises(exc) as err:
+        policy.act(build(obs), infos)
+    for w in words:
+        assert w in str(err.value), f"{w!r} not in {err.value}"
+    assert policy.name in str(err.value)
+    # and a good call afterwards still acts, with finite actions
+    acts = policy.act(obs, infos)
+    assert acts.keys() == obs.keys() and all(np.isfinite(a).all() for a in acts.values())
