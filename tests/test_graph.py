@@ -201,3 +201,107 @@ def test_weights_are_read_only_and_copied():
     assert g.weights[0, 1] == 1.0
     with pytest.raises(ValueError):
         g.weights[0, 1] = 3.0
+
+
+# ---------------------------------------------------------------- sparse storage (issue 8)
+
+
+def _dense_named(name, n, weight):
+    """The dense construction the sparse builders replaced: a reference for them."""
+    A = np.zeros((n, n))
+    idx = np.arange(n)
+    if name == "complete":
+        A[:] = 1.0
+    elif name == "ring":
+        A[idx, (idx + 1) % n] = 1.0
+    elif name == "line":
+        A[idx[:-1], idx[1:]] = 1.0
+    elif name == "star":
+        A[0, 1:] = 1.0
+    elif name == "grid":
+        cols = int(np.ceil(np.sqrt(n)))
+        right = idx[(idx % cols != cols - 1) & (idx + 1 < n)]
+        A[right, right + 1] = 1.0
+        down = idx[idx + cols < n]
+        A[down, down + cols] = 1.0
+    A = np.maximum(A, A.T)
+    np.fill_diagonal(A, 0.0)
+    return A * weight
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 16, 17, 50])
+@pytest.mark.parametrize("name", [x for x in GRAPH_NAMES if x != "seed_example"])
+def test_sparse_named_graphs_equal_the_dense_construction(name, n):
+    g = Graph.named(name, n, 0.7)
+    ref = Graph(_dense_named(name, n, 0.7))
+    assert g == ref and hash(g) == hash(ref)
+    np.testing.assert_array_equal(g.weights, _dense_named(name, n, 0.7))
+    np.testing.assert_array_equal(g.laplacian_sparse.toarray(), ref.laplacian)
+    np.testing.assert_array_equal(g.weights_sparse.toarray(), ref.weights)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("n", [2, 3, 7, 40])
+def test_sparse_gamma_equals_the_dense_null_vector(seed, n):
+    """SPEC 3: the sparse LU solve of large graphs gives the SVD null vector to 1e-12."""
+    from envs.core.graph import left_null_vector
+
+    g = Graph(random_digraph(np.random.default_rng(seed), n))
+    np.testing.assert_array_equal(g.laplacian_sparse.toarray(), g.laplacian)
+    np.testing.assert_allclose(left_null_vector(g.laplacian_sparse), g.gamma, rtol=0, atol=1e-12)
+
+
+def test_large_graphs_are_sparse_and_dense_views_are_bounded():
+    from envs.core.graph import DENSE_MAX, GAMMA_DENSE_MAX, left_null_vector
+
+    n = 100_000
+    g = Graph.named("grid", n)  # would be 80 GB dense
+    assert g.weights_sparse.nnz == g.num_edges < 4 * n and g.max_degree == 4
+    indptr, indices, w = g.csr()
+    assert indptr[-1] == indices.size == w.size == g.num_edges
+    with pytest.raises(ValueError, match="dense views stop at"):
+        g.weights
+    with pytest.raises(ValueError, match="use laplacian_sparse"):
+        g.laplacian
+    gamma = g.gamma  # sparse solve: uniform for an undirected graph
+    np.testing.assert_allclose(gamma, 1 / np.sqrt(n), rtol=1e-9)
+    assert DENSE_MAX > GAMMA_DENSE_MAX
+    # a directed graph above the dense-gamma size: L^T gamma = 0
+    m = GAMMA_DENSE_MAX + 50
+    d = Graph(random_digraph(np.random.default_rng(0), m))
+    gd = d.gamma
+    assert np.all(gd > 0)
+    np.testing.assert_allclose(d.laplacian.T @ gd, 0.0, atol=1e-12 * np.abs(d.laplacian).max())
+    np.testing.assert_allclose(left_null_vector(d.laplacian_sparse), gd, atol=0, rtol=0)
+
+
+def test_bounds_on_bodies_and_weights():
+    """issue 7 items 15, 16: explicit weights are bounded as graph_weight is; a complete graph
+    and the number of bodies are bounded; complex weights are refused, not truncated."""
+    from envs.core.graph import COMPLETE_MAX, MAX_BODIES, WEIGHT_LIMIT
+
+    for big in (float(np.finfo(np.float32).max) * 2, 1e300, WEIGHT_LIMIT * 1.5):
+        with pytest.raises(ValueError, match=r"weights must be <= 1e\+09 \(as graph_weight\)"):
+            Graph([[0, big], [1, 0]])
+    Graph([[0, WEIGHT_LIMIT], [1, 0]])  # the bound itself is allowed
+    with pytest.raises(ValueError, match="weight must be > 0 and <= 1e"):
+        Graph.named("ring", 4, 1e300)
+    with pytest.raises(ValueError, match=f"'complete' is limited to {COMPLETE_MAX} bodies"):
+        Graph.named("complete", COMPLETE_MAX + 1)
+    with pytest.raises(ValueError, match=f"at most {MAX_BODIES} bodies"):
+        Graph.named("ring", MAX_BODIES + 1)
+    with pytest.raises(ValueError, match="real numbers"):
+        Graph([[0, 1 + 1j], [1, 0]])
+    with pytest.raises(ValueError, match="real numbers"):
+        Graph({"a": 1})
+
+
+def test_sparse_input_and_pickle():
+    import pickle
+
+    import scipy.sparse as sp
+
+    W = random_digraph(np.random.default_rng(3), 9)
+    g = Graph(sp.csr_matrix(W))
+    assert g == Graph(W) and pickle.loads(pickle.dumps(g)) == g
+    assert g.max_weight == W.max()

@@ -1,13 +1,19 @@
-"""The communication graph (SPEC 3).
+"""The communication graph (SPEC 3), held as a sparse matrix.
 
 ``weights[i, j] = w_ij > 0`` iff body ``i`` receives body ``j``'s information (``j`` in ``N_i``).
 ``L = D - W`` with ``D = diag(sum_j w_ij)``; ``gamma`` is the positive, unit-norm left null vector.
+Named graphs are built as CSR directly (``ring`` on 100,000 bodies holds 200,000 weights, not
+10^10); dense views are given on request up to :data:`DENSE_MAX` bodies.
 """
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.linalg import null_space
 from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import splu
+
+from .initial import WORLD_LIMIT
 
 GRAPH_NAMES = ("ring", "complete", "line", "star", "grid", "seed_example")
 
@@ -16,38 +22,113 @@ SEED_LAPLACIAN = np.array(
     [[6.0, -1.0, -5.0, 0.0], [0.0, 2.0, -2.0, 0.0], [0.0, 0.0, 3.0, -3.0], [-4.0, 0.0, 0.0, 4.0]]
 )
 
+#: largest weight accepted, as for ``graph_weight``: keeps observations (float32) and V_i finite
+WEIGHT_LIMIT = WORLD_LIMIT
+#: most bodies of any graph (a bound on memory: the step holds ~1 kB a body)
+MAX_BODIES = 1_000_000
+#: most bodies of a ``complete`` graph: n (n - 1) weights, and observations 14 (n - 1) wide
+COMPLETE_MAX = 1000
+#: most bodies for which dense ``weights`` / ``laplacian`` views are built (8 n^2 bytes each)
+DENSE_MAX = 4096
+#: up to this many bodies ``gamma`` is the SVD null vector, above it a sparse LU solve
+GAMMA_DENSE_MAX = 256
+
+
+def left_null_vector(L) -> np.ndarray:
+    """Positive unit-norm ``gamma`` with ``L^T gamma = 0`` for the sparse Laplacian ``L`` of a
+    strongly connected graph (SPEC 3): the kernel is one-dimensional, so replacing the last
+    equation of ``L^T g = 0`` by ``sum g = 1`` gives a nonsingular system, solved by sparse LU."""
+    n = L.shape[0]
+    T = sp.coo_matrix(sp.csr_matrix(L).T)
+    keep = T.row != n - 1
+    rows = np.concatenate([T.row[keep], np.full(n, n - 1)])
+    cols = np.concatenate([T.col[keep], np.arange(n)])
+    A = sp.csc_matrix((np.concatenate([T.data[keep], np.ones(n)]), (rows, cols)), shape=(n, n))
+    b = np.zeros(n)
+    b[n - 1] = 1.0
+    lu = splu(A, permc_spec="MMD_AT_PLUS_A")  # far less fill-in than COLAMD on grids
+    g = lu.solve(b)
+    for _ in range(3):  # iterative refinement: the LU of a large grid loses ~1e-8 alone
+        g -= lu.solve(A @ g - b)
+    return g / np.linalg.norm(g)
+
+
+def _canonical(S, n):
+    S = sp.csr_matrix(S, shape=(n, n), dtype=float)
+    S.sum_duplicates()
+    S.eliminate_zeros()
+    S.sort_indices()
+    S.indptr = S.indptr.astype(np.int64)
+    S.indices = S.indices.astype(np.int64)
+    return S
+
 
 class Graph:
     """A fixed weighted digraph on ``n`` bodies, validated on construction.
 
-    Raises ``ValueError`` for a non-square, non-finite or negative weight matrix, a self-loop, or
-    a graph that is not strongly connected (SPEC 3, A2): no controller here can synchronize a
-    disconnected group.
+    ``weights`` is an n x n array-like or a scipy sparse matrix. Raises ``ValueError`` for a
+    non-square, non-real, non-finite, negative or too large (> :data:`WEIGHT_LIMIT`) weight, a
+    self-loop, more than :data:`MAX_BODIES` bodies, or a graph that is not strongly connected
+    (SPEC 3, A2): no controller here can synchronize a disconnected group.
     """
 
     def __init__(self, weights, *, tol: float = 1e-12):
-        W = np.array(weights, dtype=float)
-        if W.ndim != 2 or W.shape[0] != W.shape[1]:
-            raise ValueError(f"graph: weights must be an n x n matrix, got shape {W.shape}")
-        if W.shape[0] < 2:
-            raise ValueError(f"graph: need at least 2 bodies, got {W.shape[0]}")
-        if not np.all(np.isfinite(W)):
-            i, j = np.argwhere(~np.isfinite(W))[0]
-            raise ValueError(f"graph: weights must be finite, got w[{i},{j}] = {W[i, j]}")
-        if np.any(W < 0):
-            i, j = np.argwhere(W < 0)[0]
-            raise ValueError(f"graph: weights must be >= 0, got w[{i},{j}] = {W[i, j]}")
-        if np.any(np.diag(W) != 0):
-            i = int(np.flatnonzero(np.diag(W))[0])
-            raise ValueError(f"graph: no self-loops, got w[{i},{i}] = {W[i, i]}")
+        if sp.issparse(weights):
+            if weights.ndim != 2 or weights.shape[0] != weights.shape[1]:
+                raise ValueError(f"graph: weights must be an n x n matrix, got shape "
+                                 f"{weights.shape}")
+            if weights.dtype.kind not in "fiub":
+                raise ValueError(f"graph: weights must be real numbers, got dtype "
+                                 f"{weights.dtype}")
+            n = weights.shape[0]
+            S = sp.coo_matrix(weights)
+            rows, cols, vals = S.row, S.col, S.data.astype(float)
+        else:
+            try:
+                W = np.asarray(weights)
+            except (TypeError, ValueError):
+                W = None
+            if W is None or W.dtype.kind not in "fiub":
+                raise ValueError(f"graph: weights must be an n x n matrix of real numbers, got "
+                                 f"{type(weights).__name__} {weights!r:.80}")
+            W = W.astype(float)
+            if W.ndim != 2 or W.shape[0] != W.shape[1]:
+                raise ValueError(f"graph: weights must be an n x n matrix, got shape {W.shape}")
+            n = W.shape[0]
+            rows, cols = np.nonzero(W != 0)  # NaN != 0: kept, and refused below
+            vals = W[rows, cols]
+        if n < 2:
+            raise ValueError(f"graph: need at least 2 bodies, got {n}")
+        if n > MAX_BODIES:
+            raise ValueError(f"graph: at most {MAX_BODIES} bodies, got {n}")
+        bad = np.flatnonzero(~np.isfinite(vals))
+        if bad.size:
+            k = bad[0]
+            raise ValueError(f"graph: weights must be finite, got w[{rows[k]},{cols[k]}] = "
+                             f"{vals[k]}")
+        bad = np.flatnonzero(vals > WEIGHT_LIMIT)
+        if bad.size:
+            k = bad[0]
+            raise ValueError(f"graph: weights must be <= {WEIGHT_LIMIT:g} (as graph_weight), got "
+                             f"w[{rows[k]},{cols[k]}] = {vals[k]}")
+        bad = np.flatnonzero(vals < 0)
+        if bad.size:
+            k = bad[0]
+            raise ValueError(f"graph: weights must be >= 0, got w[{rows[k]},{cols[k]}] = "
+                             f"{vals[k]}")
+        loops = np.flatnonzero(rows == cols)
+        if loops.size:
+            k = loops[0]
+            raise ValueError(f"graph: no self-loops, got w[{rows[k]},{rows[k]}] = {vals[k]}")
         self._tol = tol
-        self._W = W
-        self._W.setflags(write=False)
-        if not self.is_strongly_connected:
-            n_comp, labels = connected_components(W > 0, directed=True, connection="strong")
+        self._S = _canonical(sp.coo_matrix((vals, (rows, cols)), shape=(n, n)), n)
+        self._dense = None
+        n_comp, labels = connected_components(self._S, directed=True, connection="strong")
+        if n_comp != 1:
+            shown = labels.tolist() if n <= 64 else f"{labels[:64].tolist()} ..."
             raise ValueError(
                 f"graph: must be strongly connected (SPEC 3, A2); it has {n_comp} strongly "
-                f"connected components, labels {labels.tolist()}"
+                f"connected components, labels {shown}"
             )
 
     # ------------------------------------------------------------------ builders
@@ -71,8 +152,9 @@ class Graph:
 
     @classmethod
     def named(cls, name: str, n: int, weight: float = 1.0) -> "Graph":
-        """Undirected ``ring``, ``complete``, ``line``, ``star`` (hub 0), ``grid`` (row-major on
-        ``ceil(sqrt(n))`` columns), or the directed ``seed_example`` (n = 4, SPEC 3)."""
+        """Undirected ``ring``, ``complete`` (up to :data:`COMPLETE_MAX` bodies), ``line``,
+        ``star`` (hub 0), ``grid`` (row-major on ``ceil(sqrt(n))`` columns), or the directed
+        ``seed_example`` (n = 4, SPEC 3); built as sparse arcs, never as a dense matrix."""
         if name not in GRAPH_NAMES:
             raise KeyError(f"graph: unknown name {name!r}; expected one of {GRAPH_NAMES}")
         if name == "seed_example":
@@ -81,46 +163,84 @@ class Graph:
             return cls.from_laplacian(SEED_LAPLACIAN * weight)
         if n < 2:
             raise ValueError(f"graph: need at least 2 bodies, got n_agents = {n}")
-        if not (np.isfinite(weight) and weight > 0):
-            raise ValueError(f"graph: weight must be > 0, got {weight}")
-        A = np.zeros((n, n))
+        if n > MAX_BODIES:
+            raise ValueError(f"graph: at most {MAX_BODIES} bodies, got n_agents = {n}")
+        if name == "complete" and n > COMPLETE_MAX:
+            raise ValueError(f"graph: 'complete' is limited to {COMPLETE_MAX} bodies (n (n - 1) "
+                             f"weights, observations 14 (n - 1) wide), got n_agents = {n}; use "
+                             "'grid', 'ring', 'line' or 'star'")
+        if not (np.isfinite(weight) and 0 < weight <= WEIGHT_LIMIT):
+            raise ValueError(f"graph: weight must be > 0 and <= {WEIGHT_LIMIT:g}, got {weight}")
         idx = np.arange(n)
         if name == "complete":
-            A[:] = 1.0
+            src, dst = np.repeat(idx, n), np.tile(idx, n)
         elif name == "ring":
-            A[idx, (idx + 1) % n] = 1.0
+            src, dst = idx, (idx + 1) % n
         elif name == "line":
-            A[idx[:-1], idx[1:]] = 1.0
+            src, dst = idx[:-1], idx[1:]
         elif name == "star":
-            A[0, 1:] = 1.0
-        elif name == "grid":
+            src, dst = np.zeros(n - 1, np.int64), idx[1:]
+        else:  # grid
             cols = int(np.ceil(np.sqrt(n)))
             right = idx[(idx % cols != cols - 1) & (idx + 1 < n)]
-            A[right, right + 1] = 1.0
             down = idx[idx + cols < n]
-            A[down, down + cols] = 1.0
-        A = np.maximum(A, A.T)
-        np.fill_diagonal(A, 0.0)
-        return cls(A * weight)
+            src, dst = np.concatenate([right, down]), np.concatenate([right + 1, down + cols])
+        keep = src != dst
+        src, dst = src[keep], dst[keep]
+        # symmetrize (the arcs both ways, duplicates merged to one weight)
+        rows, cols = np.concatenate([src, dst]), np.concatenate([dst, src])
+        A = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+        A.data[:] = weight
+        return cls(A)
 
     # ------------------------------------------------------------------ properties
     @property
     def n(self) -> int:
-        return self._W.shape[0]
+        return self._S.shape[0]
+
+    @property
+    def weights_sparse(self):
+        """``W`` as a scipy CSR matrix (a copy; sorted indices, no explicit zeros)."""
+        return self._S.copy()
+
+    @property
+    def laplacian_sparse(self):
+        """``L = D - W`` as a scipy CSR matrix (SPEC 3)."""
+        return _canonical(sp.diags(self._degrees()) - self._S, self.n)
+
+    def _degrees(self) -> np.ndarray:
+        """``sum_j w_ij``, one summation order for the dense and the sparse ``L``."""
+        return np.asarray(self._S.sum(axis=1)).ravel()
+
+    def _check_dense(self, what):
+        if self.n > DENSE_MAX:
+            raise ValueError(f"graph: a dense {what} of {self.n} bodies needs {8 * self.n**2:.3g} "
+                             f"bytes; dense views stop at {DENSE_MAX} bodies (use "
+                             f"{what}_sparse)")
 
     @property
     def weights(self) -> np.ndarray:
-        """``W`` (read-only view)."""
-        return self._W
+        """``W`` as a dense read-only array (up to :data:`DENSE_MAX` bodies)."""
+        if self._dense is None:
+            self._check_dense("weights")
+            W = self._S.toarray()
+            W.setflags(write=False)
+            self._dense = W
+        return self._dense
 
     @property
     def laplacian(self) -> np.ndarray:
-        """``L = D - W`` (SPEC 3)."""
-        return np.diag(self._W.sum(axis=1)) - self._W
+        """``L = D - W`` (SPEC 3), dense (up to :data:`DENSE_MAX` bodies)."""
+        self._check_dense("laplacian")
+        return np.diag(self._degrees()) - self.weights
 
     @property
     def gamma(self) -> np.ndarray:
         """Positive unit-norm left null vector: ``L.T @ gamma = 0`` (SPEC 3)."""
+        if self.n > GAMMA_DENSE_MAX:
+            if self.is_balanced:  # 1^T L = 0 exactly
+                return np.full(self.n, 1.0 / np.sqrt(self.n))
+            return left_null_vector(self.laplacian_sparse)
         ns = null_space(self.laplacian.T)
         g = ns[:, 0]
         g = g * np.sign(g[np.argmax(np.abs(g))])
@@ -129,40 +249,54 @@ class Graph:
     @property
     def is_symmetric(self) -> bool:
         """Symmetric weights, i.e. an undirected graph (SPEC 3, SA2/SA3)."""
-        return bool(np.allclose(self._W, self._W.T, atol=self._tol, rtol=0.0))
+        D = self._S - self._S.T
+        return bool(D.nnz == 0 or np.abs(D.data).max() <= self._tol)
 
     @property
     def is_strongly_connected(self) -> bool:
-        n_comp, _ = connected_components(self._W > 0, directed=True, connection="strong")
-        return n_comp == 1
+        return True  # checked on construction
 
     @property
     def is_balanced(self) -> bool:
         """In-weight equals out-weight at every node (``1^T L = 0``)."""
-        return bool(np.allclose(self._W.sum(axis=0), self._W.sum(axis=1), atol=1e-9))
+        S = self._S
+        return bool(np.allclose(np.asarray(S.sum(axis=0)).ravel(),
+                                np.asarray(S.sum(axis=1)).ravel(), atol=1e-9))
 
     @property
     def max_degree(self) -> int:
         """Largest number of neighbours any body receives from."""
-        return int((self._W > 0).sum(axis=1).max())
+        return int(np.diff(self._S.indptr).max())
+
+    @property
+    def max_weight(self) -> float:
+        """Largest weight (the bound of the ``weight`` observation field)."""
+        return float(self._S.data.max())
+
+    @property
+    def num_edges(self) -> int:
+        """Number of arcs ``(i, j)`` with ``w_ij > 0``."""
+        return int(self._S.nnz)
 
     def csr(self):
         """Neighbour lists as CSR arrays ``(indptr, indices, weights)`` in increasing ``j``."""
-        mask = self._W > 0
-        counts = mask.sum(axis=1)
-        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        rows, cols = np.nonzero(mask)
-        return indptr, cols.astype(np.int64), self._W[rows, cols].astype(float)
+        S = self._S
+        return S.indptr.copy(), S.indices.copy(), S.data.copy()
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, Graph) and np.array_equal(self._W, other._W)
+        if not isinstance(other, Graph) or other.n != self.n:
+            return False
+        a, b = self._S, other._S
+        return (np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
+                and np.array_equal(a.data, b.data))
 
     def __hash__(self):
-        return hash(self._W.tobytes())
+        S = self._S
+        return hash((self.n, S.indptr.tobytes(), S.indices.tobytes(), S.data.tobytes()))
 
     def __repr__(self) -> str:
         kind = "undirected" if self.is_symmetric else "directed"
-        return f"Graph(n={self.n}, {kind}, edges={int((self._W > 0).sum())})"
+        return f"Graph(n={self.n}, {kind}, edges={self.num_edges})"
 
     def __reduce__(self):
-        return (Graph, (np.array(self._W),))
+        return (Graph, (self._S.copy(),))
