@@ -21,6 +21,7 @@ DEFAULTS: dict = {
     "baseline": None,  # the scripted policy it is compared with (baselines.POLICIES)
     "algo": "ppo",
     "timesteps": 20_000_000,  # agent-steps (SB3 counts every slot: envs x bodies)
+    "max_minutes": None,  # stop at the first rollout end after this much wall time
     "num_envs": 32,
     "seed": 1_000_000,  # env e trains from seeded_rng(seed + e); evaluation uses seeds < seed
     "torch_threads": 1,
@@ -45,12 +46,12 @@ def _check_keys(cfg: dict, ref: dict, where: str) -> None:
     for key, value in cfg.items():
         if key not in ref:
             close = difflib.get_close_matches(key, list(ref), n=1)
-            hint = f"; did you mean {where}{close[0]!r}?" if close else ""
-            raise KeyError(f"training config: unknown key {where}{key!r}{hint} Known: "
+            hint = f"; did you mean '{where}{close[0]}'?" if close else ""
+            raise KeyError(f"training config: unknown key '{where}{key}'{hint} Known: "
                            f"{sorted(ref)}")
         if isinstance(ref[key], dict) and key != "overrides":
             if not isinstance(value, dict):
-                raise ValueError(f"training config: {where}{key!r} must be a mapping, got "
+                raise ValueError(f"training config: '{where}{key}' must be a mapping, got "
                                  f"{value!r}")
             _check_keys(value, ref[key], f"{where}{key}.")
 
@@ -100,6 +101,10 @@ def validate(cfg: dict) -> dict:
         lo = 0 if key in ("checkpoint_every", "eval_seeds") else 1
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"training config: {key} must be an integer >= {lo}, got {v!r}")
+    mm = cfg["max_minutes"]
+    if mm is not None and (isinstance(mm, bool) or not isinstance(mm, (int, float))
+                           or not mm > 0):
+        raise ValueError(f"training config: max_minutes must be a number > 0 or null, got {mm!r}")
     if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
         raise ValueError(f"training config: seed must be an integer >= 0, got {cfg['seed']!r}")
     if cfg["eval_seeds"] > cfg["seed"]:

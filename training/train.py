@@ -10,7 +10,8 @@
 learning curve: SPEC 7 figures of the episodes finished in each rollout), ``tb/`` (TensorBoard:
 SB3's own figures plus ``spec7/success``, ``spec7/e_p``, ``spec7/e_R``, ``spec7/collided``,
 ``spec7/min_clearance``), ``checkpoints/`` (model and ``VecNormalize`` statistics every
-``checkpoint_every`` agent-steps); at the end ``model.zip``, ``vecnormalize.pkl``, the torch-free
+``checkpoint_every`` agent-steps); training stops at ``timesteps`` or, with ``max_minutes``, at
+the first rollout after that much wall time; at the end ``model.zip``, ``vecnormalize.pkl``, the torch-free
 ``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command, wall time, throughput,
 versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. eval_seeds - 1``,
 which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
@@ -120,7 +121,7 @@ def action_filter(cfg: dict, venv):
     return composed
 
 
-def _make_callback(out: str, checkpoint_every: int, t_start: float):
+def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None):
     """The training callback (built here: SB3's ``BaseCallback`` needs torch)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -133,6 +134,7 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float):
             self.episodes = []
             self.returns = []
             self.next_ckpt = None
+            self.stopped_early = False
             self.curve = os.path.join(out, "curve.csv")
             self.last = (time.time(), 0)
 
@@ -146,6 +148,10 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float):
             self.last = (time.time(), self.model.num_timesteps)
 
         def _on_step(self) -> bool:
+            if self.stopped_early:
+                # set at the last rollout's end, which has been trained on since: SB3 drops
+                # only this one step of the new rollout
+                return False
             for info in self.locals["infos"]:
                 m = info.get("metrics")
                 if m is not None:
@@ -194,6 +200,8 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float):
                 csv.writer(f).writerow([_fmt(row.get(k)) for k in CURVE_FIELDS])
             self.episodes = []
             self.returns = []
+            if max_minutes is not None and now - t_start >= 60.0 * max_minutes:
+                self.stopped_early = True
 
     return TrainingCallback()
 
@@ -232,7 +240,10 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
+    import baselines.evaluate  # noqa: F401  (now: the end of a long run must not meet an edit)
+
     from .export import export_policy
+    from .policy import load_policy  # noqa: F401
     from .vec_env import make_vec_env
 
     torch.set_num_threads(cfg["torch_threads"])
@@ -256,7 +267,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
     t0 = time.time()
     start = model.num_timesteps
-    callback = _make_callback(out, cfg["checkpoint_every"], t0)
+    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"])
     remaining = max(cfg["timesteps"] - start, 0)
     model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=False)
@@ -267,12 +278,20 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     export_policy(model, norm, policy_meta(cfg, venv, model.num_timesteps),
                   os.path.join(out, "policy.npz"), overwrite=True)
     info = _train_info(cfg, out, command, start, model.num_timesteps, wall)
+    info["stopped_by_max_minutes"] = bool(callback.stopped_early)
+    write_info(out, info)  # before the evaluation: a failure there must not lose the record
+    venv.close()
     if cfg["eval_seeds"]:
         info["eval"] = quick_eval(cfg, out)
-    with open(os.path.join(out, "train_info.json"), "w", encoding="utf-8") as f:
-        json.dump(info, f, indent=2, default=str)
-    venv.close()
+        write_info(out, info)
     return info
+
+
+def write_info(out: str, info: dict) -> None:
+    tmp = os.path.join(out, "train_info.json.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(info, f, indent=2, default=str)
+    os.replace(tmp, os.path.join(out, "train_info.json"))
 
 
 def _train_info(cfg, out, command, start, end, wall) -> dict:

@@ -8,4 +8,5 @@ scenario: nonholonomic
 overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.01}
 baseline: nonholonomic
 timesteps: 30000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32

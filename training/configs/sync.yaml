@@ -5,4 +5,5 @@ scenario: sync
 overrides: {reward_mode: log_progress}
 baseline: passivity
 timesteps: 20000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32

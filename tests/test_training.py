@@ -1,0 +1,218 @@
+"""Training end to end on a few thousand agent-steps: configs, the CLI and its output folder,
+export (numpy == torch), load_policy in the harness, residual and filtered training, compare."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from training import config as tc  # noqa: E402
+from training.train import main as train_main  # noqa: E402
+
+TINY = ["--num-envs", "2", "--set", "ppo.n_steps=64", "--set", "ppo.batch_size=128",
+        "--set", "ppo.n_epochs=2", "--set", "checkpoint_every=512", "--set", "eval_seeds=2",
+        "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "sync")
+    rc = train_main(["--scenario", "sync", "--out", out, "--timesteps", "1024",
+                     "--override", "max_steps=40"] + TINY)
+    assert rc == 0
+    return out
+
+
+# ---------------------------------------------------------------------- configs
+def test_config_defaults_files_and_dotted_settings():
+    cfg = tc.load_config(tc.config_path("sync"), sets=["ppo.learning_rate=1e-4"],
+                         overrides={"max_steps": 50}, num_envs=4)
+    assert cfg["name"] == "sync" and cfg["scenario"] == "sync"
+    assert cfg["ppo"]["learning_rate"] == 1e-4 and cfg["ppo"]["n_steps"] == 128
+    assert cfg["overrides"] == {"reward_mode": "log_progress", "max_steps": 50}
+    assert cfg["num_envs"] == 4 and cfg["torch_threads"] == 1
+
+
+@pytest.mark.parametrize("sets, match", [
+    (["ppo.learnig_rate=1e-4"], "did you mean 'ppo.learning_rate'"),
+    (["timestep=5"], "timesteps"),
+    (["num_envs=0"], "num_envs"),
+    (["eval_seeds=2000000"], "below the training seed"),
+    (["policy.activation=gelu"], "activation"),
+    (["max_minutes=-1"], "max_minutes"),
+])
+def test_bad_training_settings_name_the_key(sets, match):
+    with pytest.raises((KeyError, ValueError), match=match):
+        tc.load_config(tc.config_path("sync"), sets=sets)
+
+
+def test_config_names_cannot_leave_the_config_folder():
+    with pytest.raises(ValueError, match="letters"):
+        tc.config_path("../../etc/passwd")
+    with pytest.raises(KeyError, match="shipped configs"):
+        tc.config_path("no_such_config")
+
+
+# ---------------------------------------------------------------------- the run
+def test_a_tiny_run_writes_everything_and_its_curve(tiny_run):
+    for f in ("config.yaml", "curve.csv", "model.zip", "vecnormalize.pkl", "policy.npz",
+              "train_info.json", "eval.json", "tb", "checkpoints"):
+        assert os.path.exists(os.path.join(tiny_run, f)), f
+    info = json.load(open(os.path.join(tiny_run, "train_info.json")))
+    assert info["timesteps"] >= 1024 and info["torch_threads"] == 1
+    assert info["segments"][0]["command"].startswith("python -m training.train")
+    rows = open(os.path.join(tiny_run, "curve.csv")).read().splitlines()
+    assert rows[0].startswith("timesteps,wall_s,episodes,success_rate")
+    assert len(rows) >= 3  # a row per rollout
+    saved = tc.load_config(os.path.join(tiny_run, "config.yaml"))
+    assert saved["overrides"]["max_steps"] == 40 and saved["num_envs"] == 2
+
+
+def test_numpy_policy_equals_the_torch_forward(tiny_run):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from training import make_vec_env
+    from training.policy import read_policy_file
+
+    mlp, meta = read_policy_file(os.path.join(tiny_run, "policy.npz"))
+    venv = make_vec_env("sync", 3, seed=9, **meta["overrides"])
+    norm = VecNormalize.load(os.path.join(tiny_run, "vecnormalize.pkl"), venv)
+    norm.training = False
+    model = PPO.load(os.path.join(tiny_run, "model.zip"), device="cpu")
+    obs = venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        torch_act, _ = model.predict(norm.normalize_obs(obs), deterministic=True)
+        np.testing.assert_allclose(mlp(obs), torch_act, rtol=0, atol=1e-6)
+        obs, *_ = venv.step(rng.uniform(-1, 1, (venv.num_envs, venv.action_size)))
+
+
+def test_the_learned_policy_runs_in_the_harness_and_is_deterministic(tiny_run):
+    from baselines.evaluate import evaluate
+    from training import load_policy
+
+    def run():
+        return evaluate("sync", lambda env: load_policy(tiny_run, env), [3, 4],
+                        overrides={"reward_mode": "log_progress", "max_steps": 40},
+                        record=False)
+
+    a, b = run(), run()
+    assert a.rows == b.rows and a.summary["episodes"] == 2
+    assert a.policy == "learned"
+
+
+def test_load_policy_refuses_an_env_of_another_layout(tiny_run):
+    from envs import rigid_body_sync_v0
+    from training import load_policy
+
+    env = rigid_body_sync_v0.parallel_env("sync", n_nearby=1)
+    with pytest.raises(ValueError, match="n_nearby"):
+        load_policy(tiny_run, env)
+    with pytest.raises(FileNotFoundError):
+        load_policy(os.path.join(tiny_run, "nothing"), env)
+
+
+def test_out_folder_is_checked_first_and_resume_continues(tiny_run, tmp_path, capsys):
+    # a non-empty --out is refused before anything runs
+    rc = train_main(["--scenario", "sync", "--out", tiny_run, "--timesteps", "512"] + TINY)
+    assert rc == 2 and "not empty" in capsys.readouterr().err
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert train_main(["--scenario", "sync", "--out", str(f), "--timesteps", "512"] + TINY) == 2
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    rc = train_main(["--scenario", "sync", "--out", str(tmp_path / "other"), "--timesteps",
+                     "512", "--overwrite"] + TINY)
+    assert rc == 2 and "did not write" in capsys.readouterr().err
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+    # resume goes on from the newest checkpoint to the new total, adding to the curve
+    before = open(os.path.join(tiny_run, "curve.csv")).read().splitlines()
+    rc = train_main(["--scenario", "sync", "--out", tiny_run, "--timesteps", "2048",
+                     "--resume"] + TINY)
+    assert rc == 0
+    info = json.load(open(os.path.join(tiny_run, "train_info.json")))
+    assert info["timesteps"] >= 2048 and len(info["segments"]) == 2
+    after = open(os.path.join(tiny_run, "curve.csv")).read().splitlines()
+    assert after[:len(before)] == before and len(after) > len(before)
+
+
+@pytest.mark.parametrize("extra", [["--residual", "avoidance"], ["--safety-filter"]])
+def test_residual_and_filtered_training_run_and_load(extra, tmp_path):
+    from baselines.evaluate import evaluate
+    from training import load_policy
+
+    out = str(tmp_path / "run")
+    rc = train_main(["--scenario", "formation_obstacles", "--out", out, "--timesteps", "768",
+                     "--override", "max_steps=30"] + TINY + extra)
+    assert rc == 0
+    res = evaluate("formation_obstacles", lambda env: load_policy(out, env), [0],
+                   overrides={"max_steps": 30, "n_nearby": 5, "reward_mode": "log_progress",
+                              "effort_weight": 0.01}, record=False)
+    assert res.summary["episodes"] == 1
+
+
+def test_residual_policy_with_zero_output_is_its_base_policy(tiny_run, tmp_path):
+    """``residual_action(base, 0, s) = base``: a residual MLP whose last layer is zero acts as
+    its base policy, in the harness, bit for bit."""
+    from baselines.evaluate import evaluate
+    from training.policy import load_policy
+
+    data = dict(np.load(os.path.join(tiny_run, "policy.npz")))
+    k = max(int(key[1:]) for key in data if key.startswith("w"))
+    data[f"w{k}"] = np.zeros_like(data[f"w{k}"])
+    data[f"b{k}"] = np.zeros_like(data[f"b{k}"])
+    meta = json.loads(str(data["meta"]))
+    meta.update(residual="passivity", residual_scale=0.5)
+    data["meta"] = np.str_(json.dumps(meta))
+    path = str(tmp_path / "residual.npz")
+    np.savez(path, **data)
+    kw = dict(overrides={"reward_mode": "log_progress", "max_steps": 40}, record=False)
+    a = evaluate("sync", lambda env: load_policy(path, env), [1], **kw)
+    b = evaluate("sync", "passivity", [1], **kw)
+    assert a.rows[0]["final_e_p"] == b.rows[0]["final_e_p"]
+    assert a.rows[0]["effort"] == b.rows[0]["effort"]
+
+
+def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
+    import shutil
+
+    import training.shipped as shipped
+    from training import compare
+
+    root = tmp_path / "policies"
+    shutil.copytree(tiny_run, root / "tiny_sync")
+    monkeypatch.setattr(shipped, "POLICY_DIR", str(root))
+    assert shipped.shipped_policies()["tiny_sync"][0] == "sync"
+    out = tmp_path / "cmp"
+    rc = compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet"])
+    assert rc == 0
+    text = (out / "tiny_sync" / "results.md").read_text()
+    assert "learned (tiny_sync)" in text and "| passivity |" in text
+    assert (out / "tiny_sync" / "compare_e_p.png").exists()
+    assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
+
+
+def test_running_a_shipped_policy_needs_no_torch():
+    """``load_policy`` and the harness with ``torch`` made unimportable."""
+    from training.shipped import shipped_policies
+
+    if not shipped_policies():
+        pytest.skip("no shipped policies yet")
+    name = sorted(shipped_policies())[0]
+    code = f"""
+import sys
+sys.modules['torch'] = None  # any import of torch now raises ImportError
+from training.compare import compare_one
+res = compare_one({name!r}, [0], extra={{'max_steps': 20}}, progress=False, plots=False)
+assert any(getattr(r, 'policy', '').startswith('learned') for r in res)
+print('ok')
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().endswith("ok")

@@ -1,0 +1,11 @@
+# SPEC 5.4's task: six holonomic bodies assemble a circle formation through three spherical
+# obstacles, compared with the avoidance law. Trained through the safety filter (baselines.safety):
+# without it, 72M agent-steps of the first probe still collided in 4 of 20 runs. n_nearby fixed
+# at 5 so that the observation layout does not depend on n_agents (transfer to other sizes).
+scenario: formation_obstacles
+overrides: {reward_mode: log_progress, n_nearby: 5, effort_weight: 0.01}
+baseline: avoidance
+safety_filter: true
+timesteps: 40000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
+num_envs: 32

@@ -1,0 +1,10 @@
+# The same task with bodies that move along their nose only (m = 2), compared with SPEC 5.5's
+# projected avoidance law (nonholonomic_avoidance), which succeeds in only 18 of 50 starts here
+# (twisted attitude equilibria; bodies pinned where an obstacle's repulsion balances the pull).
+scenario: formation_obstacles
+overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 5, effort_weight: 0.01}
+baseline: nonholonomic_avoidance
+safety_filter: true
+timesteps: 40000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
+num_envs: 32
