@@ -103,8 +103,8 @@ class Config:
 
 # u_cap may stand far above any U reached (an "uncapped" V_c); rewards stay finite below this
 _PENALTY_LIMIT = 1e15
-# n_agents: the graph is a dense n x n matrix and gamma an SVD of it (1 GB and ~80 s at 4000)
-MAX_AGENTS = 5000
+# n_agents: the bound of envs.core.graph (issue 7, item 16), checked before any graph is built
+MAX_AGENTS = 1_000_000
 # max_steps: step counts are int64 in the kernel and t = k dt must stay exact in float64
 MAX_STEPS = 2**53
 # n_obstacle_slots: 4 floats per slot per body in every observation
@@ -142,10 +142,10 @@ def _positive(name, x, allow_zero=False, limit=WORLD_LIMIT):
     return x
 
 
-def _int(name, x, lo, hi=None, why=""):
+def _int(name, x, lo, hi=None):
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < lo \
             or (hi is not None and x > hi):
-        _fail(name, f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}") + why, x)
+        _fail(name, f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"), x)
     return int(x)
 
 
@@ -194,8 +194,7 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     """Validate ``raw`` field values and return the normalised :class:`Config`."""
     check_names(raw)
     c = dict(raw)
-    n = _int("n_agents", c.get("n_agents", 4), 2, MAX_AGENTS, " (the graph is a dense n x n "
-             "matrix)")
+    n = _int("n_agents", c.get("n_agents", 4), 2, MAX_AGENTS)
     planar = c.get("planar", False)
     if not isinstance(planar, (bool, np.bool_)):
         _fail("planar", "True or False", planar)

@@ -346,7 +346,7 @@ def test_reach_at_the_limit_is_accepted():
 # ---------------------------------------------------------------------------- hostile values
 @pytest.mark.parametrize("field, bad", [
     ("max_steps", 2**63), ("max_steps", 2**64 - 1), ("max_steps", 10**30),  # int64 wraps
-    ("n_agents", 10**30), ("n_agents", MAX_AGENTS + 1),                     # dense n x n graph
+    ("n_agents", 10**30), ("n_agents", MAX_AGENTS + 1),      # before any graph is built
     ("n_obstacle_slots", 10**30), ("n_obstacle_slots", MAX_OBSTACLE_SLOTS + 1),
 ], ids=lambda x: x if isinstance(x, str) else f"{x:.3g}")
 def test_integer_fields_are_bounded_naming_the_field(field, bad):
