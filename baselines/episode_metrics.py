@@ -25,15 +25,22 @@ Choices where SPEC 7 is silent (stated once, here):
   so the sum is the exact integral); ``effort_per_body`` divides by ``n``.
 - *Constraint violation* ``max_t,i,l |q_i^l . v_i|``; the planar variant adds ``|w_x|, |w_y|``
   (rotation about z only, SPEC 4).
-- ``V_c`` is the env's ``potential`` (each ``U`` capped at ``u_cap``, SPEC 6).
+- ``V_c`` is the env's ``potential`` (each ``U`` capped at ``u_cap``, SPEC 6), clamped at 0: it
+  is a sum of non-negative terms, and the kernel's float sum can land a few ulps below zero.
+- Row values are rounded to 12 significant digits (``7.05``, not ``7.050000000000001``): no metric
+  means more, and the CSV then reads back exactly, so a resumed run aggregates the same numbers.
 """
 from __future__ import annotations
 
+import dataclasses
+import io
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from .output import write_atomic
 
 NAN = float("nan")
 
@@ -131,6 +138,23 @@ class EpisodeSeries:
     def t(self) -> np.ndarray:
         return np.arange(self.steps + 1) * self.dt
 
+    def save(self, path: str) -> None:
+        """Every field into the ``.npz`` file ``path``, written whole or not at all."""
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{f.name: np.asarray(getattr(self, f.name))
+                                    for f in dataclasses.fields(self)
+                                    if getattr(self, f.name) is not None})
+        write_atomic(path, buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str) -> "EpisodeSeries":
+        """The series :meth:`save` wrote to ``path``."""
+        with np.load(path) as z:
+            kw = {k: z[k] for k in z.files}
+        kw["seed"], kw["dt"] = int(kw["seed"]), float(kw["dt"])
+        kw["env_collisions"] = int(kw["env_collisions"])
+        return cls(**kw)
+
     def clearance(self, body_collisions: bool) -> np.ndarray:
         """Clearance to whatever counts as a collision (SPEC 7); NaN where nothing counts."""
         c = self.obstacle_clearance
@@ -165,8 +189,9 @@ class EpisodeRecorder:
         p, R = self.env.poses()
         bc, bh = body_clearance(p, self._r)
         oc, oh = obstacle_clearance(p, self._obstacles, self._r)
-        self._rows.append((info["position_error"], info["attitude_error"], info["potential"],
-                           bc, oc, bh if self._body_counts else 0, oh))
+        self._rows.append((info["position_error"], info["attitude_error"],
+                           max(info["potential"], 0.0), bc, oc, bh if self._body_counts else 0,
+                           oh))
         self._env_collisions = int(info["collisions"])
         if len(self._rows) > 1:  # after a step: the twist held over it
             self._twists.append(self.env.twists)
@@ -206,7 +231,7 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
     first, frac = first_sync(s.e_p, s.e_R, cfg.eps_p, cfg.eps_R, s.dt)
     synced = bool(s.e_p[-1] < cfg.eps_p and s.e_R[-1] < cfg.eps_R)
     dV = np.diff(s.potential)
-    return {
+    return _rounded({
         "seed": s.seed,
         "success": bool(synced and not collided),
         "synchronized": synced,
@@ -231,7 +256,13 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
         "initial_potential": float(s.potential[0]),
         "final_potential": float(s.potential[-1]),
         "max_potential_increase": float(dV.max()) if dV.size else 0.0,
-    }
+    })
+
+
+def _rounded(row: dict) -> dict:
+    """Float values of ``row`` to 12 significant digits (module doc); ints, bools, NaN kept."""
+    return {k: float(f"{v:.12g}") if isinstance(v, float) and math.isfinite(v) else v
+            for k, v in row.items()}
 
 
 #: the keys of a :func:`summarize` row, in CSV column order
@@ -242,6 +273,21 @@ ROW_FIELDS = (
     "env_collisions", "min_clearance", "min_body_clearance", "min_obstacle_clearance", "effort",
     "effort_per_body", "constraint_violation", "initial_potential", "final_potential",
     "max_potential_increase")
+_BOOL_FIELDS = frozenset({"success", "synchronized", "collided"})
+_INT_FIELDS = frozenset({"seed", "steps", "collisions", "body_collisions", "obstacle_collisions",
+                         "env_collisions"})
+
+
+def row_from_strings(record: dict) -> dict:
+    """A :func:`summarize` row back from its CSV strings (``True``, ``12``, ``7.05``, ``nan``)."""
+    def value(k, text):
+        if k in _BOOL_FIELDS:
+            if text not in ("True", "False"):
+                raise ValueError(f"episodes.csv: {k} must be True or False, got {text!r}")
+            return text == "True"
+        return int(text) if k in _INT_FIELDS else float(text)
+
+    return {k: value(k, record[k]) for k in ROW_FIELDS}
 
 
 # ---------------------------------------------------------------------- over episodes

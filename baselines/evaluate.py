@@ -14,11 +14,17 @@ CLI::
     python -m baselines.evaluate --scenario crowd --policy all --episodes 20 --out runs/crowd
     python -m baselines.evaluate --table --episodes 50 --out docs/results
 
-One scenario and one policy write ``summary.json``, ``episodes.csv``, ``series.npz`` and the plots
-into ``--out``; several (``--policy all``, repeated ``--scenario``/``--policy``, ``--table``)
-write each pair into ``OUT/<scenario>/<policy>/`` and the table into ``OUT/results.md`` and
-``OUT/results.json``. A policy that refuses the scenario (``ValueError``) is reported as not
-applicable.
+One scenario and one policy write into ``--out``: ``run.json`` (what ran) first, then each
+episode's row of ``episodes.csv`` and its ``series/seed_<s>.npz`` as it finishes, then
+``summary.json``, ``series.npz`` and the plots. Several (``--policy all``, repeated
+``--scenario``/``--policy``, ``--table``) write each pair into ``OUT/<scenario>/<policy>/`` (names
+made safe path components) and the table into ``OUT/results.md`` and ``OUT/results.json``. A
+policy that refuses the scenario (``ValueError``) is reported as not applicable.
+
+``--out`` is checked before any episode runs and a non-empty one is refused, unless
+``--overwrite`` (deletes this tool's files there first) or ``--resume`` (keeps the episodes
+already in ``episodes.csv`` and runs only the missing seeds; the summary is the one an
+uninterrupted run gives). Bad arguments exit 2 with one line on stderr.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ import argparse
 import ast
 import csv
 import io
+import itertools
 import json
 import os
 import sys
@@ -34,7 +41,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .episode_log import OUT_DEPTH, OUTPUT_PATTERNS, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
+from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401 (for callers)
 from .report import (NotApplicable, jsonable, markdown_table, plain, progress_line, seed_text,
                      summary_lines, write_text)
 
@@ -59,11 +68,16 @@ class EvalResult:
     config: dict
     series: list = field(default_factory=list, repr=False)
     cfg: object = field(default=None, repr=False)  # the envs.config.Config that ran
+    gains: dict = field(default_factory=dict)
+
+    def identity(self) -> dict:
+        """What makes two runs the same run (``run.json``): a resume must match it."""
+        return run_identity(self.scenario, self.policy, self.overrides, self.gains)
 
     def to_dict(self) -> dict:
         return {"scenario": self.scenario, "policy": self.policy, "seeds": list(self.seeds),
-                "overrides": self.overrides, "config": self.config, "summary": self.summary,
-                "episodes": self.rows}
+                "overrides": self.overrides, "gains": self.gains, "config": self.config,
+                "summary": self.summary, "episodes": self.rows}
 
     def to_json(self, path: str | None = None) -> str:
         """The result (without series) as strict JSON (NaN and inf become null)."""
@@ -73,7 +87,8 @@ class EvalResult:
         return text
 
     def to_csv(self, path: str | None = None) -> str:
-        """Per-episode rows as CSV (header :data:`ROW_FIELDS`; NaN written as ``nan``)."""
+        """Per-episode rows as CSV (header :data:`ROW_FIELDS`; NaN written as ``nan``), the
+        same text as the rows :func:`evaluate` appends one by one."""
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=list(ROW_FIELDS), lineterminator="\n")
         w.writeheader()
@@ -89,7 +104,7 @@ class EvalResult:
         lines = [(f"{self.scenario} / {self.policy}: {s['episodes']} episodes, seeds "
                  f"{seed_text(self.seeds)}")]
         for label, text in summary_lines(s, self.config):
-            lines.append(f"  {label:<26} {text}")
+            lines.append(f"  {label:<34} {text}")
         return "\n".join(lines)
 
     def series_arrays(self, hold: bool = False) -> dict:
@@ -144,10 +159,13 @@ class EvalResult:
             raise ValueError("gif: no episode poses recorded (record=True, keep_poses >= 1)")
         return plots.write_gif(first.positions, first.rotations, self.cfg, path, **kwargs)
 
-    def save(self, out: str, *, plots: bool = True, gif: bool = False) -> list:
-        """``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots and an
-        optional ``episode.gif`` into ``out``; returns the paths written."""
-        os.makedirs(out, exist_ok=True)
+    def save(self, out: str, *, plots: bool = True, gif: bool = False,
+             overwrite: bool = False) -> list:
+        """``run.json``, ``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots
+        and an optional ``episode.gif`` into ``out``; returns the paths written. ``out`` must be
+        empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or
+        be cleared with ``overwrite``; else :class:`baselines.output.OutputError`."""
+        open_run_dir(out, self.identity(), overwrite=overwrite, resume=not overwrite)
         written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
         self.to_json(written[0])
         self.to_csv(written[1])
@@ -230,25 +248,64 @@ def run_episode(env, policy, seed: int, keep_poses: bool = False):
     return rec.finish()
 
 
+def checked_seeds(seeds, *, sized: bool = False):
+    """``seeds`` as ints >= 0, each checked before it is used (``ValueError`` naming it); a
+    ``range`` stays a range and an iterator stays lazy (never a list of a billion seeds), unless
+    ``sized`` asks for something that has a length and answers ``in``."""
+    from envs.rigid_body_sync import check_seed
+
+    if isinstance(seeds, range):
+        if len(seeds) and min(seeds[0], seeds[-1]) < 0:
+            check_seed(min(seeds[0], seeds[-1]), "evaluate", allow_none=False)
+    elif hasattr(seeds, "__len__") or sized:
+        seeds = [check_seed(s, "evaluate", allow_none=False) for s in seeds]
+    else:
+        it = iter(seeds)
+        for first in it:  # at least one: lazily checked from here
+            return (check_seed(s, "evaluate", allow_none=False)
+                    for s in itertools.chain([first], it))
+        seeds = []
+    if not len(seeds):
+        raise ValueError("evaluate: seeds is empty; give at least one seed")
+    return seeds
+
+
 def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
              gains: dict | None = None, record: bool = True, keep_poses: int = 1,
-             progress: bool = False, label: str | None = None) -> EvalResult:
+             progress: bool = False, label: str | None = None, out: str | None = None,
+             resume: bool = False, overwrite: bool = False) -> EvalResult:
     """Run ``policy`` for one episode per seed of ``seeds`` on ``scenario`` with config
     ``overrides``; SPEC 7 metrics per episode and over episodes.
 
     ``policy``: a name for ``baselines.make(name, env, **gains)``, a factory ``env -> policy``, an
     object with ``act(observations, infos) -> actions`` (its ``reset()``, if any, is called before
-    every episode), or ``"pkg.module:attr"`` naming one of those. ``record`` keeps every
-    episode's time series (for plots); the first ``keep_poses`` episodes also keep their poses.
-    ``progress`` prints a line per episode to stderr. A policy that does not fit the env raises
+    every episode), or ``"pkg.module:attr"`` naming one of those. ``seeds``: integers >= 0, drawn
+    lazily (a range or an iterator is never listed). ``record`` keeps every episode's time series
+    (for plots); the first ``keep_poses`` episodes also keep their poses. ``progress`` prints a
+    line per episode to stderr. A policy that does not fit the env raises
     :class:`PolicyNotApplicable` (a ``ValueError``) with its reason before any episode runs.
+
+    ``out``: a directory, checked before any episode runs (``OutputError`` if it is a file, not
+    writable, or not empty without ``overwrite`` or ``resume``), that gets each episode's row and
+    series as it finishes (:class:`EpisodeLog`); with ``resume`` the seeds already there are read
+    back, not run. :meth:`EvalResult.save` then writes the summary and plots there.
     """
+    return _evaluate(scenario, policy, seeds, overrides=overrides, gains=gains, record=record,
+                     keep_poses=keep_poses, progress=progress, label=label,
+                     out_for=None if out is None else (lambda name: out), resume=resume,
+                     overwrite=overwrite)
+
+
+def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, progress, label,
+              out_for, resume, overwrite) -> EvalResult:
+    """:func:`evaluate`, with the output directory ``out_for(policy label)`` (a table names it
+    after the policy, known only once the policy is built)."""
     from envs import rigid_body_sync_v0
 
-    seeds = [int(s) for s in seeds]
-    if not seeds:
-        raise ValueError("evaluate: seeds is empty; give at least one seed")
+    seeds = checked_seeds(seeds, sized=resume)
+    total = len(seeds) if hasattr(seeds, "__len__") else None
     overrides = dict(overrides or {})
+    gains = dict(gains or {})
     env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
     try:
         try:
@@ -257,25 +314,40 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
             raise PolicyNotApplicable(str(err)) from err
         name = label or policy_label(policy, pol)
         cfg = env.unwrapped.config
-        rows, series = [], []
+        log = None if out_for is None else EpisodeLog(
+            out_for(name), run_identity(scenario, name, overrides, gains), seeds,
+            overwrite=overwrite, resume=resume)
+        rows, series, ran = [], [], []
         for k, seed in enumerate(seeds):
             t0 = time.perf_counter()
-            s = run_episode(env, pol, seed, keep_poses=record and k < keep_poses)
-            row = summarize(s, cfg)
+            done = None if log is None else log.get(seed, record)
+            if done is not None:
+                row, s = done
+                if s is not None and k >= keep_poses:
+                    s.positions = s.rotations = None
+            else:
+                s = run_episode(env, pol, seed, keep_poses=record and k < keep_poses)
+                row = summarize(s, cfg)
+                if log is not None:
+                    log.add(row, s if record else None)
             rows.append(row)
+            ran.append(seed)
             if record:
                 series.append(s)
             if progress:
-                print(progress_line(f"{scenario}/{name}", k, len(seeds), row,
-                                     time.perf_counter() - t0), file=sys.stderr, flush=True)
+                note = " (from episodes.csv)" if done is not None else ""
+                print(progress_line(f"{scenario}/{name}", k, total, row,
+                                    time.perf_counter() - t0) + note, file=sys.stderr,
+                      flush=True)
     finally:
         env.close()
     config = {k: plain(getattr(cfg, k)) for k in _CONFIG_KEYS}
     config["horizon"] = cfg.max_steps * cfg.dt
     config["obstacles"] = int(np.asarray(cfg.obstacles).reshape(-1, 4).shape[0])
-    return EvalResult(scenario=scenario, policy=name, seeds=seeds,
+    return EvalResult(scenario=scenario, policy=name, seeds=ran,
                       overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
-                      summary=aggregate(rows), config=config, series=series, cfg=cfg)
+                      summary=aggregate(rows), config=config, series=series, cfg=cfg,
+                      gains={k: plain(v) for k, v in gains.items()})
 
 
 def policy_names() -> list:
@@ -289,24 +361,38 @@ def policy_names() -> list:
 def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: int = 0,
                   overrides: dict | None = None, gains: dict | None = None,
                   out: str | None = None, plots: bool = True, gif: bool = False,
-                  progress: bool = True, keep_series: bool = False) -> tuple:
+                  progress: bool = True, keep_series: bool = False, resume: bool = False,
+                  overwrite: bool = False) -> tuple:
     """Evaluate every policy on every scenario (default: all of both) over seeds
     ``seed .. seed + episodes - 1``. Returns ``(markdown, results)`` with ``results`` a list of
-    :class:`EvalResult` and :class:`NotApplicable`. With ``out``: each pair saved into
-    ``out/<scenario>/<policy>/``, the table into ``out/results.md`` and ``out/results.json``;
-    the time series are then dropped from memory unless ``keep_series`` (``series.npz`` has
-    them)."""
+    :class:`EvalResult` and :class:`NotApplicable`. With ``out`` (checked first, as in
+    :func:`evaluate`, with ``resume``/``overwrite``): each pair into
+    ``out/<scenario>/<policy>/`` (safe path components, made unique), the table into
+    ``out/results.md`` and ``out/results.json``; the time series are then dropped from memory
+    unless ``keep_series`` (``series.npz`` has them)."""
     from envs import SCENARIOS
 
     scenarios = list(SCENARIOS) if not scenarios else list(scenarios)
     policies = policy_names() if not policies or "all" in policies else list(policies)
-    seeds = list(range(seed, seed + episodes))
+    seeds = checked_seeds(range(seed, seed + episodes))
+    if out is not None:
+        prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=OUTPUT_PATTERNS,
+                        depth=OUT_DEPTH)
+    used = set()
     results = []
     for sc in scenarios:
         for name in policies:
+            pair_dir = []  # the directory chosen once the policy's label is known
+
+            def out_for(label, sc=sc, pair_dir=pair_dir):
+                pair_dir.append(_unique_dir(out, (sc, label), used))
+                return pair_dir[-1]
+
             try:
-                res = evaluate(sc, name, seeds, overrides=overrides, gains=gains,
-                               record=out is not None, progress=progress)
+                res = _evaluate(sc, name, seeds, overrides=overrides, gains=gains,
+                                record=out is not None, keep_poses=1, progress=progress,
+                                label=None, out_for=None if out is None else out_for,
+                                resume=resume, overwrite=overwrite)
             except PolicyNotApplicable as err:
                 if progress:
                     print(f"[{sc}/{name}] not applicable: {err}", file=sys.stderr, flush=True)
@@ -315,7 +401,7 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
             results.append(res)
             if out is not None:
                 try:
-                    res.save(os.path.join(out, sc, res.policy), plots=plots, gif=gif)
+                    res.save(pair_dir[-1], plots=plots, gif=gif)
                 except RuntimeError as err:  # gif without a renderer: keep the rest
                     print(f"[{sc}/{name}] gif skipped: {err}", file=sys.stderr, flush=True)
                 if not keep_series:
@@ -325,8 +411,20 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
         write_text(os.path.join(out, "results.md"), md)
         data = [r.to_dict() if isinstance(r, EvalResult) else vars(r) for r in results]
         write_text(os.path.join(out, "results.json"),
-               json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
+                   json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
     return md, results
+
+
+def _unique_dir(root: str, names: tuple, used: set) -> str:
+    """``root/<name>/...`` with each name a safe path component (:func:`safe_component`), and a
+    ``-2``, ``-3``, ... suffix if another pair of this table already took it."""
+    path = os.path.join(root, *(safe_component(n) for n in names))
+    candidate, k = path, 1
+    while candidate in used:
+        k += 1
+        candidate = f"{path}-{k}"
+    used.add(candidate)
+    return candidate
 
 
 # ---------------------------------------------------------------------- CLI
@@ -344,18 +442,39 @@ def parse_assignments(items, what: str) -> dict:
     return out
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (the usage is in ``--help``)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from envs import SCENARIOS
+
+    p = _Parser(
         prog="python -m baselines.evaluate",
-        description="Evaluate policies on rigid_body_sync_v0 scenarios (SPEC 7 metrics).")
-    p.add_argument("--scenario", action="append",
-                   help="scenario name (repeatable; default sync, with --table all)")
-    p.add_argument("--policy", action="append",
-                   help="policy name, 'all', or pkg.module:factory (repeatable; default all "
-                        "with --table)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes (seeds) per pair")
-    p.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
-    p.add_argument("--out", help="output directory (nothing is written without it)")
+        description="Evaluate policies on rigid_body_sync_v0 scenarios (SPEC 7 metrics).",
+        epilog=f"scenarios: {', '.join(SCENARIOS)}. policies: {', '.join(policy_names())}, "
+               "or pkg.module:factory. Exit status: 0 done, 1 policy not applicable, 2 bad "
+               "arguments or output directory (one line on stderr).")
+    p.add_argument("--scenario", action="append", metavar="NAME",
+                   help="scenario name (repeatable; default: sync, with --table: all)")
+    p.add_argument("--policy", action="append", metavar="NAME",
+                   help="policy name, 'all', or pkg.module:factory (repeatable; required "
+                        "without --table; with --table default: all)")
+    p.add_argument("--episodes", type=int, default=10,
+                   help="episodes (seeds) per pair (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="first seed, an integer >= 0; episodes use seed, seed+1, ... "
+                        "(default: %(default)s)")
+    p.add_argument("--out", metavar="DIR",
+                   help="output directory, refused if not empty (default: none, nothing is "
+                        "written)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out: keep its episodes, run the missing seeds")
+    p.add_argument("--overwrite", action="store_true",
+                   help="delete this tool's files in --out first (other files stay)")
     p.add_argument("--gif", action="store_true", help="also write an animation of one episode")
     p.add_argument("--override", action="append", metavar="KEY=VALUE",
                    help="config override, e.g. max_steps=200 or graph=complete (repeatable)")
@@ -368,31 +487,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _usage_error(args) -> str | None:
+    """The first thing wrong with parsed ``args`` that needs no simulation, or ``None``."""
+    if args.episodes < 1:
+        return f"--episodes must be >= 1, got {args.episodes}"
+    if args.seed < 0:
+        return f"--seed must be an integer >= 0, got {args.seed}"
+    if args.resume and args.overwrite:
+        return "give --resume or --overwrite, not both"
+    if (args.resume or args.overwrite) and args.out is None:
+        return "--resume and --overwrite need --out"
+    if not args.policy and not args.table:
+        return "give --policy NAME (or 'all'), or --table"
+    return None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.episodes < 1:
-        print("error: --episodes must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        overrides = parse_assignments(args.override, "override")
-        gains = parse_assignments(args.gain, "gain")
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
+    problem = _usage_error(args)
+    if problem is None:
+        try:
+            overrides = parse_assignments(args.override, "override")
+            gains = parse_assignments(args.gain, "gain")
+        except ValueError as err:
+            problem = str(err)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     scenarios = args.scenario or ([] if args.table else ["sync"])
     policies = args.policy or []
-    if not policies and not args.table:
-        print("error: give --policy NAME (or 'all'), or --table", file=sys.stderr)
-        return 2
     progress = not args.quiet
     single = not args.table and len(scenarios) == 1 and len(policies) == 1 \
         and policies[0] != "all"
+    where = {"out": args.out, "resume": args.resume, "overwrite": args.overwrite}
     try:
         if single:
             seeds = range(args.seed, args.seed + args.episodes)
             try:
                 res = evaluate(scenarios[0], policies[0], seeds, overrides=overrides,
-                               gains=gains, record=args.out is not None, progress=progress)
+                               gains=gains, record=args.out is not None, progress=progress,
+                               **where)
             except PolicyNotApplicable as err:
                 print(f"{scenarios[0]} / {policies[0]}: not applicable: {err}")
                 return 1
@@ -407,15 +541,24 @@ def main(argv=None) -> int:
                         print(f"gif skipped: {err}", file=sys.stderr)
             return 0
         md, _ = results_table(scenarios, policies, episodes=args.episodes, seed=args.seed,
-                              overrides=overrides, gains=gains, out=args.out,
-                              plots=not args.no_plots, gif=args.gif, progress=progress)
+                              overrides=overrides, gains=gains, plots=not args.no_plots,
+                              gif=args.gif, progress=progress, **where)
         print(md, end="")
         if args.out is not None:
             print(f"wrote {os.path.join(args.out, 'results.md')}")
         return 0
-    except (KeyError, TypeError, ValueError) as err:  # unknown name, bad override or gain
-        print(f"error: {err}", file=sys.stderr)
+    except (KeyError, TypeError, ValueError) as err:  # unknown name, bad override, gain, --out
+        print(f"error: {err.args[0] if isinstance(err, KeyError) and err.args else err}",
+              file=sys.stderr)
         return 2
+    except OSError as err:  # the disk failed mid-run: finished episodes are in episodes.csv
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        if args.out is not None:
+            print(f"interrupted: finished episodes are in {args.out} (continue with --resume)",
+                  file=sys.stderr)
+        return 130
 
 
 class _CallableModule(type(sys)):

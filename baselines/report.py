@@ -3,10 +3,11 @@ values and files. No simulation here; :mod:`baselines.evaluate` produces what th
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
+
+from .output import write_atomic
 
 
 @dataclass
@@ -17,8 +18,13 @@ class NotApplicable:
 
 
 _MD_HEADER = ("scenario", "policy", "episodes", "success", "synced", ("time to sync (s) "
-              "median [IQR]"), "collision rate", "min clearance", "final e_p median",
-              "final e_R median", "effort / body")
+              "median [IQR]"), "collision rate", "min clearance (m)", "final e_p (m) median",
+              "final e_R (rad) median", "effort / body (m^2/s + rad^2/s)")
+#: what the words of the table mean (SPEC 7), printed under it
+MEANINGS = ("success: synchronized at the end of the episode (e_p < eps_p and e_R < eps_R) with "
+            "no collision; e_p = max_ij |z_i - z_j| is the position spread, e_R the largest "
+            "attitude difference; clearance = min distance - r to what can be hit; effort = "
+            "sum over steps of (|v|^2 + |w|^2) dt")
 
 
 def markdown_table(results: list, overrides: dict | None = None) -> str:
@@ -35,6 +41,7 @@ def markdown_table(results: list, overrides: dict | None = None) -> str:
                  _num(s["min_clearance"]), _num(s["final_e_p_median"]),
                  _num(s["final_e_R_median"]), _num(s["effort_per_body_mean"])]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", MEANINGS + "."]
     if overrides:
         lines += ["", "Config overrides: " + ", ".join(f"`{k}={v}`" for k, v in
                                                        overrides.items())]
@@ -67,11 +74,14 @@ def _tts(s) -> str:
 
 
 def summary_lines(s: dict, config: dict) -> list:
+    """``(label, text)`` pairs of the printed summary; labels carry units and meanings."""
     E = s["episodes"]
     synced = round(s["sync_rate"] * E)
     return [
-        ("success rate", f"{_pct(s['success_rate'])} ({round(s['success_rate'] * E)}/{E})"),
-        ("synchronized at the end", f"{_pct(s['sync_rate'])} ({synced}/{E})"),
+        ("success rate", (f"{_pct(s['success_rate'])} ({round(s['success_rate'] * E)}/{E}): "
+                          "synchronized at the end, no collision")),
+        ("synchronized at the end", (f"{_pct(s['sync_rate'])} ({synced}/{E}): e_p < eps_p and "
+                                     "e_R < eps_R at the last step")),
         ("time to sync (s)", (f"median {_num(s['time_to_sync_median'])}, IQR "
                              f"[{_num(s['time_to_sync_q25'])}, {_num(s['time_to_sync_q75'])}]"
                              f" over {synced} synced; horizon {_num(config['horizon'])}")),
@@ -80,21 +90,23 @@ def summary_lines(s: dict, config: dict) -> list:
             f"[{_num(s['first_sync_time_q25'])}, {_num(s['first_sync_time_q75'])}]; "
             f"synchronized after it: median {_pct_or_dash(s['sync_fraction_after_first_median'])}"
             " of the time")),
-        ("final e_p", (f"median {_num(s['final_e_p_median'])}, IQR "
-                      f"[{_num(s['final_e_p_q25'])}, {_num(s['final_e_p_q75'])}]"
-                      f" (eps_p {_num(config['eps_p'])})")),
-        ("final e_R (rad)", (f"median {_num(s['final_e_R_median'])}, IQR "
-                            f"[{_num(s['final_e_R_q25'])}, {_num(s['final_e_R_q75'])}]"
-                            f" (eps_R {_num(config['eps_R'])})")),
+        ("final position spread e_p (m)", (
+            f"median {_num(s['final_e_p_median'])}, IQR [{_num(s['final_e_p_q25'])}, "
+            f"{_num(s['final_e_p_q75'])}] (eps_p {_num(config['eps_p'])})")),
+        ("final attitude spread e_R (rad)", (
+            f"median {_num(s['final_e_R_median'])}, IQR [{_num(s['final_e_R_q25'])}, "
+            f"{_num(s['final_e_R_q75'])}] (eps_R {_num(config['eps_R'])})")),
         ("collision rate", (f"{_pct(s['collision_rate'])} (body-body "
                            f"{_pct(s['body_collision_rate'])}, obstacle "
                            f"{_pct(s['obstacle_collision_rate'])}; {s['collisions_total']} "
                            f"colliding pairs)")),
-        ("min clearance", (f"{_num(s['min_clearance'])} (median over episodes "
-                          f"{_num(s['min_clearance_median'])})")),
-        ("effort per body", f"mean {_num(s['effort_per_body_mean'])}"),
-        ("constraint violation", f"max {_num(s['constraint_violation_max'])}"),
-        ("max V_c increase / step", _num(s["max_potential_increase"])),
+        ("min clearance (m)", (f"{_num(s['min_clearance'])} (distance - r to what can be hit; "
+                              f"median over episodes {_num(s['min_clearance_median'])})")),
+        ("effort per body (m^2/s + rad^2/s)", (f"mean {_num(s['effort_per_body_mean'])} (sum "
+                                               "over steps of (|v|^2 + |w|^2) dt)")),
+        ("constraint violation (m/s)", (f"max {_num(s['constraint_violation_max'])} (speed "
+                                        "along a forbidden axis)")),
+        ("max V_c increase / step", f"{_num(s['max_potential_increase'])} (potential, SPEC 6)"),
     ]
 
 
@@ -108,7 +120,8 @@ def progress_line(label, k, E, row, secs) -> str:
     state = "success" if row["success"] else ("collision" if row["collided"] else "not synced")
     tts = row["time_to_sync"]
     tts = f"{tts:.2f} s" if math.isfinite(tts) else "-"
-    return (f"[{label}] episode {k + 1}/{E} seed {row['seed']}: {state}, time to sync {tts}, "
+    count = f"{k + 1}" if E is None else f"{k + 1}/{E}"
+    return (f"[{label}] episode {count} seed {row['seed']}: {state}, time to sync {tts}, "
             f"e_p {row['final_e_p']:.3g}, e_R {row['final_e_R']:.3g}, {row['steps']} steps, "
             f"{secs:.1f} s")
 
@@ -137,6 +150,5 @@ def jsonable(x):
 
 
 def write_text(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
+    """Write ``text`` to ``path`` whole or not at all (:func:`baselines.output.write_atomic`)."""
+    write_atomic(path, text)

@@ -389,3 +389,263 @@ def test_baselines_evaluate_is_callable_as_the_issue_spells_it():
     direct = baselines.evaluate.evaluate("sync", "passivity", [0], overrides={"max_steps": 5},
                                          record=False)
     assert res.rows == direct.rows
+
+
+# ---------------------------------------------------------------------- units and numbers
+def test_summary_labels_carry_units_and_meanings():
+    res = ev.evaluate("formation_obstacles", TowardNeighbours, [0], overrides={"max_steps": 10})
+    text = res.table()
+    for words in ("success rate", "synchronized at the end, no collision",
+                  "final position spread e_p (m)", "final attitude spread e_R (rad)",
+                  "min clearance (m)", "effort per body (m^2/s + rad^2/s)",
+                  "sum over steps of (|v|^2 + |w|^2) dt", "first synchronized (s)",
+                  "synchronized after it"):
+        assert words in text, words
+    md, _ = ev.results_table(["sync"], [TowardNeighbours], episodes=1,
+                             overrides={"max_steps": 5}, progress=False)
+    assert "success: synchronized at the end of the episode" in md and "(m)" in md
+
+
+def test_help_lists_scenarios_policies_and_defaults(capsys):
+    from envs import SCENARIOS
+
+    with pytest.raises(SystemExit) as done:
+        ev.main(["--help"])
+    assert done.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for name in list(SCENARIOS) + list(baselines.POLICIES):
+        assert name in text, name
+    assert "(default: 10)" in text and "(default: 0)" in text and "--resume" in text
+
+
+def test_csv_has_no_float_noise_and_reads_back_exactly(tmp_path):
+    cfg = make_config("sync")
+    e_p = np.r_[np.ones(141), np.zeros(10)]  # synchronized from step 141: 141 * 0.05
+    row = em.summarize(_series(e_p, np.zeros(151), dt=0.05), cfg)
+    assert 141 * 0.05 == 7.050000000000001 and row["time_to_sync"] == 7.05
+    res = ev.evaluate("formation_obstacles", TowardNeighbours, [0, 1],
+                      overrides={"max_steps": 30}, out=str(tmp_path / "run"))
+    text = (tmp_path / "run" / "episodes.csv").read_text()
+    back = [em.row_from_strings(r) for r in csv.DictReader(io.StringIO(text))]
+    for rec, got, want in zip(csv.DictReader(io.StringIO(text)), back, res.rows):
+        for k in em.ROW_FIELDS:
+            assert (got[k] == want[k]) or (math.isnan(got[k]) and math.isnan(want[k])), k
+            mantissa = rec[k].split("e")[0].replace("-", "").replace(".", "").lstrip("0")
+            assert len(mantissa) <= 12, (k, rec[k])
+
+
+def test_final_potential_is_never_negative():
+    env = rigid_body_sync_v0.parallel_env("sync", max_steps=5)
+    _, infos = env.reset(seed=0)
+    rec = em.EpisodeRecorder(env, 0)
+    rec.sample({a: dict(i, potential=-9.1e-15) for a, i in infos.items()})  # kernel rounding
+    env.step({a: np.zeros(env.action_space(a).shape) for a in env.agents})
+    rec.sample({a: dict(i, potential=-1e-16) for a, i in infos.items()})
+    row = em.summarize(rec.finish(), env.unwrapped.config)
+    assert row["initial_potential"] == 0.0 and row["final_potential"] == 0.0
+
+
+# ---------------------------------------------------------------------- output directory
+class Interrupting(TowardNeighbours):
+    """Interrupts (as Ctrl-C does) at the reset of episode ``stop + 1`` of its process."""
+
+    name = "toward"
+    stop = 3
+    resets = 0
+
+    def reset(self):
+        type(self).resets += 1
+        if type(self).resets > self.stop:
+            raise KeyboardInterrupt
+
+
+def _cli(out, *extra, episodes=3):
+    return ["--scenario", "formation_obstacles", "--policy", "toward", "--episodes",
+            str(episodes), "--seed", "2", "--out", str(out), "--override", "max_steps=25",
+            "--quiet", *extra]
+
+
+def _err_line(capsys):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: "), err
+    return err
+
+
+def test_out_that_is_a_file_or_unwritable_is_refused_before_any_episode(tmp_path, capsys,
+                                                                       registry):
+    registry["toward"] = Interrupting
+    Interrupting.stop, Interrupting.resets = 0, 0  # any episode would interrupt
+    afile = tmp_path / "results.txt"
+    afile.write_text("mine\n")
+    assert ev.main(_cli(afile)) == 2
+    assert "is a file, not a directory" in _err_line(capsys)
+    assert ev.main(_cli(afile / "sub")) == 2
+    assert "cannot be written" in _err_line(capsys)
+    assert Interrupting.resets == 0 and afile.read_text() == "mine\n"
+    with pytest.raises(ev.OutputError, match="is a file"):
+        ev.evaluate("sync", Interrupting, [0], out=str(afile))
+
+
+def test_rows_are_written_as_episodes_finish_and_resume_matches_a_straight_run(
+        tmp_path, capsys, registry):
+    registry["toward"] = Interrupting
+    Interrupting.stop, Interrupting.resets = 3, 0
+    assert ev.main(_cli(tmp_path / "cut", episodes=5)) == 130  # interrupted in episode 4
+    assert "continue with --resume" in capsys.readouterr().err
+    rows = list(csv.DictReader(open(tmp_path / "cut" / "episodes.csv")))
+    assert [int(r["seed"]) for r in rows] == [2, 3, 4]
+    assert sorted(os.listdir(tmp_path / "cut" / "series")) == [f"seed_{s}.npz" for s in (2, 3, 4)]
+    assert not (tmp_path / "cut" / "summary.json").exists()
+
+    registry["toward"] = TowardNeighbours
+    assert ev.main(_cli(tmp_path / "cut", episodes=5)) == 2  # not empty: neither flag
+    assert "--resume" in _err_line(capsys)
+    assert ev.main(_cli(tmp_path / "cut", "--resume", episodes=5)) == 0
+    assert ev.main(_cli(tmp_path / "straight", episodes=5)) == 0
+    cut, straight = tmp_path / "cut", tmp_path / "straight"
+    assert (cut / "summary.json").read_text() == (straight / "summary.json").read_text()
+    assert (cut / "episodes.csv").read_text() == (straight / "episodes.csv").read_text()
+    a, b = np.load(cut / "series.npz"), np.load(straight / "series.npz")
+    for key in b.files:
+        np.testing.assert_array_equal(a[key], b[key])
+    assert sorted(os.listdir(cut)) == sorted(os.listdir(straight))
+    # a resume of a different run is refused, naming what differs
+    other = _cli(cut, "--resume", episodes=5)
+    other[other.index("max_steps=25")] = "max_steps=26"
+    assert ev.main(other) == 2
+    assert "holds another run (overrides" in _err_line(capsys)
+    # and one whose episodes.csv has seeds outside the new range
+    assert ev.main(_cli(cut, "--resume", episodes=2)) == 2
+    assert "outside this run's seeds" in _err_line(capsys)
+
+
+def test_a_torn_last_row_is_run_again_on_resume(tmp_path, registry):
+    out = tmp_path / "torn"
+    assert ev.main(_cli(out, episodes=2)) == 0
+    with open(out / "episodes.csv", "a") as f:
+        f.write("4,True,Tr")  # an interruption mid-write
+    assert ev.main(_cli(out, "--resume", episodes=3)) == 0
+    assert [int(r["seed"]) for r in csv.DictReader(open(out / "episodes.csv"))] == [2, 3, 4]
+
+
+def test_overwrite_replaces_only_this_tools_files(tmp_path, capsys, registry):
+    out = tmp_path / "out"
+    assert ev.main(_cli(out)) == 0  # formation_obstacles: writes clearance.png
+    (out / "notes.txt").write_text("mine\n")
+    (out / "episode.gif").write_bytes(b"GIF89a old")  # as if an earlier run had --gif
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    second = ["--scenario", "sync", "--policy", "toward", "--episodes", "2", "--out", str(out),
+              "--override", "max_steps=20", "--quiet"]
+    assert ev.main(second) == 2  # refused: everything as it was
+    assert "is not empty" in _err_line(capsys)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert ev.main(second + ["--overwrite"]) == 0
+    assert (out / "notes.txt").read_text() == "mine\n"
+    assert not (out / "episode.gif").exists() and not (out / "clearance.png").exists()
+    assert json.loads((out / "summary.json").read_text())["scenario"] == "sync"
+    assert sorted(os.listdir(out / "series")) == ["seed_0.npz", "seed_1.npz"]
+    assert ev.main(second + ["--overwrite", "--resume"]) == 2
+    assert "not both" in _err_line(capsys)
+
+
+def test_overwrite_clears_every_file_the_tool_writes(tmp_path):
+    from baselines.output import prepare_out_dir
+
+    one, table = tmp_path / "one", tmp_path / "table"
+    res = ev.evaluate("formation_obstacles", TowardNeighbours, [0, 1],
+                      overrides={"max_steps": 20}, out=str(one))
+    res.save(str(one))
+
+    class Blank:
+        def __init__(self, cfg, p0):
+            self.k = 0
+
+        def rgb(self, p, R, step=None):
+            self.k += 1
+            return np.full((8, 8, 3), self.k, np.uint8)
+
+    res.gif(str(one / "episode.gif"), renderer_factory=Blank)
+    ev.results_table(["formation_obstacles"], [TowardNeighbours], episodes=1,
+                     overrides={"max_steps": 5}, out=str(table), progress=False)
+    for out in (one, table):
+        assert len(list(out.rglob("*.*"))) >= 4
+        prepare_out_dir(str(out), overwrite=True, patterns=ev.OUTPUT_PATTERNS, depth=3)
+        assert os.listdir(out) == []
+
+
+def test_save_refuses_a_directory_holding_another_run(tmp_path):
+    res = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5})
+    (tmp_path / "notes.txt").write_text("mine\n")
+    with pytest.raises(ev.OutputError, match="holds no run of this tool"):
+        res.save(str(tmp_path))
+    other = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 6})
+    other.save(str(tmp_path / "a"))
+    with pytest.raises(ev.OutputError, match="holds another run"):
+        res.save(str(tmp_path / "a"))
+    res.save(str(tmp_path / "a"), overwrite=True)
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["overrides"] == \
+        {"max_steps": 5}
+
+
+def test_policy_names_become_safe_path_components(tmp_path):
+    from baselines.output import safe_component
+
+    for name, want in (("../../evil", "_.._evil"), ("..", "_"), ("", "_"), ("a/b\\c", "a_b_c"),
+                       ("/abs", "_abs"), (".hidden", "hidden"), ("ok-name_1.2", "ok-name_1.2")):
+        assert safe_component(name) == want, name
+
+    class Evil(TowardNeighbours):
+        name = "../../evil"
+
+    root = tmp_path / "deep" / "out"
+    ev.results_table(["sync"], [Evil, Evil], episodes=1, overrides={"max_steps": 5},
+                     out=str(root), plots=False, progress=False)
+    assert sorted(os.listdir(tmp_path)) == ["deep"] and os.listdir(tmp_path / "deep") == ["out"]
+    # the second pair of the same name gets its own directory, not the first one's
+    assert sorted(os.listdir(root / "sync")) == ["_.._evil", "_.._evil-2"]
+    for p in root.rglob("*"):
+        assert os.path.realpath(p).startswith(os.path.realpath(root) + os.sep)
+
+
+# ---------------------------------------------------------------------- seeds
+@pytest.mark.parametrize("seeds", [[-1], [0, -3], [True], [1.5], ["2"], range(-3, 2),
+                                   iter([0, -1])], ids=repr)
+def test_bad_seeds_are_a_valueerror_naming_the_seed(seeds):
+    with pytest.raises(ValueError, match=r"evaluate: seed must be an integer >= 0, got "):
+        ev.evaluate("sync", TowardNeighbours, seeds, overrides={"max_steps": 3}, record=False)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--seed", "-3"], "--seed must be an integer >= 0, got -3"),
+    (["--seed", "1.5"], "argument --seed: invalid int value: '1.5'"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--resume"], "need --out"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_bad_cli_arguments_exit_2_with_one_line(argv, words, capsys, registry):
+    try:
+        code = ev.main(["--policy", "toward", "--quiet", *argv])
+    except SystemExit as done:  # argparse's own checks
+        code = done.code
+    assert code == 2
+    assert words in _err_line(capsys)
+
+
+def test_seeds_are_drawn_lazily(tmp_path, registry):
+    drawn = []
+
+    def seeds():
+        for s in range(1000):
+            drawn.append(s)
+            yield s
+
+    Interrupting.stop, Interrupting.resets = 2, 0
+    with pytest.raises(KeyboardInterrupt):
+        ev.evaluate("sync", Interrupting, seeds(), overrides={"max_steps": 3}, record=False)
+    assert len(drawn) <= 3
+    # the CLI with a billion episodes starts at once, and keeps the rows it finished
+    registry["toward"] = Interrupting
+    Interrupting.resets = 0
+    assert ev.main(["--scenario", "sync", "--policy", "toward", "--episodes", str(10**9),
+                    "--out", str(tmp_path), "--override", "max_steps=3", "--quiet"]) == 130
+    assert len(list(csv.DictReader(open(tmp_path / "episodes.csv")))) == 2

@@ -1,0 +1,88 @@
+"""One run of :mod:`baselines.evaluate` on disk: ``run.json`` says what ran, ``episodes.csv`` and
+``series/seed_<s>.npz`` grow by one episode as each finishes, so that an interrupted run keeps
+what it did and a resumed one reads it back instead of running it again."""
+from __future__ import annotations
+
+import json
+import os
+
+from .episode_metrics import ROW_FIELDS, EpisodeSeries, row_from_strings
+from .output import OutputError, append_csv_row, prepare_out_dir, read_csv_rows
+from .report import jsonable, seed_text, write_text
+
+#: every file this tool writes into an output directory: what ``--overwrite`` deletes
+OUTPUT_PATTERNS = ("run.json", "summary.json", "episodes.csv", "series.npz", "seed_*.npz",
+                   "position_error.png", "attitude_error.png", "clearance.png", "potential.png",
+                   "trajectory.png", "episode.gif", "results.md", "results.json", ".tmp-*")
+OUT_DEPTH = 3  # OUT/<scenario>/<policy>/series/
+
+
+def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> dict:
+    """The JSON form of what a run is (``run.json``); two runs with equal identities and seeds
+    give equal rows."""
+    ident = {"tool": "baselines.evaluate", "scenario": scenario, "policy": policy,
+             "overrides": overrides, "gains": gains}
+    return json.loads(json.dumps(jsonable(ident), allow_nan=False))
+
+
+def open_run_dir(path: str, identity: dict, *, overwrite: bool, resume: bool) -> None:
+    """Check ``path`` (:func:`baselines.output.prepare_out_dir`), refuse to resume a different
+    run, and write ``run.json``."""
+    prepare_out_dir(path, overwrite=overwrite, resume=resume, patterns=OUTPUT_PATTERNS,
+                    depth=OUT_DEPTH)
+    run_file = os.path.join(path, "run.json")
+    if os.path.exists(run_file):
+        with open(run_file, encoding="utf-8") as f:
+            held = json.load(f)
+        for key in identity:
+            if held.get(key) != identity[key]:
+                raise OutputError(f"{path!r} holds another run ({key} {held.get(key)!r}, this run "
+                                  f"{identity[key]!r}); choose another directory or --overwrite")
+    elif os.listdir(path) and not overwrite:
+        raise OutputError(f"{path!r} has no run.json: it holds no run of this tool to resume; "
+                          "choose another directory or --overwrite")
+    write_text(run_file, json.dumps(identity, indent=2) + "\n")
+
+
+class EpisodeLog:
+    """One run's episodes on disk: each row appended to ``episodes.csv`` and each series saved
+    to ``series/seed_<s>.npz`` as the episode finishes; with ``resume``, the episodes already
+    there are read back instead of run."""
+
+    def __init__(self, path: str, identity: dict, seeds, *, overwrite: bool, resume: bool):
+        open_run_dir(path, identity, overwrite=overwrite, resume=resume)
+        self.csv = os.path.join(path, "episodes.csv")
+        self.series_dir = os.path.join(path, "series")
+        self.done = {}
+        if resume and os.path.exists(self.csv):
+            for rec in read_csv_rows(self.csv, ROW_FIELDS):
+                try:
+                    row = row_from_strings(rec)
+                except (KeyError, ValueError) as err:
+                    raise OutputError(f"{self.csv!r}: unreadable row {rec} ({err})") from None
+                self.done[row["seed"]] = row
+            extra = sorted(s for s in self.done if s not in seeds)
+            if extra:
+                raise OutputError(f"{self.csv!r} holds seeds {seed_text(extra)} outside this "
+                                  f"run's seeds; resume with the same --seed and at least as "
+                                  f"many --episodes")
+
+    def _series_path(self, seed: int) -> str:
+        return os.path.join(self.series_dir, f"seed_{seed}.npz")
+
+    def get(self, seed: int, record: bool):
+        """``(row, series or None)`` of a finished episode, or ``None`` if it must run."""
+        row = self.done.get(seed)
+        if row is None or not record:
+            return None if row is None else (row, None)
+        path = self._series_path(seed)
+        if not os.path.exists(path):
+            raise OutputError(f"{path!r} is missing for the finished seed {seed}; resume with "
+                              "the settings of the first run, or --overwrite")
+        return row, EpisodeSeries.load(path)
+
+    def add(self, row: dict, series) -> None:
+        """Record a finished episode: its series first, so that a row always has one."""
+        if series is not None:
+            series.save(self._series_path(row["seed"]))
+        append_csv_row(self.csv, ROW_FIELDS, row)
