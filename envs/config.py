@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .core.graph import Graph
+from .core.graph import MAX_BODIES, Graph
 from .core.initial import WORLD_LIMIT
 
 REWARD_MODES = ("potential", "progress", "global", "log_progress")
@@ -103,8 +103,8 @@ class Config:
 
 # u_cap may stand far above any U reached (an "uncapped" V_c); rewards stay finite below this
 _PENALTY_LIMIT = 1e15
-# n_agents: the bound of envs.core.graph (issue 7, item 16), checked before any graph is built
-MAX_AGENTS = 1_000_000
+# n_agents: the graph's bound, checked here before any graph is built to name the field
+MAX_AGENTS = MAX_BODIES
 # max_steps: step counts are int64 in the kernel and t = k dt must stay exact in float64
 MAX_STEPS = 2**53
 # n_obstacle_slots: 4 floats per slot per body in every observation
