@@ -294,6 +294,26 @@ def test_avoidance_deadlocks_where_attraction_and_repulsion_balance():
     assert np.diff(r["potential"]).max() <= 1e-9 * r["potential"][0]
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_gap_swap_deadlocks_exactly_the_wrong_order_starts(seed):
+    """The ``gap_swap`` preset: avoidance synchronizes when body 0 starts left of body 1 (its
+    formation place, d_0 = (+0.4, 0, 0) puts p_0 at the left) and otherwise stops head-on,
+    stationary, safe, at the balance distance 0.551 (envs/scenarios.py)."""
+    env = rigid_body_sync_v0.parallel_env("gap_swap")
+    obs, infos = env.reset(seed=seed)
+    p0, _ = env.unwrapped.poses()
+    right_order = p0[0, 0] < p0[1, 0]
+    pol = baselines.make("avoidance", env)
+    while env.agents:
+        obs, _, term, _, infos = env.step(pol.act(obs, infos))
+    p, _ = env.unwrapped.poses()
+    assert infos["body_0"]["collisions"] == 0
+    assert infos["body_0"]["synchronized"] == right_order
+    if not right_order:
+        assert np.linalg.norm(p[0] - p[1]) == pytest.approx(0.551, abs=2e-3)
+        assert np.abs(env.unwrapped.twists).max() < 1e-3
+
+
 # ------------------------------------------------------------------ every policy
 MATCHING = {
     "passivity": dict(scenario="sync"),

@@ -1,0 +1,11 @@
+# SPEC 5.4's deadlock on purpose (envs/scenarios.py): two bodies swap places through the gap
+# four spheres leave; the avoidance law stops them head-on in the 23 of 50 starts where they
+# begin in the wrong order. A learned policy can pass on opposite diagonal lanes. Trained
+# through the safety filter.
+scenario: gap_swap
+overrides: {reward_mode: log_progress, effort_weight: 0.01}
+baseline: avoidance
+safety_filter: true
+timesteps: 30000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
+num_envs: 32

@@ -1,0 +1,12 @@
+# gap_swap with a residual policy: the avoidance law's action plus 0.5 times a learned
+# correction (training.policy.residual_action), trained through the safety filter. Where the
+# law works the correction can stay small; where it jams the correction must lead past.
+scenario: gap_swap
+overrides: {reward_mode: log_progress, effort_weight: 0.01}
+baseline: avoidance
+residual: avoidance
+residual_scale: 0.5
+safety_filter: true
+timesteps: 30000000
+max_minutes: 30  # the issue's budget per policy on this 2-core machine
+num_envs: 32
