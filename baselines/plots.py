@@ -74,12 +74,18 @@ def plot_time(t, values: np.ndarray, path: str, ylabel: str, *, log: bool, title
     return True
 
 
-def plot_trajectory(positions: np.ndarray, cfg, path: str, title: str = "") -> None:
-    """Positions (T + 1, n, 3) of one episode: 3D lines, or 2D for the planar variant; circles
-    mark the starts, crosses the ends; obstacles drawn to scale."""
+def plot_trajectory(positions: np.ndarray, cfg, path: str, title: str = "") -> Figure:
+    """Positions (T + 1, n, 3) of one episode: 3D lines (one scale on every axis, so spheres are
+    round), or 2D for the planar variant; circles mark the starts, crosses the ends, grey squares
+    the target formation ``zbar - d_i`` placed at the final mean ``zbar`` of ``p_i + d_i``;
+    obstacles drawn to scale. A legend says which is which. Returns the figure (saved to
+    ``path``)."""
+    from matplotlib.lines import Line2D
+
     planar = bool(cfg.planar)
-    fig = Figure(figsize=(6.0, 6.0), layout="constrained")
-    ax = fig.add_subplot(projection=None if planar else "3d")
+    fig = Figure(figsize=(6.4, 6.0), layout="constrained" if planar else None)
+    # 3D: narrower than the figure, as constrained layout would cut off the z label
+    ax = fig.add_subplot() if planar else fig.add_axes((0.0, 0.02, 0.9, 0.9), projection="3d")
     n = positions.shape[1]
     dims = 2 if planar else 3
     for i in range(n):
@@ -87,6 +93,10 @@ def plot_trajectory(positions: np.ndarray, cfg, path: str, title: str = "") -> N
         (line,) = ax.plot(*xyz, linewidth=1.0)
         ax.scatter(*[[x[0]] for x in xyz], color=line.get_color(), marker="o", s=12)
         ax.scatter(*[[x[-1]] for x in xyz], color=line.get_color(), marker="x", s=20)
+    d = np.asarray(cfg.offsets, dtype=float)
+    target = (positions[-1] + d).mean(axis=0) - d
+    ax.scatter(*[target[:, k] for k in range(dims)], marker="s", s=40, facecolors="none",
+               edgecolors="0.35", linewidths=1.0, gid="target")
     obstacles = np.asarray(cfg.obstacles, dtype=float).reshape(-1, 4)
     u = np.linspace(0, 2 * math.pi, 32)
     for x, y, z, rho in obstacles:
@@ -98,30 +108,50 @@ def plot_trajectory(positions: np.ndarray, cfg, path: str, title: str = "") -> N
                               y + rho * np.outer(np.sin(u), np.sin(v)),
                               z + rho * np.outer(np.ones_like(u), np.cos(v)),
                               color="0.5", linewidth=0.4)
-    pts = positions.reshape(-1, 3)
+    pts = np.concatenate([positions.reshape(-1, 3), target])
     if len(obstacles):
-        ext = np.concatenate([obstacles[:, :3] - obstacles[:, 3:], obstacles[:, :3]
-                              + obstacles[:, 3:]])
-        pts = np.concatenate([pts, ext])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pts = np.concatenate([pts, obstacles[:, :3] - obstacles[:, 3:],
+                              obstacles[:, :3] + obstacles[:, 3:]])
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     if planar:
         ax.set_aspect("equal", adjustable="datalim")
     else:
-        ax.set_zlabel("z")
-        span = hi - lo
-        ax.set_box_aspect(np.maximum(span, 0.15 * max(float(span.max()), 1e-9)))
+        centre, half = equal_box(pts)
+        for k, setter in enumerate((ax.set_xlim, ax.set_ylim, ax.set_zlim)):
+            setter(centre[k] - half[k], centre[k] + half[k])
+        ax.set_box_aspect(half)  # limits and box in proportion: one scale on all axes
+        ax.set_zlabel("z", labelpad=-2)
+        ax.locator_params(axis="z", nbins=3)  # a flat box has room for few z ticks
+    handles = [Line2D([], [], color="k", marker="o", linestyle="none", markersize=4,
+                      label="start"),
+               Line2D([], [], color="k", marker="x", linestyle="none", markersize=5,
+                      label="end"),
+               Line2D([], [], color="0.35", marker="s", linestyle="none", markersize=6,
+                      markerfacecolor="none", label="target formation (at the final mean)")]
+    if len(obstacles):
+        handles.append(Line2D([], [], color="0.5", linewidth=2, label="obstacle"))
+    ax.legend(handles=handles, fontsize=8, loc="upper left")
     ax.set_title(title, fontsize=10)
     fig.savefig(path, dpi=100)
+    return fig
+
+
+def equal_box(points, floor: float = 0.25) -> tuple:
+    """``(centre (3,), half sides (3,))`` of a box around ``points`` (k, 3) with a small margin;
+    no half side below ``floor`` times the largest, so that a flat scene keeps some depth."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    half = 0.5 * (hi - lo) * 1.05
+    big = max(float(half.max()), 1e-9)
+    return 0.5 * (lo + hi), np.maximum(half, floor * big)
 
 
 def write_gif(positions, rotations, cfg, path: str, *, max_frames: int = 150, fps: int = 15,
               renderer_factory=None) -> int:
     """Animate one episode's poses with the env's renderer (``envs.render.Renderer(config, p0)``,
-    ``.rgb(p, R) -> uint8 (H, W, 3)``) into a GIF; returns the number of frames. At most
-    ``max_frames`` evenly strided frames (the last one always). Raises ``RuntimeError`` if the
-    renderer is not available."""
+    ``.rgb(p, R, step=k) -> uint8 (H, W, 3)``, titled with the step and time) into a GIF;
+    returns the number of frames. At most ``max_frames`` evenly strided frames (the last one
+    always). Raises ``RuntimeError`` if the renderer is not available."""
     import imageio.v3 as iio
 
     if renderer_factory is None:
@@ -138,7 +168,7 @@ def write_gif(positions, rotations, cfg, path: str, *, max_frames: int = 150, fp
         ks.append(T - 1)
     renderer = renderer_factory(cfg, positions[0])
     try:
-        frames = [np.asarray(renderer.rgb(positions[k], rotations[k]), dtype=np.uint8)
+        frames = [np.asarray(renderer.rgb(positions[k], rotations[k], step=k), dtype=np.uint8)
                   for k in ks]
     finally:
         close = getattr(renderer, "close", None)

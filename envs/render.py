@@ -1,9 +1,12 @@
 """Matplotlib renderer of ``rigid_body_sync_v0`` (issue 2).
 
-Bodies are axis triads (body ``x`` red, ``y`` green, ``z`` blue: the columns of ``R_i``, SPEC 1),
-graph edges are lines between graph neighbours (both ways dark grey, one way light grey dashed),
-obstacles are wireframe spheres (planar: filled discs, the section by the plane ``z = 0``). The
-camera is fixed for an episode (see :func:`scene_box`); the planar variant is drawn top-down.
+Bodies are axis triads (body ``x`` red, ``y`` green, ``z`` blue: the columns of ``R_i``, SPEC 1)
+inside a grey circle of the collision radius ``r`` (its outline as seen by the camera); graph
+edges are lines between graph neighbours (both ways dark grey, one way light grey dashed), fading
+with length, so that the long edges of a scattered start (a grid graph over random lattice sites)
+do not hide the bodies; obstacles are wireframe spheres (planar: filled discs, the section by the
+plane ``z = 0``). The camera is fixed for an episode (see :func:`scene_box`); the planar variant
+is drawn top-down. Titles carry the scenario, step and time.
 
 ``rgb`` draws on a private ``matplotlib.figure.Figure`` with ``FigureCanvasAgg`` (no pyplot state,
 works headless) and blits: the static background (axes, obstacles) is drawn once per episode and
@@ -19,16 +22,42 @@ AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # body x, y, z
 EDGE_COLOUR = "#4d4d4d"  # w_ij > 0 and w_ji > 0
 DIRECTED_EDGE_COLOUR = "#b8b8b8"  # one way only
 OBSTACLE_COLOUR = "#ff7f0e"
+BODY_COLOUR = "#9a9a9a"  # the collision-radius circle
+_MIN_EDGE_ALPHA = 0.2  # the longest edges still show faintly
 
 
 def graph_edges(weights) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(i, j)``: undirected (``i < j``, both weights > 0) and one-way
-    (``w_ij > 0 = w_ji``: ``i`` hears ``j``, SPEC 3)."""
-    W = np.asarray(weights) > 0
-    np.fill_diagonal(W, False)
-    both = np.argwhere(np.triu(W & W.T))
-    one = np.argwhere(W & ~W.T)
-    return both.reshape(-1, 2), one.reshape(-1, 2)
+    """Index pairs ``(i, j)`` of a weight matrix (dense or scipy sparse): undirected (``i < j``,
+    both weights > 0) and one-way (``w_ij > 0 = w_ji``: ``i`` hears ``j``, SPEC 3)."""
+    from scipy import sparse
+
+    A = sparse.csr_matrix(weights) > 0
+    A.setdiag(False)
+    A.eliminate_zeros()
+    mutual = A.multiply(A.T)
+    both = np.stack(sparse.triu(mutual, 1).nonzero(), axis=-1)
+    one = np.stack((A != mutual).nonzero(), axis=-1)  # mutual is inside A
+    return _sorted_pairs(both), _sorted_pairs(one)
+
+
+def _sorted_pairs(pairs) -> np.ndarray:
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def formation_goal(config, p0, gamma=None) -> np.ndarray:
+    """Where the bodies are heading at the start (n, 3): ``zbar - d_i`` with ``zbar = gamma^T
+    (p0 + d) / sum(gamma)``, what the consensus term conserves (``L^T gamma = 0``, SPEC 3, 4)."""
+    d = np.asarray(config.offsets, dtype=float)
+    gamma = config.graph.gamma if gamma is None else np.asarray(gamma, dtype=float)
+    return (gamma / gamma.sum()) @ (np.asarray(p0, dtype=float) + d) - d
+
+
+def edge_alpha(lengths, reference: float) -> np.ndarray:
+    """Opacity of edges of ``lengths``: 1 up to ``reference``, then falling as
+    ``reference / length`` to :data:`_MIN_EDGE_ALPHA`."""
+    lengths = np.asarray(lengths, dtype=float)
+    return np.clip(reference / np.maximum(lengths, 1e-12), _MIN_EDGE_ALPHA, 1.0)
 
 
 def scene_box(config, p0, gamma=None) -> tuple[np.ndarray, np.ndarray, float]:
@@ -43,10 +72,7 @@ def scene_box(config, p0, gamma=None) -> tuple[np.ndarray, np.ndarray, float]:
     Planar: ``z`` is unused (half side 0). ``gamma`` defaults to ``config.graph.gamma``.
     """
     p0 = np.asarray(p0, dtype=float)
-    d = np.asarray(config.offsets, dtype=float)
-    gamma = config.graph.gamma if gamma is None else np.asarray(gamma, dtype=float)
-    zbar = (gamma / gamma.sum()) @ (p0 + d)
-    goal = zbar - d
+    goal = formation_goal(config, p0, gamma)
     drift = np.asarray(config.v_c, dtype=float) * config.max_steps * config.dt
     lo = [p0, goal, goal + drift]
     hi = list(lo)
@@ -68,6 +94,20 @@ def scene_box(config, p0, gamma=None) -> tuple[np.ndarray, np.ndarray, float]:
     return centre, half, triad
 
 
+def body_outline(config, elev: float, azim: float, n_pts: int = 25) -> np.ndarray:
+    """Offsets (n_pts, 3) of a circle of the collision radius ``r`` in the plane facing the
+    camera (planar: the xy-plane): with an orthographic camera and one scale on all axes, the
+    outline of the sphere within which another body collides."""
+    t = np.linspace(0.0, 2.0 * np.pi, n_pts)
+    if config.planar:
+        u, v = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    else:
+        e, a = np.radians(elev), np.radians(azim)
+        u = np.array([-np.sin(a), np.cos(a), 0.0])  # screen right
+        v = np.array([-np.sin(e) * np.cos(a), -np.sin(e) * np.sin(a), np.cos(e)])  # screen up
+    return config.collision_radius * (np.cos(t)[:, None] * u + np.sin(t)[:, None] * v)
+
+
 def _sphere_wireframe(centre, radius, n_lat=5, n_lon=6, n_pts=33) -> np.ndarray:
     """Polylines (n_lat + n_lon, n_pts, 3): parallels and meridians of a sphere."""
     t = np.linspace(0.0, 2.0 * np.pi, n_pts)
@@ -86,6 +126,7 @@ class _View:
 
     def __init__(self, fig, renderer: Renderer, blit: bool):
         from matplotlib.collections import LineCollection, PatchCollection
+        from matplotlib.colors import to_rgba
         from matplotlib.lines import Line2D
         from matplotlib.patches import Circle
 
@@ -108,11 +149,12 @@ class _View:
         else:
             from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-            ax = fig.add_axes((0.02, 0.0, 0.94, 0.93), projection="3d", proj_type="ortho")
+            # narrower than the figure: the z label sits right of the box and must stay inside
+            ax = fig.add_axes((0.0, 0.02, 0.9, 0.9), projection="3d", proj_type="ortho")
             ax.view_init(elev=renderer.elev, azim=renderer.azim)
             ax.set_xlabel("x")
             ax.set_ylabel("y")
-            ax.set_zlabel("z")
+            ax.set_zlabel("z", labelpad=-2)
             ax.tick_params(labelsize=7, pad=0)
             ax.locator_params(axis="z", nbins=4)
             Lines = Line3DCollection
@@ -125,12 +167,15 @@ class _View:
         n_axes = 2 if self.planar else 3
         n = cfg.n_agents
         self.edges = Lines(np.zeros((len(renderer.edges), 2, dim)), colors=EDGE_COLOUR,
-                           linewidths=1.0, alpha=0.8)
+                           linewidths=1.0)
         self.directed = Lines(np.zeros((len(renderer.directed), 2, dim)),
                               colors=DIRECTED_EDGE_COLOUR, linewidths=1.0, linestyles="--")
         self.triads = Lines(np.zeros((n_axes * n, 2, dim)), linewidths=1.8,
                             colors=np.repeat(AXIS_COLOURS[:n_axes], n))
-        self.moving = [self.directed, self.edges, self.triads]
+        self.rings = Lines(np.zeros((n, 2, dim)), colors=BODY_COLOUR, linewidths=0.8)
+        self.edge_rgba = np.tile(to_rgba(EDGE_COLOUR), (len(renderer.edges), 1))
+        self.directed_rgba = np.tile(to_rgba(DIRECTED_EDGE_COLOUR), (len(renderer.directed), 1))
+        self.moving = [self.directed, self.edges, self.rings, self.triads]
         for art in self.moving:
             ax.add_collection(art)
         if self.planar:  # body z points at the viewer: a blue dot
@@ -153,14 +198,20 @@ class _View:
             self.ax.set_box_aspect(half)  # one scale on all axes: spheres stay round
         self.background = None
 
-    def update(self, p, R, triad, edges, directed, title):
+    def update(self, p, R, renderer, title):
         k = 2 if self.planar else 3
         p = p[:, :k]
-        tips = p[None] + triad * np.moveaxis(R[:, :k, :k], 2, 0)  # [a, i] = p_i + L R_i e_a
+        tips = p[None] + renderer.triad_length * np.moveaxis(R[:, :k, :k], 2, 0)  # p_i + L R_i e_a
         segs = np.stack([np.broadcast_to(p, tips.shape), tips], axis=2).reshape(-1, 2, k)
         self.triads.set_segments(segs)
-        self.edges.set_segments(np.stack([p[edges[:, 0]], p[edges[:, 1]]], axis=1))
-        self.directed.set_segments(np.stack([p[directed[:, 0]], p[directed[:, 1]]], axis=1))
+        self.rings.set_segments(p[:, None, :] + renderer.ring[None, :, :k])
+        for art, pairs, rgba in ((self.edges, renderer.edges, self.edge_rgba),
+                                 (self.directed, renderer.directed, self.directed_rgba)):
+            seg = np.stack([p[pairs[:, 0]], p[pairs[:, 1]]], axis=1)
+            art.set_segments(seg)
+            rgba[:, 3] = edge_alpha(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1),
+                                    renderer.edge_length)
+            art.set_color(rgba)
         if self.planar:
             self.dots.set_data(p[:, 0], p[:, 1])
         self.title.set_text(title)
@@ -188,8 +239,11 @@ class Renderer:
     def __init__(self, config, p0, *, size=(480, 480), dpi=80, elev=30.0, azim=-60.0):
         self.config = config
         self.size, self.dpi, self.elev, self.azim = (int(size[0]), int(size[1])), dpi, elev, azim
-        self.edges, self.directed = graph_edges(config.graph.weights)
-        self._gamma = config.graph.gamma  # an SVD: once, not per episode
+        self.edges, self.directed = graph_edges(config.graph.weights_sparse)
+        self._gamma = config.graph.gamma  # a linear solve: once, not per episode
+        self.ring = body_outline(config, elev, azim)
+        # edges up to this long (neighbours in formation, or near each other) are drawn solid
+        self.edge_length = 1.5 * max(config.avoidance_radius, config.formation_spacing)
         self._views = {}
         self.reset(p0)
 
@@ -218,7 +272,7 @@ class Renderer:
         n = self.config.n_agents
         p = self._check("p", p, (n, 3))
         R = self._check("R", R, (n, 3, 3))
-        view.update(p, R, self.triad_length, self.edges, self.directed, self._title(step))
+        view.update(p, R, self, self._title(step))
 
     def _rgb_view(self) -> _View:
         if "rgb" not in self._views:

@@ -327,12 +327,15 @@ def test_evaluate_resolves_names_lazily_and_reports_refusals(registry):
 def test_gif_frames_through_a_renderer(tmp_path, monkeypatch):
     res = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 30})
 
+    steps = []
+
     class FakeRenderer:
         def __init__(self, cfg, p0):
             self.calls = 0
 
-        def rgb(self, p, R):  # distinct frames (a GIF writer merges identical ones)
+        def rgb(self, p, R, step=None):  # distinct frames (a GIF writer merges identical ones)
             self.calls += 1
+            steps.append(step)
             img = np.zeros((24, 32, 3), np.uint8)
             img[: self.calls, :, 0] = 255
             return img
@@ -340,6 +343,8 @@ def test_gif_frames_through_a_renderer(tmp_path, monkeypatch):
     n = res.gif(str(tmp_path / "a.gif"), max_frames=8, renderer_factory=FakeRenderer)
     frames = iio.imread(tmp_path / "a.gif", index=None)
     assert n == frames.shape[0] and 8 <= n <= 9 and frames.shape[1:3] == (24, 32)
+    # every frame is told its step, for the title "step k   t = k dt"
+    assert steps[0] == 0 and steps[-1] == 30 and steps == sorted(steps)
     monkeypatch.setitem(sys.modules, "envs.render", None)  # renderer missing: clear error
     with pytest.raises(RuntimeError, match="envs.render.Renderer"):
         res.gif(str(tmp_path / "b.gif"))
@@ -649,3 +654,29 @@ def test_seeds_are_drawn_lazily(tmp_path, registry):
     assert ev.main(["--scenario", "sync", "--policy", "toward", "--episodes", str(10**9),
                     "--out", str(tmp_path), "--override", "max_steps=3", "--quiet"]) == 130
     assert len(list(csv.DictReader(open(tmp_path / "episodes.csv")))) == 2
+
+
+@pytest.mark.parametrize("scenario", ["formation_obstacles", "crowd", "unicycle"])
+def test_trajectory_plot_has_one_scale_a_legend_and_the_target_formation(tmp_path, scenario):
+    from baselines import plots
+
+    res = ev.evaluate(scenario, TowardNeighbours, [0], overrides={"max_steps": 30})
+    pos, cfg = res.series[0].positions, res.cfg
+    fig = plots.plot_trajectory(pos, cfg, str(tmp_path / "t.png"), title="t")
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[:3] == ["start", "end", "target formation (at the final mean)"]
+    assert ("obstacle" in labels) == (len(cfg.obstacles) > 0)
+    # the target: the formation -d_i around the final mean of p_i + d_i
+    d = np.asarray(cfg.offsets)
+    target = (pos[-1] + d).mean(axis=0) - d
+    (marks,) = [c for c in ax.collections if c.get_gid() == "target"]
+    drawn = np.asarray(marks._offsets3d).T if not cfg.planar else marks.get_offsets()
+    np.testing.assert_allclose(drawn, target[:, : drawn.shape[1]], atol=1e-12)
+    if cfg.planar:
+        assert ax.get_aspect() == 1.0
+    else:
+        spans = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
+        box = np.asarray(ax.get_box_aspect())
+        np.testing.assert_allclose(spans / box, spans[0] / box[0], rtol=1e-9)  # one scale
+        assert ax.get_zlabel() == "z" and len(ax.get_zticks()) <= 5

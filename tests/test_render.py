@@ -13,7 +13,8 @@ from pettingzoo.test import render_test
 
 from envs import rigid_body_sync_v0
 from envs.core.so3 import exp_so3, random_rotations
-from envs.render import AXIS_COLOURS, EDGE_COLOUR, OBSTACLE_COLOUR, Renderer, graph_edges, scene_box
+from envs.render import (AXIS_COLOURS, BODY_COLOUR, EDGE_COLOUR, OBSTACLE_COLOUR, Renderer,
+                         edge_alpha, graph_edges, scene_box)
 from envs.scenarios import make_config
 
 
@@ -233,3 +234,71 @@ def test_env_imports_without_matplotlib():
             "e = rigid_body_sync_v0.parallel_env('sync'); "
             "assert not any(m.startswith('matplotlib') for m in sys.modules), 'imported'")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+# ---------------------------------------------------------------------------- issue 7, item 6
+@pytest.mark.parametrize("scenario", ["formation_obstacles", "crowd", "unicycle"])
+def test_every_axis_label_lies_inside_the_frame(scenario):
+    env = rigid_body_sync_v0.parallel_env(scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    view = env.unwrapped._renderer._views["rgb"]
+    fig_box = view.fig.bbox
+    axes = [view.ax.xaxis, view.ax.yaxis] + ([] if env.unwrapped.config.planar
+                                             else [view.ax.zaxis])
+    for axis in axes:
+        box = axis.label.get_window_extent(view.fig.canvas.get_renderer())
+        assert axis.label.get_text() in "xyz" and axis.label.get_text()
+        assert fig_box.x0 <= box.x0 and box.x1 <= fig_box.x1, axis.label.get_text()
+        assert fig_box.y0 <= box.y0 and box.y1 <= fig_box.y1, axis.label.get_text()
+    env.close()
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_each_body_is_drawn_with_a_circle_of_the_collision_radius(planar):
+    cfg = make_config("unicycle" if planar else "formation_obstacles", n_agents=2,
+                      obstacles=(), offsets="none", collisions=False, collision_radius=0.5,
+                      avoidance_radius=1.0, init_spacing=2.0)
+    p = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0]])
+    r = Renderer(cfg, p)
+    frame = r.rgb(p, _identity(2))
+    centre = r.pixel(p[:1])[0]
+    ring_px = r.pixel(p[0] + r.ring)
+    radius = np.linalg.norm(ring_px - centre, axis=-1)
+    # the outline faces the camera: every point of it projects r away from the centre
+    assert np.ptp(radius) < 0.02 * radius.mean()
+    scale = np.linalg.norm(r.pixel(p[:1] + [[0.0, 1.0, 0.0]])[0] - centre) if planar else \
+        radius.mean() / cfg.collision_radius  # one scale on all axes
+    assert radius.mean() == pytest.approx(cfg.collision_radius * scale, rel=0.02)
+    grey = _mask(frame, BODY_COLOUR, tol=60)
+    rows, cols = np.nonzero(grey)
+    d = np.hypot(cols - centre[0], rows - centre[1])
+    near = d[d < 1.5 * radius.mean()]
+    assert len(near) > 20 and np.median(np.abs(near - radius.mean())) < 2.0
+
+
+@pytest.mark.parametrize("scenario", ["formation_obstacles", "crowd"])
+def test_long_edges_fade_and_formation_edges_are_solid(scenario):
+    assert edge_alpha([0.0, 1.0, 2.0, 8.0, 1e9], 2.0).tolist() == [1.0, 1.0, 1.0, 0.25, 0.2]
+    cfg = make_config(scenario)
+    env = rigid_body_sync_v0.parallel_env(scenario, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    renderer = env.unwrapped._renderer
+    view = renderer._views["rgb"]
+    p, _ = env.unwrapped.poses()
+    lengths = np.linalg.norm(p[renderer.edges[:, 0]] - p[renderer.edges[:, 1]], axis=-1)
+    alpha = view.edges.get_colors()[:, 3]
+    assert np.array_equal(alpha, edge_alpha(lengths, renderer.edge_length))
+    if scenario == "formation_obstacles":  # a wide ring start: its edges are faint
+        assert alpha.max() < 0.5
+    renderer.rgb(-np.asarray(cfg.offsets), _identity(cfg.n_agents))  # in formation
+    assert np.all(view.edges.get_colors()[:, 3] == 1.0)
+    env.close()
+
+
+def test_graph_edges_from_a_sparse_matrix_match_the_dense_ones():
+    for scenario in ("sync", "crowd"):
+        g = make_config(scenario).graph
+        for a, b in zip(graph_edges(g.weights), graph_edges(g.weights_sparse)):
+            assert np.array_equal(a, b)
