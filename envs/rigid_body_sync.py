@@ -43,7 +43,8 @@ the other modes pay almost nothing for the last factor of ten of precision); sca
 `collision_penalty` for a body in a collision. Always finite.
 
 ## Starting state
-Seeded from `np_random` (`reset(seed=...)`): `lattice` (jittered lattice sites) or `ring` (a wide
+Seeded from `np_random` (`reset(seed=...)`, an integer >= 0; anything else is a `ValueError`):
+`lattice` (jittered lattice sites) or `ring` (a wide
 jittered circle) positions, attitudes within `init_attitude` of the identity. Or given:
 `reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated.
 
@@ -180,7 +181,7 @@ class raw_env(ParallelEnv):
         put("reference", "w_c", cfg.w_c - pad * (1 + np.abs(cfg.w_c)),
             cfg.w_c + pad * (1 + np.abs(cfg.w_c)))
         put("neighbours", "attitude", -1.0, 1.0)
-        put("neighbours", "weight", 0.0, float(cfg.graph.weights.max()) * (1 + pad))
+        put("neighbours", "weight", 0.0, float(cfg.graph.max_weight) * (1 + pad))
         put("neighbours", "mask", 0.0, 1.0)
         put("nearby", "position", -cfg.sensing_radius, cfg.sensing_radius)
         put("nearby", "mask", 0.0, 1.0)
