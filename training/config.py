@@ -110,6 +110,11 @@ def validate(cfg: dict) -> dict:
     if cfg["eval_seeds"] > cfg["seed"]:
         raise ValueError(f"training config: eval_seeds ({cfg['eval_seeds']}) must stay below the "
                          f"training seed ({cfg['seed']}): evaluation seeds are 0 .. eval_seeds - 1")
+    lr = cfg["ppo"]["learning_rate"]
+    if not (_positive_number(lr) or (isinstance(lr, str) and lr.startswith("linear:")
+                                    and _positive_number(parse_value(lr[7:])))):
+        raise ValueError(f"training config: ppo.learning_rate must be a number > 0 or "
+                         f"'linear:<start>' (decays to 0 over timesteps), got {lr!r}")
     if not isinstance(cfg["overrides"], dict):
         raise ValueError(f"training config: overrides must be a mapping of envs.config fields, "
                          f"got {cfg['overrides']!r}")
@@ -125,6 +130,29 @@ def validate(cfg: dict) -> dict:
         raise ValueError(f"training config: safety_filter must be true or false, got "
                          f"{cfg['safety_filter']!r}")
     return cfg
+
+
+def _positive_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0
+
+
+def learning_rate(value):
+    """SB3's ``learning_rate`` from a config value: a number, or ``'linear:<start>'`` for a
+    linear decay from ``start`` to 0 over the run (SB3 passes the remaining progress, 1 -> 0)."""
+    if isinstance(value, str):
+        start = float(parse_value(value[7:]))
+        return _Linear(start)
+    return float(value)
+
+
+class _Linear:
+    """A picklable linear schedule (SB3 saves the schedule with the model)."""
+
+    def __init__(self, start: float):
+        self.start = start
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.start * progress_remaining
 
 
 def load_config(path: str | None = None, *, sets=None, overrides: dict | None = None,

@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from .config import config_path, dump, load_config
+from .config import config_path, dump, learning_rate, load_config
 
 #: what this tool writes into --out (all that --overwrite may clear)
 OUTPUTS = ("config.yaml", "curve.csv", "tb", "checkpoints", "model.zip", "vecnormalize.pkl",
@@ -250,6 +250,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"], **cfg["overrides"])
     venv.action_filter = action_filter(cfg, venv)
     ppo = dict(cfg["ppo"])
+    ppo["learning_rate"] = learning_rate(ppo["learning_rate"])
     ckpt = latest_checkpoint(out) if resume else None
     if resume and ckpt is None:
         raise ValueError(f"--resume: {out!r} has no checkpoint to resume from")

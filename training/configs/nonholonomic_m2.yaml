@@ -10,3 +10,6 @@ baseline: nonholonomic
 timesteps: 30000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
+# linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
+# exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
+ppo: {learning_rate: 'linear:3e-4'}
