@@ -10,7 +10,8 @@ several scenarios x policies into one markdown table.
 CLI::
 
     python -m baselines.evaluate --scenario sync --policy passivity --episodes 50 --seed 0 \\
-        --out runs/sync [--gif] [--override max_steps=200 ...] [--gain k_p=2 ...]
+        --out runs/sync [--resume | --overwrite] [--gif] [--override max_steps=200 ...] \\
+        [--gain k_p=2 ...]
     python -m baselines.evaluate --scenario crowd --policy all --episodes 20 --out runs/crowd
     python -m baselines.evaluate --table --episodes 50 --out docs/results
 
@@ -69,6 +70,7 @@ class EvalResult:
     series: list = field(default_factory=list, repr=False)
     cfg: object = field(default=None, repr=False)  # the envs.config.Config that ran
     gains: dict = field(default_factory=dict)
+    out: str | None = field(default=None, repr=False)  # where the episodes were written
 
     def identity(self) -> dict:
         """What makes two runs the same run (``run.json``): a resume must match it."""
@@ -314,9 +316,10 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
             raise PolicyNotApplicable(str(err)) from err
         name = label or policy_label(policy, pol)
         cfg = env.unwrapped.config
-        log = None if out_for is None else EpisodeLog(
-            out_for(name), run_identity(scenario, name, overrides, gains), seeds,
-            overwrite=overwrite, resume=resume)
+        out = None if out_for is None else out_for(name)
+        log = None if out is None else EpisodeLog(
+            out, run_identity(scenario, name, overrides, gains), seeds, overwrite=overwrite,
+            resume=resume)
         rows, series, ran = [], [], []
         for k, seed in enumerate(seeds):
             t0 = time.perf_counter()
@@ -347,7 +350,7 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
     return EvalResult(scenario=scenario, policy=name, seeds=ran,
                       overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
                       summary=aggregate(rows), config=config, series=series, cfg=cfg,
-                      gains={k: plain(v) for k, v in gains.items()})
+                      gains={k: plain(v) for k, v in gains.items()}, out=out)
 
 
 def policy_names() -> list:
@@ -378,21 +381,18 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
     if out is not None:
         prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=OUTPUT_PATTERNS,
                         depth=OUT_DEPTH)
-    used = set()
+    used = set()  # pair directories taken, so that two equal safe names do not share one
     results = []
     for sc in scenarios:
+        # the pair's directory is named after the policy's label, known once it is built
+        out_for = None if out is None else \
+            (lambda label, sc=sc: _unique_dir(out, (sc, label), used))
         for name in policies:
-            pair_dir = []  # the directory chosen once the policy's label is known
-
-            def out_for(label, sc=sc, pair_dir=pair_dir):
-                pair_dir.append(_unique_dir(out, (sc, label), used))
-                return pair_dir[-1]
-
             try:
                 res = _evaluate(sc, name, seeds, overrides=overrides, gains=gains,
                                 record=out is not None, keep_poses=1, progress=progress,
-                                label=None, out_for=None if out is None else out_for,
-                                resume=resume, overwrite=overwrite)
+                                label=None, out_for=out_for, resume=resume,
+                                overwrite=overwrite)
             except PolicyNotApplicable as err:
                 if progress:
                     print(f"[{sc}/{name}] not applicable: {err}", file=sys.stderr, flush=True)
@@ -401,7 +401,7 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
             results.append(res)
             if out is not None:
                 try:
-                    res.save(pair_dir[-1], plots=plots, gif=gif)
+                    res.save(res.out, plots=plots, gif=gif)
                 except RuntimeError as err:  # gif without a renderer: keep the rest
                     print(f"[{sc}/{name}] gif skipped: {err}", file=sys.stderr, flush=True)
                 if not keep_series:
