@@ -59,3 +59,118 @@ def test_bad_reset_arguments_raise_and_change_nothing(bad):
         sim.reset(**bad)
     assert np.array_equal(sim.p, before[0]) and np.array_equal(sim.R, before[1])
     assert np.array_equal(sim.obs, before[2])
+
+
+# ---------------------------------------------------------------- parallel and scale (issue 8)
+
+
+def _run(sim, seeds, steps, actions_seed=0):
+    sim.reset([seeded_rng(s) for s in seeds])
+    g = np.random.default_rng(actions_seed)
+    out = []
+    for k in range(steps):
+        a = g.uniform(-1.5, 1.5, (sim.num_envs, sim.n, 6))
+        active = None if k % 3 else g.random(sim.num_envs) < 0.8
+        sim.step(a, active=active)
+        out.append([x.copy() for x in (sim.p, sim.R, sim.obs, sim.V, sim.rewards, sim.e_p,
+                                       sim.e_R, sim.t, sim.collisions, sim.terminated,
+                                       sim.truncated, sim.clearance)])
+        done = np.flatnonzero(sim.terminated | sim.truncated)
+        if done.size:  # auto-reset, as a vector env does
+            sim.reset([seeded_rng(1000 + k + int(e)) for e in done], env_ids=done)
+            out.append([sim.p.copy(), sim.obs.copy()])
+    return out
+
+
+@pytest.mark.parametrize("scenario, overrides", [
+    ("crowd", dict(n_agents=10, max_steps=25)),
+    ("formation_obstacles", dict(reward_mode="log_progress")),
+    ("crowd", dict(n_agents=60, reward_mode="global")),  # cell grid
+])
+def test_parallel_envs_are_bit_identical_to_serial(scenario, overrides):
+    """Envs stepped (and auto-reset) by numba's threads give the serial results bit for bit."""
+    cfg = make_config(scenario, **overrides)
+    seeds = list(range(7))
+    serial = _run(BatchSim(cfg, len(seeds), threads=1), seeds, 30)
+    parallel = _run(BatchSim(cfg, len(seeds), threads=2), seeds, 30)
+    assert len(serial) == len(parallel)
+    for a, b in zip(serial, parallel):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)
+
+
+def test_thread_count_is_per_batch_and_checked():
+    import numba
+
+    cfg = make_config("sync")
+    assert BatchSim(cfg, 4).threads == numba.config.NUMBA_NUM_THREADS
+    assert BatchSim(cfg, 4, threads=1).threads == 1
+    for bad in (0, numba.config.NUMBA_NUM_THREADS + 1, 1.5, True):
+        with pytest.raises(ValueError, match="threads must be an integer in"):
+            BatchSim(cfg, 4, threads=bad)
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        BatchSim(cfg, 0)
+    with pytest.raises(ValueError, match="metrics_every must be an integer >= 1"):
+        BatchSim(cfg, 1, metrics_every=0)
+
+
+def test_metrics_every_k_steps_keeps_the_last_value_between():
+    cfg = make_config("crowd", n_agents=10)
+    every = BatchSim(cfg, 2, metrics_every=1)
+    sparse = BatchSim(cfg, 2, metrics_every=3)
+    for sim in (every, sparse):
+        sim.reset([seeded_rng(1), seeded_rng(2)])
+    assert np.array_equal(every.e_p, sparse.e_p)  # a reset always measures
+    g = np.random.default_rng(0)
+    last = sparse.e_R.copy()
+    for k in range(1, 10):
+        a = g.uniform(-1, 1, (2, 10, 6))
+        every.step(a)
+        sparse.step(a)
+        assert np.array_equal(every.p, sparse.p) and np.array_equal(every.rewards, sparse.rewards)
+        if k % 3 == 0:
+            assert np.array_equal(every.e_R, sparse.e_R) and np.array_equal(every.e_p, sparse.e_p)
+            last = sparse.e_R.copy()
+        else:
+            assert np.array_equal(sparse.e_R, last)
+
+
+def test_n_nearby_is_capped_at_n_minus_1():
+    """issue 7 item 16: a 4-body env with n_nearby = 10**6 has 3 nearby slots, not 10**6."""
+    cfg = make_config("sync", n_nearby=10**6)
+    sim = BatchSim(cfg, 1)
+    assert sim.layout.block("nearby").slots == 3
+    sim.reset(seeded_rng(0))
+    assert sim.obs.shape == (1, 4, sim.layout.size) and np.isfinite(sim.obs).all()
+
+
+def test_a_100000_body_env_resets_and_steps():
+    """issue 8: 100,000 bodies (cell grid, sparse graph) reset and take one step; the state
+    stays finite and every body senses its neighbours."""
+    import dataclasses
+
+    from envs.core.graph import Graph
+
+    n = 100_000
+    small = make_config("crowd", n_agents=16)
+    # the crowd preset at 100,000 bodies, built around the config's all-pairs offset check
+    cfg = dataclasses.replace(small, n_agents=n, graph=Graph.named("grid", n),
+                              constraints=np.zeros(n, np.int64),
+                              offsets=_lattice_offsets(n, small.formation_spacing))
+    sim = BatchSim(cfg, 1, metrics_every=10)
+    sim.reset(seeded_rng(0))
+    assert not sim.hit.any() and np.isfinite(sim.V).all()
+    mask = sim.layout.get(sim.obs[0], "nearby", "mask")
+    assert mask.sum(axis=1).min() >= 1
+    sim.step(np.random.default_rng(0).uniform(-1, 1, (1, n, 6)))
+    assert sim.t[0] == 1 and np.isfinite(sim.p).all() and np.isfinite(sim.obs).all()
+
+
+def _lattice_offsets(n, spacing):
+    cols = int(np.ceil(np.sqrt(n)))
+    idx = np.arange(n)
+    d = np.zeros((n, 3))
+    d[:, 0] = spacing * (idx % cols)
+    d[:, 1] = spacing * (idx // cols)
+    d[:, :2] -= d[:, :2].mean(axis=0)
+    return d

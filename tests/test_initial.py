@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 from envs import SCENARIOS, make_config
-from envs.core.initial import pose_problem, sample_poses
-from envs.core.so3 import exp_so3, rotation_angle
+from envs.core.batch import BatchSim, seeded_rng
+from envs.core.initial import (SITE_LIMIT, lattice_sites, pose_problem, sample_poses,
+                                sample_starts)
+from envs.core.so3 import exp_so3, random_rotations, rotation_angle
 
 SEEDS = range(100)
 VARIANTS = [(name, {}) for name in SCENARIOS] + [
@@ -73,9 +75,11 @@ def test_same_seed_same_poses(name):
 
 
 def test_sample_poses_reports_impossible_setup():
-    cfg = make_config("sync", init="ring", init_radius=0.1, n_agents=8, graph="ring")
+    """issue 7 item 18: a ring too small for its bodies names the field to change."""
+    cfg = make_config("sync", init="ring", init_radius=0.1, n_agents=8, graph="ring",
+                      collisions=True, offsets="circle")
     with pytest.raises(ValueError, match=r"could not draw valid initial poses for init='ring'.*"
-                                         r"overlap"):
+                                         r"overlap.*raise init_radius"):
         sample_poses(cfg, np.random.default_rng(0))
 
 
@@ -172,3 +176,135 @@ def test_pose_problem_non_planar():
     p3, R3 = sample_poses(cfg3, np.random.default_rng(3))
     R3[4] = np.diag([1.0, -1.0, -1.0])
     assert pose_problem(cfg3, p3, R3) is None
+
+
+# ---------------------------------------------------------------- batched sampling (issue 8)
+
+
+def _reference_start(cfg, rng):
+    """The per-env sampler the batched one replaced (one try), kept as its reference."""
+    n = cfg.n_agents
+    if cfg.init == "lattice":
+        sites = lattice_sites(cfg)
+        a = cfg.init_spacing
+        chosen = sites[rng.choice(len(sites), size=n, replace=False)]
+        jit = rng.uniform(-1.0, 1.0, size=(n, 3)) * cfg.init_jitter * a
+        if cfg.planar:
+            jit[:, 2] = 0.0
+        p = chosen + jit
+    else:
+        j = cfg.init_jitter
+        ang = 2.0 * np.pi * np.arange(n) / n + rng.uniform(0.0, 2.0 * np.pi)
+        ang = ang + rng.uniform(-j, j, n) * (2.0 * np.pi / n)
+        rad = cfg.init_radius * (1.0 + rng.uniform(-j, j, n))
+        p = np.zeros((n, 3))
+        p[:, 0] = rad * np.cos(ang)
+        p[:, 1] = rad * np.sin(ang)
+        if not cfg.planar:
+            p[:, 2] = rng.uniform(-j, j, n) * cfg.init_radius
+        p = p + cfg.init_center
+    return p, random_rotations(rng, n, cfg.init_attitude, planar=cfg.planar)
+
+
+def _reference_poses(cfg, rng):
+    for _ in range(100):
+        p, R = _reference_start(cfg, rng)
+        if pose_problem(cfg, p, R) is None:
+            return p, R
+    raise AssertionError("no valid start")
+
+
+# a ring on which about a third of first tries overlap: exercises the redraws
+RETRYING = dict(init="ring", init_radius=0.3, init_jitter=0.3, n_agents=6, graph="ring",
+                collisions=True, offsets="circle")
+
+
+@pytest.mark.parametrize("name, overrides", VARIANTS + [("sync", RETRYING)],
+                         ids=[f"{n}-{'-'.join(o) or 'preset'}" for n, o in VARIANTS] + ["retry"])
+def test_batched_starts_equal_the_per_env_sampler(name, overrides):
+    """Env e of a batch gets bit for bit the start the per-env sampler draws from the same
+    generator, whether each env has its own generator or all share one (drawn in turn)."""
+    cfg = make_config(name, **overrides)
+    seeds = list(range(40))
+    P, R = sample_starts(cfg, [np.random.default_rng(s) for s in seeds])
+    for e, s in enumerate(seeds):
+        p_ref, R_ref = _reference_poses(cfg, np.random.default_rng(s))
+        assert np.array_equal(P[e], p_ref) and np.array_equal(R[e], R_ref), f"seed {s}"
+    shared = np.random.default_rng(7)
+    P, R = sample_starts(cfg, [shared] * len(seeds))
+    ref = np.random.default_rng(7)
+    for e in range(len(seeds)):
+        p_ref, R_ref = _reference_poses(cfg, ref)
+        assert np.array_equal(P[e], p_ref) and np.array_equal(R[e], R_ref), f"env {e}"
+    assert shared.random() == ref.random()  # the generator ends where the per-env loop leaves it
+
+
+def test_batch_reset_senses_what_it_validated():
+    """The batch checks candidates by sensing them: its state equals a reset from given poses."""
+    cfg = make_config("sync", **RETRYING)
+    sim = BatchSim(cfg, 16)
+    sim.reset([seeded_rng(s) for s in range(16)])
+    for e in range(16):
+        ref = BatchSim(cfg, 1)
+        ref.reset(positions=sim.p[e], rotations=sim.R[e])
+        for name in ("obs", "V", "clearance", "hit", "e_p", "e_R"):
+            assert np.array_equal(getattr(ref, name)[0], getattr(sim, name)[e]), name
+    assert not sim.hit.any()
+
+
+# ---------------------------------------------------------------- issue 7 items 14, 18, 19
+
+
+def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
+    """Item 14: the lattice no longer grows one site a side through a huge obstacle; it jumps
+    past sides that hold no clear site and stops at SITE_LIMIT sites."""
+    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 1e4)])
+    msg = lattice_sites(cfg)
+    assert isinstance(msg, str) and "init_center" in msg and "obstacles" in msg
+    assert f"within {SITE_LIMIT} sites" in msg
+    sim = BatchSim(cfg, 1)
+    with pytest.raises(ValueError, match="fewer than n_agents = 4 lattice sites"):
+        sim.reset(seeded_rng(0))
+    # radius 100 took 6.7 s to grow into; now the first sides past the ball are tried at once
+    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 100.0)])
+    p, R = sample_poses(cfg, np.random.default_rng(0))
+    assert pose_problem(cfg, p, R) is None
+
+
+@pytest.mark.parametrize("overrides, words", [
+    (dict(init_spacing=1e9), ["init='lattice'", "init_spacing"]),
+    (dict(init="ring", init_radius=9e8, init_center=(5e8, 0, 0)), ["init='ring'", "init_radius"]),
+    (dict(init="ring", init_radius=2.6, init_jitter=0.0,
+          obstacles=[(2.6 * np.cos(a), 2.6 * np.sin(a), 0.0, 0.5)
+                     for a in np.linspace(0, 2 * np.pi, 40)]),
+     ["passes through an obstacle", "init_radius", "obstacles"]),
+])
+def test_configs_on_which_every_reset_fails_say_which_field_to_change(overrides, words):
+    """Item 18: a start that cannot be drawn names the field, before drawing where decidable;
+    the batch keeps its state."""
+    cfg = make_config("sync", **overrides)
+    sim = BatchSim(cfg, 2)
+    before = sim.p.copy()
+    with pytest.raises(ValueError) as err:
+        sim.reset(seeded_rng(0))
+    for w in words:
+        assert w in str(err.value)
+    assert np.array_equal(sim.p, before)
+
+
+def test_overlapping_starts_are_allowed_when_collisions_are_off():
+    """Item 19: with collisions off an overlap is no collision, so the rendezvous state itself is
+    a valid start; with collisions on it is refused."""
+    off = make_config("sync")
+    assert not off.collisions
+    p = np.zeros((4, 3))
+    R = np.tile(np.eye(3), (4, 1, 1))
+    assert pose_problem(off, p, R) is None
+    sim = BatchSim(off, 1)
+    sim.reset(positions=p, rotations=R)
+    assert sim.e_p[0] == 0.0 and sim.e_R[0] == 0.0 and not sim.hit.any()
+    on = make_config("sync", collisions=True, offsets="circle")
+    assert "overlap" in pose_problem(on, p, R)
+    # an obstacle still counts when collisions are off
+    obst = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 0.5)])
+    assert "inside obstacle 0" in pose_problem(obst, p, R)

@@ -139,3 +139,34 @@ def test_neighbours_within_is_sorted_and_symmetric():
 def test_single_body_has_no_neighbours():
     lists, _ = neighbour_lists(np.zeros((1, 3)), 1.0, force_grid=True)
     assert len(lists) == 1 and len(lists[0][0]) == 0
+
+
+def test_radix_argsort_is_a_stable_argsort():
+    from envs.core.neighbours import radix_argsort
+
+    rng = np.random.default_rng(0)
+    for keys in (rng.integers(0, 5, 300), rng.integers(0, 2**62, 500), np.zeros(7, np.int64),
+                 np.arange(40)[::-1].copy(), np.array([], np.int64), np.array([3])):
+        keys = keys.astype(np.int64)
+        assert np.array_equal(radix_argsort(keys), np.argsort(keys, kind="stable"))
+
+
+@pytest.mark.parametrize("n", [2, 30, 300])
+def test_closest_pair_is_the_all_pairs_minimum(n):
+    """The grid-based closest pair (reset validation, no n x n matrix) equals the dense argmin,
+    ties broken as np.argmin breaks them."""
+    from envs.core.neighbours import closest_pair
+
+    rng = np.random.default_rng(n)
+    p = rng.uniform(-3, 3, (n, 3))
+    p[n // 2] = p[0]  # a duplicate: distance 0
+    d2 = ((p[:, None] - p[None]) ** 2).sum(-1)
+    d2[np.arange(n), np.arange(n)] = np.inf
+    for radius in (0.5, 100.0):
+        i, j, best = closest_pair(p, radius)
+        ri, rj = np.unravel_index(np.argmin(d2), d2.shape)
+        assert (i, j) == (ri, rj) and best == 0.0
+    p[n // 2] += 10.0
+    p[0] -= 10.0
+    i, j, best = closest_pair(p, 1e-3)
+    assert (i, j, best) == (-1, -1, np.inf) or best < 1e-6

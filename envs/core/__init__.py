@@ -3,14 +3,27 @@
 Numba's on-disk cache (``cache=True``) stamps a kernel with its own file only, so editing a
 function that a kernel calls from another file (``so3.py`` for the step) would leave the stale
 compiled step in use. The locators below, which serve only this package's files, add a digest of
-every source here to the stamp: any edit of the core recompiles what depends on it, in numba's
-usual cache folders, and numba's handling of every other package is left as it was.
+every source here to the stamp, so any edit of the core recompiles what depends on it; numba's
+handling of every other package is left as it was.
+
+They also keep the cache out of the source tree (a read-only install, a container image): it
+goes to ``NUMBA_CACHE_DIR`` when set, else to the user's cache directory
+(``$XDG_CACHE_HOME/rigid-body-sync/numba``, by default ``~/.cache/...``; numba's ``appdirs``
+picks the platform's), else, when neither is writable, to a per-user folder of the temp dir.
+:data:`CACHE_DIR` is where it goes.
 """
 import hashlib
 import os
 import pathlib
+import sys
+import tempfile
+import threading
+from contextlib import contextmanager
 
 _HERE = pathlib.Path(__file__).resolve().parent
+_APP = "rigid-body-sync"
+#: numba's cache folder for this package's kernels (see the module docstring)
+CACHE_DIR = None
 
 
 def _sources_digest() -> str:
@@ -21,36 +34,97 @@ def _sources_digest() -> str:
     return digest.hexdigest()
 
 
+def _writable(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def _cache_root() -> str:
+    from numba import config
+    from numba.misc.appdirs import AppDirs
+
+    if config.CACHE_DIR:
+        return config.CACHE_DIR
+    user = os.path.join(AppDirs(appname=_APP, appauthor=False).user_cache_dir, "numba")
+    if _writable(user):
+        return user
+    uid = os.getuid() if hasattr(os, "getuid") else os.getpid()
+    return os.path.join(tempfile.gettempdir(), f"{_APP}-{uid}", "numba")
+
+
 def _install_cache_locators() -> None:
+    global CACHE_DIR
     from numba.core import caching
 
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
-    names = ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")
-    bases = [getattr(caching, n, None) or getattr(caching, "_" + n, None) for n in names]
-    if impl is None or None in bases:
-        return  # numba moved its internals: per-file stamps only (clear __pycache__ by hand)
+    base = getattr(caching, "UserProvidedCacheLocator", None) or \
+        getattr(caching, "_UserProvidedCacheLocator", None)
+    if impl is None or base is None:
+        return  # numba moved its internals: numba's own locators and per-file stamps only
     if any(getattr(c, "_rigid_body_sync", False) for c in impl._locator_classes):
         return
     digest = _sources_digest()
     here = str(_HERE)
+    CACHE_DIR = root = _cache_root()
 
-    def scoped(base):
-        class Locator(base):
-            _rigid_body_sync = True
+    class CoreCacheLocator(base):
+        """Numba's user-provided-directory locator, pointed at :data:`CACHE_DIR`."""
 
-            def get_source_stamp(self):
-                return (base.get_source_stamp(self), digest)
+        _rigid_body_sync = True
 
-            @classmethod
-            def from_function(cls, py_func, py_file):
-                if os.path.dirname(os.path.abspath(py_file)) != here:
-                    return None
-                return super().from_function(py_func, py_file)
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            self._cache_path = os.path.join(root, self.get_suitable_cache_subpath(py_file))
 
-        Locator.__name__ = Locator.__qualname__ = f"Core{base.__name__.lstrip('_')}"
-        return Locator
+        def get_source_stamp(self):
+            return (base.get_source_stamp(self), digest)
 
-    impl._locator_classes[:0] = [scoped(b) for b in bases]
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.dirname(os.path.abspath(py_file)) != here:
+                return None
+            # base.from_function returns None unless NUMBA_CACHE_DIR is set: skip that test
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None
+            return self
+
+    impl._locator_classes.insert(0, CoreCacheLocator)
 
 
 _install_cache_locators()
+
+# a cold compile of the step, measured on a 2-core machine (benchmarks/README.md)
+_COMPILE_SECONDS = 10
+_noticed = set()
+_notice_lock = threading.Lock()
+
+
+@contextmanager
+def compile_notice(key: str, delay: float = 1.0):
+    """Run the body; if this is the first body run under ``key`` in the process and it takes
+    longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr."""
+    with _notice_lock:
+        first = key not in _noticed
+        _noticed.add(key)
+    if not first:
+        yield
+        return
+
+    def say():
+        print(f"{_APP}: compiling the simulation kernels with numba (first run only, about "
+              f"{_COMPILE_SECONDS} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(delay, say)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()

@@ -23,13 +23,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+import numba
+from numba import njit, prange
 
+from . import compile_notice
 from .constraints import ActionModel
-from .initial import pose_problem, sample_poses
+from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
-from .metrics import errors_env, errors_env_ws, errors_workspace_jit
-from .sensing import sense_env, sense_env_ws, sense_workspace_jit
+from .metrics import errors_env_ws, errors_workspace_jit
+from .sensing import sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_1
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
@@ -40,12 +42,13 @@ _F_DT, _F_R, _F_RAVOID, _F_S, _F_CATT, _F_UCAP, _F_SCALE, _F_EFFORT, _F_PENALTY,
     range(10)
 _F_VC = 10  # v_c (3), then w_c (3)
 _F_ARRAYS = 16  # then basis (n, 6, 6), offsets (n, 3), weights (nnz), centres (K, 3), radii (K)
-_I_COLL, _I_KNEAR, _I_KOBS, _I_MAXDEG, _I_GRID, _I_MODE, _I_MAXSTEPS, _I_K, _I_NNZ = range(9)
-_I_ARRAYS = 9  # then indptr (n + 1), nbr (nnz)
+_I_COLL, _I_KNEAR, _I_KOBS, _I_MAXDEG, _I_GRID, _I_MODE, _I_MAXSTEPS, _I_K, _I_NNZ, _I_EVERY = \
+    range(10)
+_I_ARRAYS = 10  # then indptr (n + 1), nbr (nnz)
 
 
-def _pack(cfg, basis, csr, force_grid):
-    """Float and int constants of ``cfg`` for :func:`_step_kernel`, in the layout above."""
+def _pack(cfg, basis, csr, force_grid, k_near, metrics_every):
+    """Float and int constants of ``cfg`` for :func:`_env_step`, in the layout above."""
     indptr, nbr, wts = csr
     fc = np.concatenate([
         [cfg.dt, cfg.collision_radius, cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att,
@@ -54,36 +57,14 @@ def _pack(cfg, basis, csr, force_grid):
         cfg.v_c, cfg.w_c, np.ravel(basis), np.ravel(cfg.offsets), wts,
         np.ravel(cfg.obstacle_centres), cfg.obstacle_radii]).astype(np.float64)
     ic = np.concatenate([
-        [int(cfg.collisions), cfg.n_nearby, cfg.n_obstacle_slots, cfg.graph.max_degree,
+        [int(cfg.collisions), k_near, cfg.n_obstacle_slots, cfg.graph.max_degree,
          int(force_grid), REWARD_CODES[cfg.reward_mode], cfg.max_steps,
-         len(cfg.obstacle_radii), len(nbr)], indptr, nbr]).astype(np.int64)
+         len(cfg.obstacle_radii), len(nbr), metrics_every], indptr, nbr]).astype(np.int64)
     return fc, ic
 
 
-@njit(cache=True)
-def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit, ep, eR, rew,
-                 t, ncoll, terminated, truncated):
-    """One step of every active env (all not done when ``auto``), bookkeeping included."""
-    E, n = p.shape[0], p.shape[1]
-    dt = fc[_F_DT]
-    r = fc[_F_R]
-    R_avoid = fc[_F_RAVOID]
-    S = fc[_F_S]
-    c_att = fc[_F_CATT]
-    u_cap = fc[_F_UCAP]
-    scale = fc[_F_SCALE]
-    effort_w = fc[_F_EFFORT]
-    penalty = fc[_F_PENALTY]
-    log_c = fc[_F_LOGC]
-    v_c = fc[_F_VC:_F_VC + 3]
-    w_c = fc[_F_VC + 3:_F_VC + 6]
-    collisions = ic[_I_COLL] != 0
-    k_near = ic[_I_KNEAR]
-    k_obs = ic[_I_KOBS]
-    max_deg = ic[_I_MAXDEG]
-    force_grid = ic[_I_GRID] != 0
-    mode = ic[_I_MODE]
-    max_steps = ic[_I_MAXSTEPS]
+def _unpack(fc, ic, n):
+    """The constants of :func:`_pack` as a tuple (views into ``fc``/``ic``)."""
     K = ic[_I_K]
     nnz = ic[_I_NNZ]
     o = _F_ARRAYS
@@ -98,19 +79,35 @@ def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit,
     radii = fc[o:o + K]
     indptr = ic[_I_ARRAYS:_I_ARRAYS + n + 1]
     nbr = ic[_I_ARRAYS + n + 1:_I_ARRAYS + n + 1 + nnz]
-    Rt = np.empty((3, 3))
-    pt = np.empty(3)
-    a = np.empty(6)
-    Vprev = np.empty(n)
-    effort = np.empty(n)
-    sws = sense_workspace_jit(n, k_near, k_obs)
-    ews = errors_workspace_jit(n)
-    for e in range(E):
-        if auto:
-            if terminated[e] or truncated[e]:
-                continue
-        elif not active[e]:
-            continue
+    return (basis, offsets, wts, centres, radii, indptr, nbr, fc[_F_VC:_F_VC + 3],
+            fc[_F_VC + 3:_F_VC + 6])
+
+
+_unpack_jit = njit(cache=True, nogil=True)(_unpack)
+
+
+@njit(cache=True, nogil=True)
+def _workspace(n, k_near, k_obs):
+    """Scratch of :func:`_env_step`, reusable across envs (one per thread)."""
+    return (np.empty((3, 3)), np.empty(3), np.empty(6), np.empty(n), np.empty(n),
+            sense_workspace_jit(n, k_near, k_obs), errors_workspace_jit(n))
+
+
+@njit(cache=True, nogil=True)
+def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
+              t, ncoll, terminated, truncated, ws):
+    """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its
+    observations, ``V``, clearances, hits and errors only."""
+    n = p.shape[1]
+    dt = fc[_F_DT]
+    scale = fc[_F_SCALE]
+    effort_w = fc[_F_EFFORT]
+    penalty = fc[_F_PENALTY]
+    log_c = fc[_F_LOGC]
+    mode = ic[_I_MODE]
+    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
+    Rt, pt, a, Vprev, effort, sws, ews = ws
+    if not sense_only:
         for i in range(n):
             # decode: twist = basis_i @ clip(a, -1, 1)  (SPEC 4)
             for c in range(6):
@@ -122,42 +119,82 @@ def _step_kernel(p, R, actions, active, auto, fc, ic, twist, obs, V, clear, hit,
                     acc += basis[i, k, c] * a[c]
                 twist[e, i, k] = acc
             se3_step_1(R[e, i], p[e, i], twist[e, i, :3], twist[e, i, 3:], dt, Rt, pt)
-            R[e, i] = Rt
-            p[e, i] = pt
+            for k in range(3):  # element copies: an array assignment compiles a shape check
+                p[e, i, k] = pt[k]
+                for c in range(3):
+                    R[e, i, k, c] = Rt[k, c]
             s = 0.0
             for k in range(6):
                 s += twist[e, i, k] * twist[e, i, k]
             effort[i] = s * dt
             Vprev[i] = V[e, i]
-        sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid,
-                     S, c_att, u_cap, collisions, k_near, k_obs, max_deg, obs[e], V[e], clear[e],
-                     hit[e], force_grid, sws)
+    sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
+                 fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
+                 ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
+                 ic[_I_GRID] != 0, sws)
+    every = ic[_I_EVERY]
+    if sense_only or every == 1 or (t[e] + 1) % every == 0:
         ep[e], eR[e] = errors_env_ws(p[e], R[e], offsets, ews)
-        if mode == 2:
-            tot = 0.0
-            for i in range(n):
-                tot += scale * V[e, i] * dt + effort_w * effort[i] + (penalty if hit[e, i] else 0.0)
-            for i in range(n):
-                rew[e, i] = -tot / n
-        else:
-            for i in range(n):
-                if mode == 0:
-                    x = -scale * V[e, i] * dt
-                elif mode == 1:
-                    x = scale * (Vprev[i] - V[e, i])
-                else:
-                    x = scale * (math.log(Vprev[i] + log_c) - math.log(V[e, i] + log_c))
-                x -= effort_w * effort[i]
-                if hit[e, i]:
-                    x -= penalty
-                rew[e, i] = x
-        nh = 0
+    if sense_only:
+        return
+    if mode == 2:
+        tot = 0.0
         for i in range(n):
-            nh += hit[e, i]
-        t[e] += 1
-        ncoll[e] += nh
-        terminated[e] = nh > 0
-        truncated[e] = t[e] >= max_steps and nh == 0
+            tot += scale * V[e, i] * dt + effort_w * effort[i] + (penalty if hit[e, i] else 0.0)
+        for i in range(n):
+            rew[e, i] = -tot / n
+    else:
+        for i in range(n):
+            if mode == 0:
+                x = -scale * V[e, i] * dt
+            elif mode == 1:
+                x = scale * (Vprev[i] - V[e, i])
+            else:
+                x = scale * (math.log(Vprev[i] + log_c) - math.log(V[e, i] + log_c))
+            x -= effort_w * effort[i]
+            if hit[e, i]:
+                x -= penalty
+            rew[e, i] = x
+    nh = 0
+    for i in range(n):
+        nh += hit[e, i]
+    t[e] += 1
+    ncoll[e] += nh
+    terminated[e] = nh > 0
+    truncated[e] = t[e] >= ic[_I_MAXSTEPS] and nh == 0
+
+
+@njit(cache=True, nogil=True)
+def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
+            rew, t, ncoll, terminated, truncated):
+    """:func:`_env_step` for every env flagged in ``active`` (``auto``: every env not done)."""
+    n = p.shape[1]
+    arrs = _unpack_jit(fc, ic, n)
+    ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
+    for e in range(p.shape[0]):
+        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+            _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep,
+                      eR, rew, t, ncoll, terminated, truncated, ws)
+
+
+_step_kernel = _kernel  # the name tests/test_env.py counts compiled signatures of
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+                     hit, ep, eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
+    threads, each with its own scratch: every env is computed by the same code on the same data
+    as in the serial kernel, so results are bit-identical."""
+    n = p.shape[1]
+    E = p.shape[0]
+    arrs = _unpack_jit(fc, ic, n)
+    for c in prange(chunks):
+        ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
+        for e in range(c * E // chunks, (c + 1) * E // chunks):
+            if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+                _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
+                          ep, eR, rew, t, ncoll, terminated, truncated, ws)
 
 
 def seeded_rng(seed: int) -> np.random.Generator:
@@ -174,19 +211,30 @@ class BatchSim:
     (E, n), ``hit`` (E, n) in collision now, ``e_p``/``e_R`` (E,), ``t`` (E,) steps taken,
     ``collisions`` (E,) bodies found in collision so far, ``terminated``/``truncated`` (E,).
     Actions are padded to (E, n, 6): body ``i`` uses its first ``action_model.sizes[i]`` entries.
+
+    ``threads``: how many of numba's threads step the envs (default ``NUMBA_NUM_THREADS``, at
+    most that; 1 = the serial kernel); results do not depend on it. ``metrics_every``: compute
+    ``e_p``/``e_R`` (SPEC 7) after every ``k``-th step of an env only (they keep their last value
+    in between; default 1, every step). The nearby block holds at most ``n - 1`` slots.
     """
 
-    def __init__(self, cfg, num_envs: int = 1, force_grid: bool = False):
+    def __init__(self, cfg, num_envs: int = 1, force_grid: bool = False, threads=None,
+                 metrics_every: int = 1):
         self.cfg = cfg
-        self.num_envs = E = int(num_envs)
+        self.num_envs = E = _count("num_envs", num_envs, 1)
         self.n = n = cfg.n_agents
+        limit = numba.config.NUMBA_NUM_THREADS
+        self.threads = limit if threads is None else _count("threads", threads, 1, limit)
+        self.metrics_every = _count("metrics_every", metrics_every, 1)
         self.action_model = ActionModel.build(cfg.constraints, cfg.planar, cfg.v_max, cfg.w_max)
-        self.layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+        k_near = min(cfg.n_nearby, n - 1)
+        self.layout = ObservationLayout(cfg.graph.max_degree, k_near, cfg.n_obstacle_slots)
         self._csr = cfg.graph.csr()
-        self._centres = np.ascontiguousarray(cfg.obstacle_centres)
-        self._radii = np.ascontiguousarray(cfg.obstacle_radii)
         self._force_grid = bool(force_grid)
-        self._fc, self._ic = _pack(cfg, self.action_model.basis, self._csr, self._force_grid)
+        self._fc, self._ic = _pack(cfg, self.action_model.basis, self._csr, self._force_grid,
+                                   k_near, self.metrics_every)
+        self._sites = lattice_sites(cfg) if cfg.init == "lattice" else None
+        self._start_problem = start_problem(cfg, self._sites)
         self._no_active = np.zeros(E, dtype=np.bool_)
         self.p = np.zeros((E, n, 3))
         self.R = np.tile(np.eye(3), (E, n, 1, 1))
@@ -212,7 +260,9 @@ class BatchSim:
         apart). :func:`seeded_rng` gives the generator ``ParallelEnv.reset(seed=s)`` uses, so an
         env reset from ``seeded_rng(s)`` starts as that env does. Given ``positions`` (n, 3) /
         ``rotations`` (n, 3, 3) apply to every reset env and are validated first (``ValueError``
-        names the body; nothing changes on error). A missing one is sampled.
+        names the body; nothing changes on error). A missing one is sampled: every env's draws
+        come first (as :func:`envs.core.initial.sample_poses` makes them), then one array pass
+        builds the starts, one compiled call validates them and one senses the reset envs.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         if ids.dtype.kind not in "iu" or ids.ndim != 1 or \
@@ -227,46 +277,77 @@ class BatchSim:
             if fixed_p is None or fixed_R is None:
                 raise ValueError("reset: give rng (a numpy Generator, or one per reset env) to "
                                  "sample the missing positions or rotations")
-            rngs = [None] * len(ids)
+            rngs = None
         else:
             rngs = list(rng)
             if len(rngs) != len(ids) or not all(isinstance(g, np.random.Generator) for g in rngs):
                 raise ValueError(f"reset: rng must be a numpy Generator or {len(ids)} of them (one "
                                  f"per reset env), got {rng!r}")
-        poses = []
-        for g in rngs:  # draw and validate every env before writing any: state unchanged on error
-            if fixed_p is None or fixed_R is None:
-                ps, Rs = sample_poses(self.cfg, g)
-            pe = fixed_p if fixed_p is not None else ps
-            Re = fixed_R if fixed_R is not None else Rs
-            problem = pose_problem(self.cfg, pe, Re)
+        m = len(ids)
+        if fixed_p is not None and fixed_R is not None:
+            problem = pose_problem(self.cfg, fixed_p, fixed_R)
             if problem is not None:
                 raise ValueError(f"reset options: {problem}")
-            poses.append((pe, Re))
-        for e, (pe, Re) in zip(ids, poses):
-            self.p[e] = pe
-            self.R[e] = Re
+            P, Rs, sensed = fixed_p, fixed_R, None
+        else:
+            if self._start_problem is not None:
+                raise ValueError(f"config: {self._start_problem}")
+            sensed = self._state_arrays(m)
+
+            def check(idx, P, R):  # sense the candidates: a hit is an invalid start
+                sensed[0][idx] = P
+                sensed[1][idx] = R
+                active = np.zeros(m, np.bool_)
+                active[idx] = True
+                self._run(True, active, False, sensed)
+                return ~sensed[6][idx].any(axis=1)
+
+            with compile_notice(self._kernel_key(m)):
+                P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
+            if fixed_p is not None or fixed_R is not None:
+                for e in range(m):  # validate every env before writing any
+                    problem = pose_problem(self.cfg, P[e] if fixed_p is None else fixed_p,
+                                           Rs[e] if fixed_R is None else fixed_R)
+                    if problem is not None:
+                        raise ValueError(f"reset options: {problem}")
+                P = P if fixed_p is None else fixed_p
+                Rs = Rs if fixed_R is None else fixed_R
+                sensed = None
         self.twist[ids] = 0.0
         self.t[ids] = 0
         self.collisions[ids] = 0
         self.terminated[ids] = False
         self.truncated[ids] = False
         self.rewards[ids] = 0.0
-        self._sense(ids)
+        if sensed is None:
+            self.p[ids] = P
+            self.R[ids] = Rs
+            mask = np.zeros(self.num_envs, dtype=np.bool_)
+            mask[ids] = True
+            self._run(True, mask, False, self._state_arrays())
+        else:  # the check sensed every env's start: copy it in
+            for mine, theirs in zip(self._state_arrays(), sensed):
+                mine[ids] = theirs
         return self.obs
 
-    def _sense(self, ids):
-        c = self.cfg
-        indptr, nbr, wts = self._csr
-        qb = np.empty((self.n, 4))
-        zb = np.empty((self.n, 3))
-        for e in ids:
-            sense_env(self.p[e], self.R[e], c.offsets, indptr, nbr, wts, self._centres,
-                      self._radii, c.v_c, c.w_c, c.collision_radius, c.avoidance_radius,
-                      c.sensing_radius, c.c_att, c.u_cap, c.collisions, c.n_nearby,
-                      c.n_obstacle_slots, self.layout.block("neighbours").slots, self.obs[e],
-                      self.V[e], self.clearance[e], self.hit[e], self._force_grid)
-            self.e_p[e], self.e_R[e] = errors_env(self.p[e], self.R[e], c.offsets, qb, zb)
+    def _state_arrays(self, m=None):
+        """The arrays a kernel call fills, in its order: this batch's, or fresh ones for ``m``
+        envs (where a reset senses its candidates: the state is unchanged until all pass)."""
+        if m is None:
+            return (self.p, self.R, self.twist, self.obs, self.V, self.clearance, self.hit,
+                    self.e_p, self.e_R, self.rewards, self.t, self.collisions, self.terminated,
+                    self.truncated)
+        n = self.n
+        return (np.zeros((m, n, 3)), np.zeros((m, n, 3, 3)), np.zeros((m, n, 6)),
+                np.zeros((m, n, self.layout.size), np.float32), np.zeros((m, n)),
+                np.zeros((m, n)), np.zeros((m, n), np.bool_), np.zeros(m), np.zeros(m),
+                np.zeros((m, n)), np.zeros(m, np.int64), np.zeros(m, np.int64),
+                np.zeros(m, np.bool_), np.zeros(m, np.bool_))
+
+    def _no_actions(self, m):
+        if getattr(self, "_zeros", None) is None or len(self._zeros) < m:
+            self._zeros = np.zeros((m, self.n, 6))
+        return self._zeros[:m]
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, active=None) -> None:
@@ -282,12 +363,40 @@ class BatchSim:
             if active.shape != (self.num_envs,):
                 raise ValueError(f"step: active must have shape ({self.num_envs},), got "
                                  f"{active.shape}")
-        _step_kernel(self.p, self.R, actions, self._no_active if auto else active, auto,
-                     self._fc, self._ic, self.twist, self.obs, self.V, self.clearance, self.hit,
-                     self.e_p, self.e_R, self.rewards, self.t, self.collisions, self.terminated,
-                     self.truncated)
+        self._run(False, self._no_active if auto else active, auto, self._state_arrays(),
+                  actions)
+
+    def _kernel_key(self, envs):
+        return "serial" if min(self.threads, envs) == 1 else "parallel"
+
+    def _run(self, sense_only, active, auto, state, actions=None):
+        """One kernel call on ``state`` (:meth:`_state_arrays`), serial or over threads."""
+        m = len(state[0])
+        p, R, *rest = state
+        if actions is None:
+            actions = self._no_actions(m)
+        args = (sense_only, active, auto, p, R, actions, self._fc, self._ic, *rest)
+        chunks = min(self.threads, m)
+        with compile_notice(self._kernel_key(m)):
+            if chunks == 1:
+                _kernel(*args)
+                return
+            before = numba.get_num_threads()
+            numba.set_num_threads(chunks)
+            try:
+                _kernel_parallel(chunks, *args)
+            finally:
+                numba.set_num_threads(before)
 
     @property
     def synchronized(self) -> np.ndarray:
         """(E,) ``e_p < eps_p and e_R < eps_R`` (SPEC 7)."""
         return (self.e_p < self.cfg.eps_p) & (self.e_R < self.cfg.eps_R)
+
+
+def _count(name, x, lo, hi=None):
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < lo or \
+            (hi is not None and x > hi):
+        span = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ValueError(f"BatchSim: {name} must be an integer {span}, got {x!r}")
+    return int(x)

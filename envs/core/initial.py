@@ -3,79 +3,237 @@
 ``lattice``: bodies on randomly chosen sites of a cubic (planar: square) lattice of spacing
 ``init_spacing`` around ``init_center``, with ``ceil(n / init_fill)`` sites, each jittered by up to
 ``init_jitter * init_spacing`` per axis, so no two start closer than
-``init_spacing * (1 - 2 init_jitter) > r``. Sites too close to an obstacle are dropped.
+``init_spacing * (1 - 2 init_jitter) > r``. Sites too close to an obstacle are dropped (the lattice
+grows until enough remain, up to :data:`SITE_LIMIT` sites).
 ``ring``: bodies evenly spaced on a circle of radius ``init_radius`` in the xy-plane with a random
 phase, radius and angle jittered, and (3D) height jittered. Attitudes: uniform axis, angle uniform
 in ``[0, init_attitude]`` (planar: yaw in ``[-init_attitude, init_attitude]``).
+
+:func:`sample_starts` draws many envs' starts at once: each env's generator is called exactly as
+:func:`sample_poses` calls it (same numbers, same order), the geometry is computed for all envs
+with array operations, and the batch checks them all in one compiled call.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-
+from .neighbours import closest_pair
 from .potentials import obstacle_distances
-from .so3 import random_rotations, rotation_defect
+from .so3 import exp_so3, rotation_defect
 
 _ROTATION_TOL = 1e-6
 #: largest coordinate or length accepted anywhere: keeps V_c, observations and rewards finite
 WORLD_LIMIT = 1e9
+#: most lattice sites considered (beyond twice the ``ceil(n / init_fill)`` asked for)
+SITE_LIMIT = 4_000_000
+_TRIES = 100
 
 
-def sample_poses(cfg, rng: np.random.Generator):
-    """Positions (n, 3) and rotations (n, 3, 3) drawn from ``rng`` only; always valid."""
-    for _ in range(100):
-        p = _lattice(cfg, rng) if cfg.init == "lattice" else _ring(cfg, rng)
-        R = random_rotations(rng, cfg.n_agents, cfg.init_attitude, planar=cfg.planar)
-        if pose_problem(cfg, p, R) is None:
-            return p, R
-    raise ValueError(
-        f"config: could not draw valid initial poses for init={cfg.init!r} in 100 tries "
-        f"({pose_problem(cfg, p, R)}); widen init_radius / init_spacing or move the obstacles")
+def start_problem(cfg, sites=None):
+    """``None`` if sampling can succeed for ``cfg``, else a message naming the field to change;
+    decided without drawing (a config that validates may still admit no start). ``sites``:
+    :func:`lattice_sites` if already computed."""
+    c = float(np.abs(cfg.init_center).max())
+    if cfg.init == "lattice":
+        sites = lattice_sites(cfg) if sites is None else sites
+        if isinstance(sites, str):
+            return sites
+        reach = c + float(np.abs(sites - cfg.init_center).max(initial=0.0)) \
+            + cfg.init_jitter * cfg.init_spacing
+        if reach > WORLD_LIMIT:
+            return (f"init='lattice' with init_spacing = {cfg.init_spacing:g} puts bodies "
+                    f"{reach:.3g} from the origin, beyond {WORLD_LIMIT:g}; lower init_spacing "
+                    "or raise init_fill")
+    elif c + cfg.init_radius * (1.0 + cfg.init_jitter) > WORLD_LIMIT:
+        return (f"init='ring' with init_radius = {cfg.init_radius:g} puts bodies beyond "
+                f"{WORLD_LIMIT:g} from the origin; lower init_radius or init_center")
+    return None
 
 
-def _lattice(cfg, rng):
+def lattice_sites(cfg):
+    """The lattice's sites clear of every obstacle (k, 3), or a message naming the fields when
+    fewer than ``n_agents`` remain within :data:`SITE_LIMIT` sites.
+
+    The side is the smallest that leaves ``n_agents`` sites; sides whose whole cube lies inside
+    one obstacle's exclusion ball (every corner inside it) have no site and are skipped at once,
+    so an obstacle far larger than the lattice fails fast instead of growing it one site a side
+    at a time."""
     n = cfg.n_agents
     dim = 2 if cfg.planar else 3
     a = cfg.init_spacing
     side = max(1, math.ceil((n / cfg.init_fill) ** (1.0 / dim) - 1e-9))
+    limit = max(SITE_LIMIT, 2 * math.ceil(n / cfg.init_fill))
+    K = len(cfg.obstacle_radii)
+    corners = np.array(np.meshgrid(*([[-1.0, 1.0]] * dim), indexing="ij")).reshape(dim, -1).T
     while True:
+        if K and dim * math.log(side) <= math.log(limit):
+            half = (side - 1) / 2.0 * a
+            pts = np.zeros((len(corners), 3))
+            pts[:, :dim] = corners * half
+            gap = obstacle_distances(pts + cfg.init_center, cfg.obstacle_centres,
+                                     cfg.obstacle_radii) - cfg.collision_radius - a
+            inside = (gap <= 0).all(axis=0)  # obstacles holding the whole cube
+            if inside.any():
+                # every side whose corners are all within rho + r + a of o_k has no clear site
+                k = int(np.flatnonzero(inside)[0])
+                dist = float(np.linalg.norm(cfg.init_center - cfg.obstacle_centres[k]))
+                room = cfg.obstacle_radii[k] + cfg.collision_radius + a - dist
+                last_inside = 1 + math.floor(2.0 * room / (a * math.sqrt(dim)) * (1 - 1e-9))
+                side = max(side + 1, min(last_inside, 1 << 40))
+                continue
+        if dim * math.log(side) > math.log(limit):
+            return (f"init='lattice': fewer than n_agents = {n} lattice sites of init_spacing = "
+                    f"{a:g} around init_center clear the obstacles within {limit} sites; move "
+                    "init_center away from the obstacles, shrink them, or use init='ring'")
         ax = (np.arange(side) - (side - 1) / 2.0) * a
         grids = np.meshgrid(*([ax] * dim), indexing="ij")
         sites = np.zeros((side**dim, 3))
         for k in range(dim):
             sites[:, k] = grids[k].ravel()
         sites += cfg.init_center
-        if len(cfg.obstacles):
+        if K:
             gap = obstacle_distances(sites, cfg.obstacle_centres, cfg.obstacle_radii) \
                 - cfg.collision_radius - a
             sites = sites[(gap > 0).all(axis=1)]
         if len(sites) >= n:
-            break
+            return sites
         side += 1
-    chosen = sites[rng.choice(len(sites), size=n, replace=False)]
-    jit = rng.uniform(-1.0, 1.0, size=(n, 3)) * cfg.init_jitter * a
-    if cfg.planar:
-        jit[:, 2] = 0.0
-    return chosen + jit
 
 
-def _ring(cfg, rng):
+def sample_poses(cfg, rng: np.random.Generator):
+    """Positions (n, 3) and rotations (n, 3, 3) drawn from ``rng`` only; always valid."""
+    p, R = sample_starts(cfg, [rng])
+    return p[0], R[0]
+
+
+def _pose_check(cfg):
+    def check(idx, P, R):
+        return np.array([pose_problem(cfg, P[k], R[k]) is None for k in range(len(idx))], bool)
+    return check
+
+
+def sample_starts(cfg, rngs, sites=None, check=None):
+    """Starts of ``len(rngs)`` envs, ``(p (m, n, 3), R (m, n, 3, 3))``, env ``e`` drawn from
+    ``rngs[e]`` (the same generator may appear for several envs: it is then drawn from env after
+    env, as :func:`sample_poses` would in turn). Each env is redrawn until valid, up to 100
+    tries; ``ValueError`` naming the field to change if impossible.
+
+    ``sites`` caches :func:`lattice_sites`. ``check(idx, P, R)`` says which candidates
+    ``P[k], R[k]`` of envs ``idx[k]`` are valid (default :func:`pose_problem`; the batch checks
+    by sensing them, one compiled call); an env's last checked candidate is its start."""
+    if cfg.init == "lattice" and sites is None:
+        sites = lattice_sites(cfg)
+    problem = start_problem(cfg, sites)
+    if problem is not None:
+        raise ValueError(f"config: {problem}")
+    check = _pose_check(cfg) if check is None else check
+    rngs = list(rngs)
+    m = len(rngs)
     n = cfg.n_agents
-    j = cfg.init_jitter
-    ang = 2.0 * math.pi * np.arange(n) / n + rng.uniform(0.0, 2.0 * math.pi)
-    ang = ang + rng.uniform(-j, j, n) * (2.0 * math.pi / n)
-    rad = cfg.init_radius * (1.0 + rng.uniform(-j, j, n))
-    p = np.zeros((n, 3))
-    p[:, 0] = rad * np.cos(ang)
-    p[:, 1] = rad * np.sin(ang)
-    if not cfg.planar:
-        p[:, 2] = rng.uniform(-j, j, n) * cfg.init_radius
-    return p + cfg.init_center
+    P = np.empty((m, n, 3))
+    Rs = np.empty((m, n, 3, 3))
+    shared = len({id(g) for g in rngs}) < m
+    states = [g.bit_generator.state for g in rngs] if shared else None
+    start = 0
+    while start < m:
+        p, R = _build(cfg, [_draw(cfg, g, sites) for g in rngs[start:]], sites)
+        bad = start + np.flatnonzero(~check(np.arange(start, m), p, R))
+        # own generators: every env keeps its first try or goes on from it alone; a shared one:
+        # the envs after the first failure drew too early, and are drawn again after its retries
+        stop = m if not bad.size else (m if not shared else int(bad[0]))
+        P[start:stop] = p[:stop - start]
+        Rs[start:stop] = R[:stop - start]
+        for e in (bad if not shared else bad[:1]):
+            g = rngs[e]
+            if shared:  # replay the shared generator to just after env e's first try
+                g.bit_generator.state = states[start]
+                for k in range(start, e + 1):
+                    if rngs[k] is g:
+                        _draw(cfg, g, sites)
+            P[e], Rs[e] = _retry(cfg, g, sites, check, e)
+        if not shared or not bad.size:
+            break
+        start = int(bad[0]) + 1
+        states[start:] = [g.bit_generator.state for g in rngs[start:]]
+    return P, Rs
+
+
+def _retry(cfg, rng, sites, check, e):
+    """Tries 2 to 100 of env ``e`` (its first failed), drawn from ``rng``."""
+    for attempt in range(1, _TRIES):
+        p, R = _build(cfg, [_draw(cfg, rng, sites)], sites)
+        if check(np.array([e]), p, R)[0]:
+            return p[0], R[0]
+    raise ValueError(_failure(cfg, p[0], R[0]))
+
+
+def _failure(cfg, p, R):
+    why = pose_problem(cfg, p, R) or "a body starts in a collision"
+    if cfg.init == "ring":
+        fix = ("raise init_radius (bodies must start more than collision_radius apart)"
+               if "overlap" in why else
+               "the ring of init_radius around init_center passes through an obstacle: change "
+               "init_radius, init_center or obstacles")
+    else:
+        fix = "move init_center or the obstacles"
+    return (f"config: could not draw valid initial poses for init={cfg.init!r} in {_TRIES} tries "
+            f"({why}); {fix}")
+
+
+def _draw(cfg, rng, sites):
+    """One try's random numbers for one env, drawn in the order the start is built."""
+    n = cfg.n_agents
+    if cfg.init == "lattice":
+        pos = (rng.choice(len(sites), size=n, replace=False), rng.uniform(-1.0, 1.0, size=(n, 3)))
+    else:
+        j = cfg.init_jitter
+        pos = (rng.uniform(0.0, 2.0 * math.pi), rng.uniform(-j, j, n), rng.uniform(-j, j, n),
+               None if cfg.planar else rng.uniform(-j, j, n))
+    if cfg.planar:
+        rot = (None, rng.uniform(-cfg.init_attitude, cfg.init_attitude, n))
+    else:
+        rot = (rng.normal(size=(n, 3)), rng.uniform(0.0, cfg.init_attitude, n))
+    return pos, rot
+
+
+def _build(cfg, draws, sites):
+    """Positions and rotations of every env from its draws, with array operations over envs
+    (each element computed as the per-env code of a single env computes it)."""
+    m = len(draws)
+    n = cfg.n_agents
+    if cfg.init == "lattice":
+        a = cfg.init_spacing
+        chosen = sites[np.stack([d[0][0] for d in draws])]
+        jit = np.stack([d[0][1] for d in draws]) * cfg.init_jitter * a
+        if cfg.planar:
+            jit[..., 2] = 0.0
+        p = chosen + jit
+    else:
+        ang = 2.0 * math.pi * np.arange(n) / n + np.array([d[0][0] for d in draws])[:, None]
+        ang = ang + np.stack([d[0][1] for d in draws]) * (2.0 * math.pi / n)
+        rad = cfg.init_radius * (1.0 + np.stack([d[0][2] for d in draws]))
+        p = np.zeros((m, n, 3))
+        p[..., 0] = rad * np.cos(ang)
+        p[..., 1] = rad * np.sin(ang)
+        if not cfg.planar:
+            p[..., 2] = np.stack([d[0][3] for d in draws]) * cfg.init_radius
+        p = p + cfg.init_center
+    angle = np.stack([d[1][1] for d in draws])
+    if cfg.planar:
+        axis = np.zeros((m, n, 3))
+        axis[..., 2] = 1.0
+    else:
+        axis = np.stack([d[1][0] for d in draws])
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    return p, exp_so3(axis * angle[..., None])
 
 
 def pose_problem(cfg, p, R):
-    """``None`` if ``(p, R)`` is a valid start, else a message naming the body and the field."""
+    """``None`` if ``(p, R)`` is a valid start, else a message naming the body and the field.
+
+    Bodies may overlap one another when ``collisions`` is off (an overlap is then no collision:
+    the rendezvous state itself is a valid start); an obstacle always counts."""
     n = cfg.n_agents
     p = np.asarray(p)
     R = np.asarray(R)
@@ -103,12 +261,11 @@ def pose_problem(cfg, p, R):
             return (f"body_{i} is not planar: the planar variant needs z = 0 and a rotation "
                     "about z")
     r = cfg.collision_radius
-    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    d[np.arange(n), np.arange(n)] = np.inf
-    if d.min() <= r:
-        i, j = np.unravel_index(np.argmin(d), d.shape)
-        return (f"body_{i} and body_{j} overlap: |p_{i} - p_{j}| = {d[i, j]:.4g} <= "
-                f"collision_radius = {r}")
+    if cfg.collisions:
+        i, j, d2 = closest_pair(np.ascontiguousarray(p, dtype=float), 2.0 * r)
+        if math.sqrt(d2) <= r:
+            return (f"body_{i} and body_{j} overlap: |p_{i} - p_{j}| = {math.sqrt(d2):.4g} <= "
+                    f"collision_radius = {r}")
     if len(cfg.obstacles):
         gap = obstacle_distances(p, cfg.obstacle_centres, cfg.obstacle_radii)
         if gap.min() <= r:

@@ -5,7 +5,7 @@ rotation angle (computed from unit quaternions, :func:`_dist`). The kernels retu
 largest :func:`_dist` over all pairs, bit for bit what checking every pair gives, without
 checking every pair:
 
-- ``e_p``, and ``e_R`` of a *compact* attitude cloud (all within ``pi/2 - 0.02`` of the first,
+- ``e_p``, and ``e_R`` of a *compact* attitude cloud (all within ``pi/2 - 0.02`` of their mean,
   where the sign-aligned quaternion chord orders pairs as the angle does): triangle-inequality
   pruning through the centroid (:func:`_pruned`), which leaves a handful of pairs for a compact
   cloud and degrades gracefully (to all pairs) for adversarial ones such as points on a sphere;
@@ -24,10 +24,11 @@ import math
 import numpy as np
 from numba import njit
 
+from .neighbours import radix_argsort
 from .so3 import rotation_angle
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _quat(R, q):
     """Unit quaternion of rotation ``R`` (Shepperd's method; sign arbitrary). Written here because
     scipy's ``Rotation.from_matrix`` cannot be called from a numba kernel."""
@@ -61,7 +62,7 @@ def _quat(R, q):
         q[k] /= nrm
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dist(x, a, b, angular):
     """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit quaternions."""
     if angular:
@@ -93,13 +94,13 @@ _EVAL = 1e-10
 _PRUNE = 2e-10
 # Up to this many points (or survivors of the point filter) every pair is checked.
 _ALL_PAIRS = 32
-# Attitudes whose quaternions all lie within pi/4 - 0.01 of the first one (rotation angle below
-# pi/2 - 0.02) form a compact cloud: signs aligned to the first, every pairwise dot product is
+# Attitudes whose quaternions all lie within pi/4 - 0.01 of one unit quaternion c (rotation angle
+# below pi/2 - 0.02 from c) form a compact cloud: signs aligned to c, every pairwise dot product is
 # above sin(0.02), so the aligned chord |q_a - q_b| orders pairs exactly as their rotation angle.
 _COMPACT_DOT = math.cos(math.pi / 4 - 0.01)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _key(x, a, b):
     """Squared Euclidean distance of rows ``a``, ``b``, summed as :func:`_dist` does."""
     s = 0.0
@@ -109,7 +110,7 @@ def _key(x, a, b):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _all_pairs(x, idx, m, angular):
     """Diameter over the ``m`` points ``x[idx[:m]]`` by checking every pair.
 
@@ -134,7 +135,7 @@ def _all_pairs(x, idx, m, angular):
     return val
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pruned(x, angular, rad, idx, keys):
     """Exact diameter of the rows of ``x`` (Euclidean keys; see :func:`_all_pairs` for angular).
 
@@ -195,7 +196,10 @@ def _pruned(x, angular, rad, idx, keys):
     if m <= _ALL_PAIRS:
         v = _all_pairs(x, idx, m, angular)
         return max(v, math.sqrt(best)) if not angular else max(v, val)
-    order = np.argsort(-rad[idx[:m]])
+    for t in range(m):
+        keys[t] = rad[idx[t]]
+    # bits of floats >= 0 sort as the floats: decreasing radius is the ascending order reversed
+    order = radix_argsort(keys[:m].view(np.int64))[::-1].copy()
     for t in range(m):
         keys[t] = rad[idx[order[t]]]  # survivors' radii, decreasing
         order[t] = idx[order[t]]
@@ -220,7 +224,7 @@ def _pruned(x, angular, rad, idx, keys):
     return val if angular else math.sqrt(best)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def _count_near_orthogonal(x0, x1, x2, x3, y0, y1, y2, y3, T):
     """How many ``b`` have ``|x . y_b| <= T``. Screening only: fastmath's reordering moves each
     dot product by ~1e-16, far inside the margin its caller leaves."""
@@ -230,12 +234,12 @@ def _count_near_orthogonal(x0, x1, x2, x3, y0, y1, y2, y3, T):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _absdot(q, a, b):
     return abs(q[a, 0] * q[b, 0] + q[a, 1] * q[b, 1] + q[a, 2] * q[b, 2] + q[a, 3] * q[b, 3])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _spread_angle(q, qt, cand_a, cand_b):
     """Largest pairwise rotation angle of quaternions ``q`` (n, 4) of a spread cloud.
 
@@ -273,7 +277,7 @@ def _spread_angle(q, qt, cand_a, cand_b):
     return val
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _spread_angle_all(q):
     """:func:`_spread_angle` without screening or candidate buffer (any number of near-ties)."""
     n = q.shape[0]
@@ -298,10 +302,10 @@ def errors_workspace(n):
             f[8 * n:9 * n], f[9 * n:13 * n].reshape((n, 4)), f[13 * n:].reshape((4, n)), i[n:])
 
 
-errors_workspace_jit = njit(cache=True)(errors_workspace)
+errors_workspace_jit = njit(cache=True, nogil=True)(errors_workspace)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
     """Exact diameter of points ``x`` (n, d): Euclidean, or for unit quaternions (n, 4) the largest
     rotation angle; both equal the largest :func:`_dist` over all pairs. ``rad``, ``keys`` (n,),
@@ -310,21 +314,34 @@ def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
     if n < 2:
         return 0.0
     if not angular:
-        return _pruned(x, False, rad, idx, keys)
-    compact = True
+        return _pruned(x, angular, rad, idx, keys)
+    # the reference of the compact test: the mean of the quaternions sign-aligned to the first
+    # (much tighter than the first one itself, e.g. for any large cloud within pi/4 of I)
+    c = np.zeros(4)
     for a in range(n):
         s = x[a, 0] * x[0, 0] + x[a, 1] * x[0, 1] + x[a, 2] * x[0, 2] + x[a, 3] * x[0, 3]
+        sg = 1.0 if s >= 0.0 else -1.0
+        for k in range(4):
+            c[k] += sg * x[a, k]
+    nc = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
+    if not nc > 1e-6 * n:
+        for k in range(4):
+            c[k] = x[0, k]
+        nc = 1.0
+    compact = True
+    for a in range(n):
+        s = (x[a, 0] * c[0] + x[a, 1] * c[1] + x[a, 2] * c[2] + x[a, 3] * c[3]) / nc
         sg = 1.0 if s >= 0.0 else -1.0
         for k in range(4):
             q[a, k] = sg * x[a, k]  # exact: _dist folds signs, so it sees the same pairs
         if sg * s < _COMPACT_DOT:
             compact = False
     if compact:
-        return _pruned(q, True, rad, idx, keys)
+        return _pruned(q, angular, rad, idx, keys)
     return _spread_angle(q, qt, idx, idx2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _diameter(x, angular):
     """:func:`_diameter_ws` with its own scratch."""
     n = x.shape[0]
@@ -332,7 +349,7 @@ def _diameter(x, angular):
                         np.empty((n, 4)), np.empty((4, n)), np.empty(n, np.int64))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _diameter_dense(x, angular):
     """Reference: the largest :func:`_dist` over all pairs, every pair visited."""
     D = 0.0
@@ -344,7 +361,7 @@ def _diameter_dense(x, angular):
     return D
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def errors_env_ws(p, R, offsets, ws):
     """``(e_p, e_R)`` for one env (SPEC 7), scratch ``ws`` from :func:`errors_workspace`."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
@@ -353,11 +370,13 @@ def errors_env_ws(p, R, offsets, ws):
         for k in range(3):
             z_buf[i, k] = p[i, k] + offsets[i, k]
         _quat(R[i], quat_buf[i])
-    return (_diameter_ws(z_buf, False, rad, idx, keys, q, qt, idx2),
-            _diameter_ws(quat_buf, True, rad, idx, keys, q, qt, idx2))
+    # `angular` as a run-time value: literal True/False would compile every callee twice
+    angular = quat_buf.shape[1] == 4
+    return (_diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2),
+            _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def errors_env(p, R, offsets, quat_buf, z_buf):
     """``(e_p, e_R)`` for one env (SPEC 7)."""
     n = p.shape[0]

@@ -22,11 +22,43 @@ from numba import njit
 GRID_MIN_BODIES = 48
 # Cells per axis beyond which linear cell keys could overflow int64: fall back to all pairs.
 _MAX_CELLS_AXIS = 1 << 20
-# Sort by counting when the padded grid has at most this many cells per body, else argsort.
+# Sort by counting when the padded grid has at most this many cells per body, else by radix.
 _COUNTING_CELLS_PER_BODY = 8
+_RADIX_BITS = 11
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def radix_argsort(keys):
+    """Stable argsort of non-negative int64 ``keys`` (LSD radix, 11-bit digits). Hand-written
+    because numba's ``np.argsort`` costs a second of compile time per kind, and a stable order
+    is what the grid needs."""
+    n = keys.shape[0]
+    order = np.arange(n)
+    if n < 2:
+        return order
+    top = 0
+    for a in range(n):
+        top = max(top, keys[a])
+    tmp = np.empty(n, np.int64)
+    count = np.empty((1 << _RADIX_BITS) + 1, np.int64)
+    mask = (1 << _RADIX_BITS) - 1
+    shift = 0
+    while shift < 63 and (top >> shift) > 0:
+        count[:] = 0
+        for a in range(n):
+            count[((keys[order[a]] >> shift) & mask) + 1] += 1
+        for d in range(1 << _RADIX_BITS):
+            count[d + 1] += count[d]
+        for a in range(n):
+            d = (keys[order[a]] >> shift) & mask
+            tmp[count[d]] = order[a]
+            count[d] += 1
+        order, tmp = tmp, order
+        shift += _RADIX_BITS
+    return order
+
+
+@njit(cache=True, nogil=True)
 def build_grid(p, radius):
     """Bodies sorted by cell (edge ``radius``, stable in index): ``(order, keys, rank, dims, ps)``.
 
@@ -74,7 +106,9 @@ def build_grid(p, radius):
             order[start[raw[i]]] = i
             start[raw[i]] += 1
     else:
-        order[:] = np.argsort(raw, kind="mergesort")
+        srt = radix_argsort(raw)
+        for a in range(n):  # element copy: an array assignment compiles a shape check
+            order[a] = srt[a]
     keys = np.empty(n, dtype=np.int64)
     rank = np.empty(n, dtype=np.int64)
     ps = np.empty((n, 3))
@@ -87,7 +121,7 @@ def build_grid(p, radius):
     return order, keys, rank, dims, ps
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _window_key(key, dims, w):
     """Smallest key of column ``w`` (0..8, ``(ox, oy)`` lexicographic) around cell ``key``."""
     ox = w // 3 - 1
@@ -95,7 +129,7 @@ def _window_key(key, dims, w):
     return key + (ox * dims[1] + oy) * dims[2] - 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sweep_windows(keys, dims, a, lo, hi):
     """Advance the windows ``[lo[w], hi[w])`` to the cell of sorted position ``a``.
 
@@ -115,7 +149,7 @@ def sweep_windows(keys, dims, a, lo, hi):
         hi[w] = y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def search_windows(keys, dims, a, lo, hi):
     """The windows of the cell of sorted position ``a`` by binary search (one-off queries)."""
     key = keys[a]
@@ -125,7 +159,7 @@ def search_windows(keys, dims, a, lo, hi):
         hi[w] = np.searchsorted(keys, k0 + 3)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def load_cell(ps, order, lo, hi, nb, nid, npos):
     """Copy the bodies of the windows (positions into ``nb`` (3, n), indices into ``nid``, sorted
     positions into ``npos``), in window order; return their count. Done once per cell, it makes
@@ -142,7 +176,7 @@ def load_cell(ps, order, lo, hi, nb, nid, npos):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def load_all(p, nb, nid, npos):
     """As :func:`load_cell` for every body, in index order (the all-pairs path)."""
     for j in range(p.shape[0]):
@@ -154,7 +188,7 @@ def load_all(p, nb, nid, npos):
     return p.shape[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan(nb, nid, npos, m, x, me, radius2, d2, buf_j, buf_d2):
     """Write the loaded bodies within ``sqrt(radius2)`` of point ``x`` (3,), except the one loaded
     as ``me``, into ``buf_j``/``buf_d2`` in load order; return their count. ``d2`` is scratch."""
@@ -180,10 +214,26 @@ def scan_workspace(n):
     return np.empty((3, n)), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
 
 
-scan_workspace_jit = njit(cache=True)(scan_workspace)
+scan_workspace_jit = njit(cache=True, nogil=True)(scan_workspace)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def visit(a, p, grid, lo, hi, nb, nid, npos, m):
+    """Body at search position ``a`` (visited for ``a = 0, 1, ...``) and the count of loaded
+    candidates: on the grid, the windows sweep to its cell and the cell is loaded when ``a``
+    starts one; all pairs load every body once. Then :func:`scan` with ``me = a``."""
+    order, keys, _, dims, ps = grid
+    if order.shape[0] > 0:
+        if a == 0 or keys[a] != keys[a - 1]:
+            sweep_windows(keys, dims, a, lo, hi)
+            m = load_cell(ps, order, lo, hi, nb, nid, npos)
+        return order[a], m
+    if a == 0:
+        m = load_all(p, nb, nid, npos)
+    return a, m
+
+
+@njit(cache=True, nogil=True)
 def search_structure(p, radius, force_grid):
     """The grid for ``p`` when it pays (or ``force_grid``), else the all-pairs marker."""
     n = p.shape[0]
@@ -193,7 +243,7 @@ def search_structure(p, radius, force_grid):
     return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def candidates(p, i, radius2, grid, buf_j, buf_d2):
     """Write the bodies within ``sqrt(radius2)`` of body ``i`` into ``buf_j``/``buf_d2``; return
     their count. ``grid`` is :func:`search_structure`'s result. One-off query (binary search)."""
@@ -209,27 +259,28 @@ def candidates(p, i, radius2, grid, buf_j, buf_d2):
     return scan(nb, nid, npos, m, p[i], rank[i], radius2, d2, buf_j, buf_d2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def _sweep_scratch(n):
+    """A body's candidate buffers, the 9 windows (at 0) and :func:`scan_workspace`."""
+    nb, nid, npos, d2 = scan_workspace_jit(n)
+    return (np.empty(n, np.int64), np.empty(n), np.zeros(9, np.int64), np.zeros(9, np.int64),
+            nb, nid, npos, d2)
+
+
+@njit(cache=True, nogil=True)
 def _all_lists(p, radius, force_grid, sweep):
     n = p.shape[0]
     grid = search_structure(p, radius, force_grid)
     order, keys, _, dims, ps = grid
     r2 = radius * radius
-    buf_j = np.empty(n, np.int64)
-    buf_d2 = np.empty(n)
-    lo = np.zeros(9, np.int64)
-    hi = np.zeros(9, np.int64)
-    nb, nid, npos, d2 = scan_workspace_jit(n)
+    buf_j, buf_d2, lo, hi, nb, nid, npos, d2 = _sweep_scratch(n)
     counts = np.zeros(n, np.int64)
     out_j = np.zeros((n, n), np.int64)
     out_d2 = np.zeros((n, n))
     m = 0
     for a in range(n):
         if sweep and order.shape[0] > 0:  # as the step visits them
-            i = order[a]
-            if a == 0 or keys[a] != keys[a - 1]:
-                sweep_windows(keys, dims, a, lo, hi)
-                m = load_cell(ps, order, lo, hi, nb, nid, npos)
+            i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
             c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
         else:
             i = a
@@ -254,3 +305,24 @@ def neighbours_within(p: np.ndarray, radius: float, force_grid: bool = False):
     """For tests and analysis: list of sorted neighbour index arrays per body within ``radius``."""
     lists, _ = neighbour_lists(p, radius, force_grid)
     return [np.sort(j) for j, _ in lists]
+
+
+@njit(cache=True, nogil=True)
+def closest_pair(p, radius):
+    """``(i, j, d2)``: the pair ``i < j`` with the smallest squared distance ``d2`` below
+    ``radius^2`` (ties: smallest ``i``, then ``j``), or ``(-1, -1, inf)``; grid or all pairs as
+    the step's search, O(n) for a crowd instead of an n x n distance matrix."""
+    n = p.shape[0]
+    grid = search_structure(p, radius, False)
+    r2 = radius * radius
+    buf_j, buf_d2, lo, hi, nb, nid, npos, d2 = _sweep_scratch(n)
+    bi, bj, bd = -1, -1, np.inf
+    m = 0
+    for a in range(n):
+        i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
+        c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
+        for q in range(c):
+            j = buf_j[q]
+            if j > i and (buf_d2[q] < bd or (buf_d2[q] == bd and (i < bi or (i == bi and j < bj)))):
+                bi, bj, bd = i, j, buf_d2[q]
+    return bi, bj, bd

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from .layout import NEARBY_FIELDS, NEIGHBOUR_FIELDS, OBSTACLE_FIELDS
-from .neighbours import load_all, load_cell, scan, search_structure, sweep_windows
+from .neighbours import scan, search_structure, visit
 from .potentials import avoidance_1
 
 # Field widths of layout.py's blocks, repeated here because numba kernels cannot read dataclasses;
@@ -30,7 +30,7 @@ if (NBR_W, NEAR_W, OBS_W) != tuple(sum(size for _, size in f)
     raise ImportError("envs.core.sensing: field widths disagree with envs.core.layout")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _insert(keys, idx, count, k, key, j):
     """Insert (key, j) into the ascending top-``k`` list; ties broken by smaller ``j``."""
     if count == k and (key > keys[k - 1] or (key == keys[k - 1] and j > idx[k - 1])):
@@ -46,7 +46,7 @@ def _insert(keys, idx, count, k, key, j):
     return count + 1 if count < k else k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _count_below(x, t):
     c = 0
     for q in range(x.shape[0]):
@@ -54,7 +54,7 @@ def _count_below(x, t):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
     """The ``k`` smallest ``(d^2, j)`` of the ``c`` candidates into ``top_d``/``top_j``,
     ascending (ties by smaller ``j``); returns how many (``min(c, k)``).
@@ -115,10 +115,10 @@ def sense_workspace(n, k_near, k_obs):
             f[a + 3 * n:])  # scan's squared distances
 
 
-sense_workspace_jit = njit(cache=True)(sense_workspace)
+sense_workspace_jit = njit(cache=True, nogil=True)(sense_workspace)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
               r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
               obs, V, clear, hit, force_grid):
@@ -128,7 +128,7 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  sense_workspace_jit(p.shape[0], k_near, k_obs))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
                  obs, V, clear, hit, force_grid, ws):
@@ -146,21 +146,12 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_near = off_nbr + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
     buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
-    order, keys, _, dims, ps = search_structure(p, S, force_grid)
-    use_grid = order.shape[0] > 0
+    grid = search_structure(p, S, force_grid)
     lo[:] = 0
     hi[:] = 0
     loaded = 0
     for pos in range(n):
-        if use_grid:
-            i = order[pos]
-            if pos == 0 or keys[pos] != keys[pos - 1]:
-                sweep_windows(keys, dims, pos, lo, hi)
-                loaded = load_cell(ps, order, lo, hi, nb, nid, npos)
-        else:
-            i = pos
-            if pos == 0:
-                loaded = load_all(p, nb, nid, npos)
+        i, loaded = visit(pos, p, grid, lo, hi, nb, nid, npos, loaded)
         c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
         Ri = R[i]
         row = obs[i]

@@ -16,7 +16,7 @@ from numba import njit
 _SMALL = 1e-4
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def exp_coefficients(t):
     """(sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3), series near t = 0 (SPEC 1, 2)."""
     if t < _SMALL:
@@ -29,7 +29,7 @@ def exp_coefficients(t):
     return s / t, 0.5 * h * h, (t - s) / (t * t * t)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def se3_step_1(R, p, v, w, dt, R_out, p_out):
     """One exact zero-order-hold step of a body twist (SPEC 2).
 
@@ -96,7 +96,7 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
     R_out[2, 2] = R[2, 0] * E02 + R[2, 1] * E12 + R[2, 2] * E22
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _se3_step_batch(R, p, v, w, dt):
     n = R.shape[0]
     R_out = np.empty_like(R)
