@@ -2,7 +2,7 @@
 # projected avoidance law (nonholonomic_avoidance), which succeeds in only 18 of 50 starts here
 # (twisted attitude equilibria; bodies pinned where an obstacle's repulsion balances the pull).
 scenario: formation_obstacles
-overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 5, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 5, effort_weight: 0.05}
 baseline: nonholonomic_avoidance
 safety_filter: true
 timesteps: 40000000
@@ -11,3 +11,5 @@ num_envs: 32
 # linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
 # exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
 ppo: {learning_rate: 'linear:3e-4'}
+# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
+# and spinning together (invisible to V, 75 % of its effort came after it synchronized)

@@ -2,7 +2,7 @@
 # correction (training.policy.residual_action), trained through the safety filter. Where the
 # law works the correction can stay small; where it jams the correction must lead past.
 scenario: gap_swap
-overrides: {reward_mode: log_progress, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, effort_weight: 0.05}
 baseline: avoidance
 residual: avoidance
 residual_scale: 0.5
@@ -13,3 +13,5 @@ num_envs: 32
 # linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
 # exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
 ppo: {learning_rate: 'linear:3e-4'}
+# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
+# and spinning together (invisible to V, 75 % of its effort came after it synchronized)

@@ -5,7 +5,7 @@
 # policy transfers to other ring sizes). effort_weight: without it learned policies used 2-9x
 # the analytic effort in the first probe.
 scenario: nonholonomic
-overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 0, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 0, effort_weight: 0.05}
 baseline: nonholonomic
 timesteps: 30000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
@@ -13,3 +13,5 @@ num_envs: 32
 # linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
 # exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
 ppo: {learning_rate: 'linear:3e-4'}
+# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
+# and spinning together (invisible to V, 75 % of its effort came after it synchronized)

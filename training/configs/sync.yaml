@@ -4,9 +4,11 @@
 # effort_weight: without it the first run synchronized faster than passivity but used 2.3x
 # its effort.
 scenario: sync
-overrides: {reward_mode: log_progress, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, effort_weight: 0.05}
 baseline: passivity
 timesteps: 20000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
+# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
+# and spinning together (invisible to V, 75 % of its effort came after it synchronized)
