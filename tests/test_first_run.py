@@ -1,0 +1,92 @@
+"""First run as a new user sees it (issue 7 items 2, 3): a compile notice on stderr, and numba's
+cache outside the source tree, also from a read-only install."""
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import envs.core
+from envs.core import compile_notice
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_slow_first_call_is_announced_once_on_stderr(capfd):
+    with compile_notice("test-slow", delay=0.05):
+        time.sleep(0.4)
+    err = capfd.readouterr().err
+    assert err.count("compiling the simulation kernels") == 1 and "first run only" in err
+    assert str(envs.core.CACHE_DIR) in err
+    with compile_notice("test-slow", delay=0.05):  # the same key again: silent
+        time.sleep(0.2)
+    with compile_notice("test-fast", delay=0.5):  # a cache load is fast: silent
+        pass
+    time.sleep(0.6)
+    assert capfd.readouterr().err == ""
+
+
+def test_the_cache_follows_numba_cache_dir():
+    assert envs.core.CACHE_DIR == os.environ.get("NUMBA_CACHE_DIR", envs.core.CACHE_DIR)
+    assert not str(envs.core.CACHE_DIR).startswith(str(ROOT / "envs"))
+
+
+# Root writes anywhere, whatever the modes: the probe also refuses, as the OS would for any other
+# user, every write under the paths in RBS_READ_ONLY (numba writes through open, os.makedirs and
+# tempfile.TemporaryFile).
+_PROBE = """
+import builtins, os, tempfile
+RO = [os.path.abspath(p) for p in os.environ["RBS_READ_ONLY"].split(os.pathsep)]
+def guard(path):
+    if any(os.path.abspath(os.fspath(path)).startswith(p) for p in RO):
+        raise PermissionError(13, "Permission denied (read-only)", os.fspath(path))
+_open, _makedirs, _tf = builtins.open, os.makedirs, tempfile.TemporaryFile
+def open_(file, mode="r", *a, **k):
+    if isinstance(file, (str, bytes, os.PathLike)) and any(c in mode for c in "wax+"):
+        guard(file)
+    return _open(file, mode, *a, **k)
+def makedirs(name, *a, **k):
+    if not os.path.isdir(name):
+        guard(name)
+    return _makedirs(name, *a, **k)
+def temporary_file(*a, dir=None, **k):
+    if dir is not None:
+        guard(dir)
+    return _tf(*a, dir=dir, **k)
+builtins.open, os.makedirs, tempfile.TemporaryFile = open_, makedirs, temporary_file
+import numpy as np, envs.core
+from envs.core.potentials import avoidance, avoidance_1
+print(avoidance(np.array([0.3]), 0.2, 0.6)[0], avoidance_1(0.09, 0.04, 0.36))
+print(envs.core.CACHE_DIR)
+"""
+
+
+def _nbi(path):
+    return sorted(str(p) for p in Path(path).rglob("*.nbi"))
+
+
+@pytest.mark.parametrize("cache_home_writable", [True, False])
+def test_a_read_only_install_caches_in_the_user_cache_dir(tmp_path, cache_home_writable):
+    """A copy of the package that cannot be written (a root-owned site-packages, an image)
+    imports and compiles, caching under $XDG_CACHE_HOME, or in the temp dir when that is not
+    writable either; nothing is written into the package."""
+    install = tmp_path / "site"
+    shutil.copytree(ROOT / "envs", install / "envs",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    home = tmp_path / "cache"
+    home.mkdir()
+    (tmp_path / "tmp").mkdir()
+    read_only = [install] + ([] if cache_home_writable else [home])
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(install), XDG_CACHE_HOME=str(home), PYTHONDONTWRITEBYTECODE="1",
+               TMPDIR=str(tmp_path / "tmp"), RBS_READ_ONLY=os.pathsep.join(map(str, read_only)))
+    out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr
+    cache_dir = out.stdout.split()[-1]
+    expected = home if cache_home_writable else tmp_path / "tmp"
+    assert cache_dir.startswith(str(expected)), cache_dir
+    assert _nbi(cache_dir) and not _nbi(install)
