@@ -50,7 +50,8 @@ NUMBER_HOSTILE = [0.0, -1.0, NAN, INF, -INF, "0.5", True, 1e300, 10**400, 1 + 1j
 
 # field -> (valid draw (rng, n) -> value, hostile values)
 FIELDS = {
-    "n_agents": (lambda rng, n: int(rng.integers(2, 30)),
+    "n_agents": (lambda rng, n: int(rng.integers(2, 30)) if rng.random() < 0.9 else
+                 int(rng.integers(49, 80)),  # above 48: the cell-grid neighbour search
                  [0, 1, -5, 2.5, True, "5", 10**30, 2**63, None]),
     "graph": (lambda rng, n: str(rng.choice(["ring", "complete", "line", "star", "grid"])),
               [{"a": 1}, "hexagon", np.array("ring"), None, 3,
@@ -67,6 +68,7 @@ FIELDS = {
     "obstacles": (lambda rng, n: [(*_vec(rng, 4.0), float(rng.uniform(0.2, 1.0)))
                                   for _ in range(int(rng.integers(0, 4)))],
                   [[(0, 0, 0, -1.0)], [(1, 2, 3)], [(NAN, 0, 0, 1)], "abc",
+                   [(0, 0, 0, 1e4)],  # valid, but no start fits (items 14, 18)
                    [(1e12, 0, 0, 1)], [(0, 0, 0, 1 + 1j)], {"centres": [[1, 2, 3, 4]]},
                    {"centres": [[1, 2, 3]], "radii": ["1"]}]),
     "offsets": (lambda rng, n: str(rng.choice(["none", "circle", "lattice"])),
@@ -104,9 +106,9 @@ FIELDS = {
     "init": (lambda rng, n: str(rng.choice(["lattice", "ring"])),
              ["grid", None, np.array("ring"), np.array(["lattice", "ring"])]),
     "init_center": (lambda rng, n: _vec(rng, 2.0), [(1.0, 2.0), "origin", (1e160, 0, 0)]),
-    "init_spacing": (_positive(0.6, 2.0), NUMBER_HOSTILE),
+    "init_spacing": (_positive(0.6, 2.0), NUMBER_HOSTILE + [1e9]),  # 1e9: item 18
     "init_fill": (_positive(0.05, 1.0), NUMBER_HOSTILE + [1.5, 1e-9]),
-    "init_radius": (_positive(2.0, 8.0), NUMBER_HOSTILE),
+    "init_radius": (_positive(2.0, 8.0), NUMBER_HOSTILE + [1e-3]),  # 1e-3: item 18
     "init_jitter": (_positive(0.0, 0.45), NUMBER_HOSTILE[1:] + [0.5]),
     "init_attitude": (_positive(0.0, math.pi), NUMBER_HOSTILE[1:] + [4.0]),
 }
@@ -133,6 +135,12 @@ def draw_config(rng):
         kw["colisions"] = True  # a typo: a KeyError with a suggestion
         hostile.append("colisions")
     return scenario, kw, hostile
+
+
+def _fails_at_reset(field, value) -> bool:
+    """A hostile value that a config may take, refused only when a start cannot be drawn."""
+    return (field, repr(value)) in {("obstacles", repr([(0, 0, 0, 1e4)])),
+                                    ("init_spacing", "1000000000.0"), ("init_radius", "0.001")}
 
 
 # ---------------------------------------------------------------------- the contract
@@ -265,6 +273,23 @@ def hostile_observations(rng, obs):
     return bad, [a]
 
 
+def _rendezvous_start(env):
+    """Without collisions, the synchronized state itself (all bodies at one point, one attitude)
+    is a valid start unless it is inside an obstacle (item 19); its ``reset`` output, or
+    ``None`` where an obstacle is in the way."""
+    cfg = env.unwrapped.config
+    p = np.zeros((cfg.n_agents, 3))
+    p[:] = [40.0, 40.0, 0.0]  # away from the drawn obstacles
+    if np.any(np.linalg.norm(cfg.obstacle_centres - p[0], axis=-1)
+              <= cfg.obstacle_radii + cfg.collision_radius):
+        return None
+    try:
+        return env.reset(options={"positions": p,
+                                  "rotations": np.repeat(np.eye(3)[None], len(p), 0)})
+    except ValueError as err:
+        pytest.xfail(f"item 19 (a rendezvous start without collisions refused): {err}")
+
+
 # ---------------------------------------------------------------------- one case
 def _policies(env):
     out = []
@@ -285,6 +310,7 @@ def test_fuzz_case(case):
     except REJECTED as err:
         assert_names_a_field(err)
         return
+    hostile = [h for h in hostile if not _fails_at_reset(h, kw[h])]
     assert not hostile, f"accepted hostile {[(h, kw[h]) for h in hostile]}"
     try:
         obs, infos = env.reset(seed=int(rng.integers(2**31)))
@@ -292,6 +318,8 @@ def test_fuzz_case(case):
         if not _FIELD_WORDS.search(str(err)):
             pytest.xfail(f"item 18 (reset fails naming no field): {err}")
         return
+    if not env.unwrapped.config.collisions and rng.random() < 0.1:
+        obs, infos = _rendezvous_start(env) or (obs, infos)
     policies = _policies(env)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # pettingzoo's mixed-action-size warning and the like
