@@ -33,8 +33,9 @@ def test_config_defaults_files_and_dotted_settings():
                          overrides={"max_steps": 50}, num_envs=4)
     assert cfg["name"] == "sync" and cfg["scenario"] == "sync"
     assert cfg["ppo"]["learning_rate"] == 1e-4 and cfg["ppo"]["n_steps"] == 128
-    assert cfg["overrides"] == {"reward_mode": "log_progress", "max_steps": 50}
-    assert cfg["num_envs"] == 4 and cfg["torch_threads"] == 1
+    assert cfg["overrides"]["reward_mode"] == "log_progress"
+    assert cfg["overrides"]["max_steps"] == 50  # merged into the file's overrides
+    assert cfg["num_envs"] == 4 and cfg["torch_threads"] == 1 and cfg["env_threads"] == 1
 
 
 @pytest.mark.parametrize("sets, match", [
@@ -216,3 +217,25 @@ print('ok')
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("ok")
+
+
+def test_every_shipped_policy_loads_on_its_scenario_and_acts_in_its_action_space():
+    from envs import rigid_body_sync_v0
+    from training import load_policy
+    from training.shipped import shipped_policies
+
+    shipped = shipped_policies()
+    for name, (scenario, overrides, path, baseline) in shipped.items():
+        import baselines
+
+        assert baseline in baselines.POLICIES, name
+        for f in ("policy.npz", "config.yaml", "curve.csv", "train_info.json", "model.zip",
+                  "vecnormalize.pkl"):
+            assert os.path.exists(os.path.join(path, f)), (name, f)
+        env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
+        obs, infos = env.reset(seed=0)
+        acts = load_policy(path, env).act(obs, infos)
+        for a in env.agents:
+            assert env.action_space(a).contains(acts[a]), (name, a)
+        info = json.load(open(os.path.join(path, "train_info.json")))
+        assert info["timesteps"] > 0 and info["wall_s"] > 0 and info["segments"][0]["command"]

@@ -25,6 +25,7 @@ DEFAULTS: dict = {
     "num_envs": 32,
     "seed": 1_000_000,  # env e trains from seeded_rng(seed + e); evaluation uses seeds < seed
     "torch_threads": 1,
+    "env_threads": 1,  # numba threads stepping the batch: on busy cores more threads thrash
     "residual": None,  # a baselines policy name: learn a correction on top of its action
     "residual_scale": 0.5,
     "safety_filter": False,  # train through baselines.safety.SafetyFilter
@@ -96,7 +97,8 @@ def validate(cfg: dict) -> dict:
     _check_keys(cfg, DEFAULTS, "")
     if cfg["algo"] not in ALGOS:
         raise ValueError(f"training config: algo must be one of {ALGOS}, got {cfg['algo']!r}")
-    for key in ("timesteps", "num_envs", "torch_threads", "eval_seeds", "checkpoint_every"):
+    for key in ("timesteps", "num_envs", "torch_threads", "env_threads", "eval_seeds",
+                "checkpoint_every"):
         v = cfg[key]
         lo = 0 if key in ("checkpoint_every", "eval_seeds") else 1
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:

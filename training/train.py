@@ -247,7 +247,8 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     from .vec_env import make_vec_env
 
     torch.set_num_threads(cfg["torch_threads"])
-    venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"], **cfg["overrides"])
+    venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"],
+                        threads=cfg["env_threads"], **cfg["overrides"])
     venv.action_filter = action_filter(cfg, venv)
     ppo = dict(cfg["ppo"])
     ppo["learning_rate"] = learning_rate(ppo["learning_rate"])

@@ -40,7 +40,8 @@ class BatchVecEnv(VecEnv):
     ``batch_size`` is the number of simulated envs."""
 
     def __init__(self, scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                 render_mode: str | None = None, action_filter=None, **overrides):
+                 render_mode: str | None = None, action_filter=None, threads=None,
+                 **overrides):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
                 or num_envs < 1:
             raise ValueError(f"make_vec_env: num_envs must be an integer >= 1, got {num_envs!r}")
@@ -61,7 +62,7 @@ class BatchVecEnv(VecEnv):
         self.action_size = int(sizes[0])
         self.possible_agents = list(template.possible_agents)
         self.render_mode = render_mode
-        self.sim = BatchSim(cfg, num_envs=E)
+        self.sim = BatchSim(cfg, num_envs=E, threads=threads)
         self.obs_layout = self.sim.layout
         self.action_model = self.sim.action_model
         super().__init__(E * n, template.observation_space(self.possible_agents[0]),
@@ -222,9 +223,10 @@ def _check_seed(seed) -> None:
 
 
 def make_vec_env(scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                 render_mode: str | None = None, action_filter=None,
+                 render_mode: str | None = None, action_filter=None, threads=None,
                  **overrides) -> BatchVecEnv:
     """``num_envs`` copies of ``scenario`` (config ``overrides`` applied) as one SB3 ``VecEnv``
-    of ``num_envs * n`` slots; see :mod:`training.vec_env`."""
+    of ``num_envs * n`` slots; see :mod:`training.vec_env`. ``threads``: numba threads stepping
+    the batch (``BatchSim``'s default: ``NUMBA_NUM_THREADS``)."""
     return BatchVecEnv(scenario, num_envs, seed=seed, render_mode=render_mode,
-                       action_filter=action_filter, **overrides)
+                       action_filter=action_filter, threads=threads, **overrides)
