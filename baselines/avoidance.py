@@ -13,8 +13,8 @@ import numpy as np
 
 from envs.core.potentials import avoidance_g
 
-from .base import (Policy, attitude_term, consensus_term, project, require_holonomic, steering,
-                   twist)
+from .base import (Policy, attitude_term, consensus_term, project, require_holonomic,
+                   require_sensing, steering, twist)
 from .nonholonomic import LocallySwitched, LocalSwitch
 
 
@@ -28,12 +28,7 @@ class _AvoidanceBase(Policy):
                 f"{self.name}: {self.spec} needs symmetric weights (SA2/SA3: an undirected, "
                 f"connected graph), so that the law descends V_c; this env's graph is directed "
                 f"({c.graph!r})")
-        if c.collisions and c.n_nearby == 0:
-            raise ValueError(f"{self.name}: {self.spec} repels nearby bodies, but the "
-                             "observation has no 'nearby' slots (n_nearby = 0)")
-        if len(c.obstacles) and c.n_obstacle_slots == 0:
-            raise ValueError(f"{self.name}: {self.spec} repels obstacles, but the observation "
-                             "has no 'obstacles' slots (n_obstacle_slots = 0)")
+        require_sensing(self, f"{self.spec} repels")
 
     def velocity(self, obs) -> np.ndarray:
         """The SPEC 5.4 body velocity ``u_i`` (..., n, 3), before projection and saturation.

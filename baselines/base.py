@@ -121,6 +121,19 @@ def require_holonomic(policy, spec: str) -> None:
             + (" (planar variant)" if policy.config.planar else ""))
 
 
+def require_sensing(policy, purpose: str) -> None:
+    """Raise ``ValueError`` unless the observation has ``nearby`` slots where bodies collide and
+    ``obstacles`` slots where there are obstacles: what ``purpose`` (e.g. "SPEC 5.4 repels")
+    needs to see."""
+    c = policy.config
+    if c.collisions and c.n_nearby == 0:
+        raise ValueError(f"{policy.name}: {purpose} nearby bodies, but the observation has no "
+                         "'nearby' slots (n_nearby = 0)")
+    if len(c.obstacles) and c.n_obstacle_slots == 0:
+        raise ValueError(f"{policy.name}: {purpose} obstacles, but the observation has no "
+                         "'obstacles' slots (n_obstacle_slots = 0)")
+
+
 def consensus_term(layout, obs: np.ndarray) -> np.ndarray:
     """``sum_j w_ij R_i^T (z_j - z_i)`` (..., n, 3) from the ``neighbours`` block (SPEC 5.1-5.4).
 

@@ -31,7 +31,7 @@ from numba import njit
 
 from envs.core.so3 import exp_coefficients
 
-from .base import Policy, twist
+from .base import Policy, require_sensing, twist
 
 
 class SafetyFilter(Policy):
@@ -63,12 +63,7 @@ class SafetyFilter(Policy):
         c, g = self.config, self.gains
         if not (0.0 < g["rate"] <= 1.0) or not g["margin"] > 0.0:
             raise ValueError(f"{self.name}: needs 0 < rate <= 1 and margin > 0, got {g}")
-        if c.collisions and c.n_nearby == 0:
-            raise ValueError(f"{self.name}: bodies collide but the observation has no 'nearby' "
-                             "slots (n_nearby = 0): nothing to keep clear of")
-        if len(c.obstacles) and c.n_obstacle_slots == 0:
-            raise ValueError(f"{self.name}: the env has obstacles but no 'obstacles' slots "
-                             "(n_obstacle_slots = 0)")
+        require_sensing(self, "keeps clear of")
         speed = c.v_max * np.sqrt(3.0 - self.action_model.m.min()) * c.dt
         reach = c.sensing_radius - c.collision_radius - g["margin"]
         if 2.0 * speed >= reach:

@@ -12,8 +12,11 @@ safety filter (:class:`baselines.safety.SafetyFilter`) where bodies can collide;
 baseline that accepts the env (``baselines.POLICIES``), and the shipped baseline behind the filter
 too. One table per policy (success, first time synchronized, time to sync, share of time
 synchronized after first, final errors, collisions, clearance, effort), printed and, with
-``--out``, written with plots that put learned and analytic on the same axes. ``--n-agents`` also
-runs the learned policy and its baseline at other numbers of bodies (parameter sharing).
+``--out``, written with plots that put learned and analytic on the same axes. ``--out`` is
+checked before anything runs and refused when not empty, unless ``--overwrite`` (deletes only
+what this tool writes) or ``--resume``; each entry's episodes are written as they finish
+(``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents`` also runs every
+entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing).
 """
 from __future__ import annotations
 
@@ -62,10 +65,13 @@ def needs_filter(cfg) -> bool:
 
 
 def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None = None,
-                progress: bool = True, plots: bool = True) -> list:
+                resume: bool = False, progress: bool = True, plots: bool = True) -> list:
     """Evaluate every entry of shipped policy ``name`` on ``seeds``; returns the list of
-    ``EvalResult`` / ``NotApplicable`` (``extra``: more config overrides, e.g. ``n_agents``)."""
+    ``EvalResult`` / ``NotApplicable`` (``extra``: more config overrides, e.g. ``n_agents``).
+    With ``out`` (checked by the caller), each entry's episodes go to ``out/<name>/<entry>/`` as
+    they finish (``resume`` reads back those already there), then the table and plots."""
     from baselines.evaluate import PolicyNotApplicable, evaluate
+    from baselines.output import safe_component
     from baselines.report import NotApplicable
     from envs.scenarios import make_config
 
@@ -76,12 +82,17 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     for label, factory in entries(name):
         if "+ filter" in label and not needs_filter(cfg):
             continue
+        sub = None if out is None else os.path.join(out, safe_component(name),
+                                                      safe_component(label))
         try:
-            res = evaluate(scenario, factory, seeds, overrides=overrides, record=plots,
-                           progress=progress, label=label)
+            res = evaluate(scenario, factory, seeds, overrides=overrides,
+                           record=plots or out is not None, progress=progress, label=label,
+                           out=sub, resume=resume)
         except PolicyNotApplicable as err:
             results.append(NotApplicable(scenario, label, str(err)))
             continue
+        if sub is not None:
+            res.save(sub, plots=plots)
         results.append(res)
     if out is not None:
         write_comparison(name, results, out, plots=plots)
@@ -123,15 +134,16 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True) -> 
     """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths."""
     from baselines.report import NotApplicable, jsonable
 
-    folder = os.path.join(out, name)
+    from baselines.output import safe_component, write_atomic
+
+    folder = os.path.join(out, safe_component(name))
     os.makedirs(folder, exist_ok=True)
     written = [os.path.join(folder, "results.md"), os.path.join(folder, "results.json")]
-    with open(written[0], "w", encoding="utf-8") as f:
-        f.write(table(name, results))
+    write_atomic(written[0], table(name, results))
     ok = [r for r in results if not isinstance(r, NotApplicable)]
-    with open(written[1], "w", encoding="utf-8") as f:
-        json.dump(jsonable({"policy": name, "results": [r.to_dict() for r in ok]}), f, indent=1,
-                  allow_nan=False)
+    write_atomic(written[1], json.dumps(jsonable({"policy": name,
+                                                  "results": [r.to_dict() for r in ok]}),
+                                        indent=1, allow_nan=False))
     if plots and ok and ok[0].series:
         written += overlay_plots(ok, folder, title=name)
     return written
@@ -198,7 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-agents", type=int, nargs="+", default=None,
                    help="also run at these numbers of bodies (parameter sharing)")
     p.add_argument("--out", default=None, help="write tables and plots here")
-    p.add_argument("--overwrite", action="store_true", help="replace what --out holds")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace what this tool wrote into --out (nothing else)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted comparison in --out (runs only missing seeds)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no per-episode progress on stderr")
     return p
@@ -222,11 +237,14 @@ def main(argv=None) -> int:
         print("error: --episodes must be >= 1 and --seed >= 0", file=sys.stderr)
         return 2
     if args.out is not None:
-        if os.path.exists(args.out) and not os.path.isdir(args.out):
-            print(f"error: --out {args.out!r} is a file", file=sys.stderr)
-            return 2
-        if os.path.isdir(args.out) and os.listdir(args.out) and not args.overwrite:
-            print(f"error: --out {args.out!r} is not empty; pass --overwrite", file=sys.stderr)
+        from baselines.episode_log import OUT_DEPTH, OUTPUT_PATTERNS
+        from baselines.output import OutputError, prepare_out_dir
+
+        try:  # before any episode runs
+            prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume,
+                            patterns=OUTPUT_PATTERNS + ("compare_*.png",), depth=OUT_DEPTH + 1)
+        except OutputError as err:
+            print(f"error: {err}", file=sys.stderr)
             return 2
     seeds = range(args.seed, args.seed + args.episodes)
     md = []
@@ -238,19 +256,20 @@ def main(argv=None) -> int:
             try:
                 res = compare_one(name, seeds, extra=extra, progress=not args.quiet,
                                   plots=args.out is not None and not args.no_plots,
+                                  resume=args.resume,
                                   out=None if args.out is None else (
                                       args.out if extra is None else
                                       os.path.join(args.out, f"n{extra['n_agents']}")))
-            except (KeyError, ValueError) as err:
+            except (KeyError, ValueError) as err:  # OutputError is a ValueError
                 print(f"error: {err}", file=sys.stderr)
                 return 2
             text = table(name, res, extra)
             print(text)
             md.append(text)
     if args.out is not None:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "results.md"), "w", encoding="utf-8") as f:
-            f.write("\n".join(md))
+        from baselines.output import write_atomic
+
+        write_atomic(os.path.join(args.out, "results.md"), "\n".join(md))
         print(f"wrote {args.out}")
     return 0
 
