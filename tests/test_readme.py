@@ -30,7 +30,7 @@ def test_each_readme_example_runs_alone_and_shows_its_result(index):
 
 def test_readme_has_both_commands_after_their_markers():
     lines = README.read_text().splitlines()
-    for marker, needle in (("<!-- main-command -->", "python -m baselines.evaluate"),
+    for marker, needle in (("<!-- main-command -->", "python -m training.compare"),
                            ("<!-- test-command -->", "python -m pytest")):
         i = lines.index(marker)
         assert lines[i + 1] == "```bash" and needle in lines[i + 2]

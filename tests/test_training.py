@@ -198,25 +198,27 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
 
 
-def test_running_a_shipped_policy_needs_no_torch():
-    """``load_policy`` and the harness with ``torch`` made unimportable."""
+def test_the_main_command_runs_without_torch(tmp_path):
+    """``python -m training.compare`` (the README's main job) with ``torch`` made unimportable:
+    one shipped policy, one seed."""
     from training.shipped import shipped_policies
 
     if not shipped_policies():
         pytest.skip("no shipped policies yet")
     name = sorted(shipped_policies())[0]
+    out = str(tmp_path / "cmp")
     code = f"""
-import sys
+import runpy, sys
 sys.modules['torch'] = None  # any import of torch now raises ImportError
-from training.compare import compare_one
-res = compare_one({name!r}, [0], extra={{'max_steps': 20}}, progress=False, plots=False)
-assert any(getattr(r, 'policy', '').startswith('learned') for r in res)
-print('ok')
+sys.argv = ['training.compare', '--policy', {name!r}, '--episodes', '1', '--out', {out!r},
+            '--quiet']
+runpy.run_module('training.compare', run_name='__main__')
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip().endswith("ok")
+    assert f"learned ({name})" in proc.stdout
+    assert os.path.exists(os.path.join(out, name, "results.md"))
 
 
 def test_every_shipped_policy_loads_on_its_scenario_and_acts_in_its_action_space():
