@@ -321,13 +321,18 @@ def _train_info(cfg, out, command, start, end, wall) -> dict:
 
 def quick_eval(cfg: dict, out: str) -> dict:
     """The harness (:mod:`baselines.evaluate`) on seeds ``0 .. eval_seeds - 1`` with the exported
-    numpy policy; summary into ``eval.json``."""
+    numpy policy as it was trained (behind the safety filter if it trained through it); summary
+    into ``eval.json``."""
     from baselines.evaluate import evaluate
+    from baselines.safety import SafetyFilter
 
     from .policy import load_policy
 
-    seeds = range(cfg["eval_seeds"])
-    res = evaluate(cfg["scenario"], lambda env: load_policy(out, env, name=cfg["name"]), seeds,
+    def factory(env):
+        pol = load_policy(out, env, name=cfg["name"])
+        return SafetyFilter(env, pol) if cfg["safety_filter"] else pol
+
+    res = evaluate(cfg["scenario"], factory, range(cfg["eval_seeds"]),
                    overrides=cfg["overrides"], record=False)
     with open(os.path.join(out, "eval.json"), "w", encoding="utf-8") as f:
         f.write(res.to_json())
