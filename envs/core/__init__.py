@@ -100,14 +100,14 @@ def _install_cache_locators() -> None:
 
 _install_cache_locators()
 
-# a cold compile of the step, measured on a 2-core machine (benchmarks/README.md)
-_COMPILE_SECONDS = 10
+# a cold compile of the step: about 15 s of CPU on the 2-core project machine (benchmarks/README.md)
+_COMPILE_SECONDS = 20
 _noticed = set()
 _notice_lock = threading.Lock()
 
 
 @contextmanager
-def compile_notice(key: str, delay: float = 1.0):
+def compile_notice(key: str, delay: float = 0.5):
     """Run the body; if this is the first body run under ``key`` in the process and it takes
     longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr."""
     with _notice_lock:
@@ -118,8 +118,8 @@ def compile_notice(key: str, delay: float = 1.0):
         return
 
     def say():
-        print(f"{_APP}: compiling the simulation kernels with numba (first run only, about "
-              f"{_COMPILE_SECONDS} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+        print(f"{_APP}: compiling the simulation kernels with numba (first run only, up to "
+              f"about {_COMPILE_SECONDS} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
 
     timer = threading.Timer(delay, say)
     timer.daemon = True

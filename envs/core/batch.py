@@ -86,14 +86,17 @@ def _unpack(fc, ic, n):
 _unpack_jit = njit(cache=True, nogil=True)(_unpack)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _workspace(n, k_near, k_obs):
     """Scratch of :func:`_env_step`, reusable across envs (one per thread)."""
     return (np.empty((3, 3)), np.empty(3), np.empty(6), np.empty(n), np.empty(n),
             sense_workspace_jit(n, k_near, k_obs), errors_workspace_jit(n))
 
 
-@njit(cache=True, nogil=True)
+# inline="always" (here, in _workspace, sense_env_ws and errors_env_ws): numba types these bodies
+# inside the kernel instead of compiling each as its own library, which LLVM would optimize once
+# alone and again inside every caller: ~7% less CPU for a cold compile, same results.
+@njit(cache=True, nogil=True, inline="always")
 def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
               t, ncoll, terminated, truncated, ws):
     """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its

@@ -361,7 +361,7 @@ def _diameter_dense(x, angular):
     return D
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def errors_env_ws(p, R, offsets, ws):
     """``(e_p, e_R)`` for one env (SPEC 7), scratch ``ws`` from :func:`errors_workspace`."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws

@@ -128,7 +128,7 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  sense_workspace_jit(p.shape[0], k_near, k_obs))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
                  obs, V, clear, hit, force_grid, ws):
