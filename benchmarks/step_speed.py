@@ -331,8 +331,8 @@ def main(argv=None) -> None:
                       f"({'met' if tr < 0.02 else 'NOT met'})")
 
     if args.scale:
-        print(f"\nscaling: one env of n bodies (crowd), per body; e_p/e_R = the step's share "
-              f"spent on the exact diameters (SPEC 7)")
+        print("\nscaling: one env of n bodies (crowd), per body; e_p/e_R = the step's share "
+              "spent on the exact diameters (SPEC 7)")
         print(f"{'bodies':>8}{'step ms':>10}{'us/body':>9}{'e_p/e_R':>9}{'reset ms':>10}"
               f"{'us/body':>9}")
         for n in args.scale:

@@ -1,4 +1,5 @@
-"""BatchSim's reset: one generator per env, and the ParallelEnv's seeded start (envs/core/batch.py)."""
+"""BatchSim (envs/core/batch.py): reset with one generator per env and the ParallelEnv's seeded
+start; parallel envs, metrics every k steps, caps and 100,000 bodies."""
 import numpy as np
 import pytest
 

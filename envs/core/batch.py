@@ -2,9 +2,12 @@
 
 One compiled call per step decodes the padded actions into body twists (SPEC 4), integrates them
 exactly on SE(3) (SPEC 2), senses (layout.py), scores ``V_i`` (SPEC 6), measures the errors
-(SPEC 7), computes rewards and updates the step counts and episode flags, for every env. Its
-constants are packed into one float and one int array (:func:`_pack`): each array argument costs
-~50 ns to pass, which matters for small envs. Rewards (``reward_mode``):
+(SPEC 7), computes rewards and updates the step counts and episode flags, for every env; the same
+kernel, told ``sense_only``, senses the envs of a reset. With ``threads > 1`` its ``prange``
+version steps contiguous runs of envs on numba's threads, each env by the same code on its own
+data (bit-identical to one thread). Its constants are packed into one float and one int array
+(:func:`_pack`): each array argument costs ~50 ns to pass, which matters for small envs. Rewards
+(``reward_mode``):
 
 - ``potential``: ``r_i = -reward_scale * V_i * dt`` (a running cost);
 - ``progress``: ``r_i = reward_scale * (V_i(t) - V_i(t + dt))`` (potential-based shaping);

@@ -64,7 +64,8 @@ def _quat(R, q):
 
 @njit(cache=True, nogil=True)
 def _dist(x, a, b, angular):
-    """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit quaternions."""
+    """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit
+    quaternions."""
     if angular:
         # angle between rotations from unit quaternions, with the half-angle form
         # 2 atan2(|qa - qb|, |qa + qb|) (sign-folded) that keeps full precision near 0
