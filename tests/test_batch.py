@@ -175,3 +175,20 @@ def _lattice_offsets(n, spacing):
     d[:, 1] = spacing * (idx // cols)
     d[:, :2] -= d[:, :2].mean(axis=0)
     return d
+
+
+def test_every_core_kernel_releases_the_gil():
+    """issue 8: a caller's threads can overlap kernel calls (nogil on every compiled function)."""
+    import importlib
+    import pkgutil
+
+    import envs.core
+    from numba.core.registry import CPUDispatcher
+
+    kernels = []
+    for info in pkgutil.iter_modules(envs.core.__path__):
+        mod = importlib.import_module(f"envs.core.{info.name}")
+        kernels += [(f"{info.name}.{k}", v) for k, v in vars(mod).items()
+                    if isinstance(v, CPUDispatcher)]
+    assert len(kernels) > 30
+    assert [k for k, v in kernels if not v.targetoptions.get("nogil")] == []
