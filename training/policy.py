@@ -73,6 +73,12 @@ class LearnedPolicy(Policy):
     name = "learned"
 
     def __init__(self, env, path: str, name: str | None = None):
+        import os
+
+        if os.path.isdir(path):
+            path = os.path.join(path, "policy.npz")
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"load_policy: no policy file at {path}")
         self.mlp, self.meta = read_policy_file(path)
         self.path = path
         if name is not None:
@@ -124,12 +130,6 @@ def residual_action(base: np.ndarray, correction: np.ndarray, scale: float) -> n
 
 def load_policy(path: str, env, name: str | None = None) -> LearnedPolicy:
     """The learned policy in ``path`` (a ``policy.npz``, or a folder holding one) for ``env``."""
-    import os
-
-    if os.path.isdir(path):
-        path = os.path.join(path, "policy.npz")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"load_policy: no policy file at {path}")
     policy = LearnedPolicy(env, path, name=name)
     policy.reset()
     return policy
