@@ -22,7 +22,8 @@ Choices where SPEC 7 is silent (stated once, here):
   (the env's ``min_clearance`` is capped at ``sensing_radius - r``); NaN when nothing counts
   (no obstacles and body collisions off, as in plain rendezvous).
 - *Effort* ``sum_t sum_i (|v_i|^2 + |w_i|^2) dt`` over all bodies (the twist is held over a step,
-  so the sum is the exact integral); ``effort_per_body`` divides by ``n``.
+  so the sum is the exact integral); ``effort_per_body`` divides by ``n``;
+  ``effort_after_first_sync`` is the part spent from the first synchronized sample on.
 - *Constraint violation* ``max_t,i,l |q_i^l . v_i|``; the planar variant adds ``|w_x|, |w_y|``
   (rotation about z only, SPEC 4).
 - ``V_c`` is the env's ``potential`` (each ``U`` capped at ``u_cap``, SPEC 6), clamped at 0: it
@@ -252,11 +253,20 @@ def summarize(series: EpisodeSeries, cfg) -> dict:
         "min_obstacle_clearance": _finite_min(s.obstacle_clearance),
         "effort": float(s.effort.sum()),
         "effort_per_body": float(s.effort.sum()) / cfg.n_agents,
+        "effort_after_first_sync": _effort_after(s.effort, first, s.dt),
         "constraint_violation": float(s.violation.max(initial=0.0)),
         "initial_potential": float(s.potential[0]),
         "final_potential": float(s.potential[-1]),
         "max_potential_increase": float(dV.max()) if dV.size else 0.0,
     })
+
+
+def _effort_after(effort, first: float, dt: float) -> float:
+    """Effort of the steps from the first synchronized sample on (0 if never synchronized):
+    what a policy spends keeping, or hovering across, the thresholds."""
+    if not math.isfinite(first):
+        return 0.0
+    return float(np.asarray(effort)[int(round(first / dt)):].sum())
 
 
 def _rounded(row: dict) -> dict:
@@ -271,8 +281,8 @@ ROW_FIELDS = (
     "sync_fraction_after_first", "steps", "duration", "final_e_p",
     "final_e_R", "collided", "collisions", "body_collisions", "obstacle_collisions",
     "env_collisions", "min_clearance", "min_body_clearance", "min_obstacle_clearance", "effort",
-    "effort_per_body", "constraint_violation", "initial_potential", "final_potential",
-    "max_potential_increase")
+    "effort_per_body", "effort_after_first_sync", "constraint_violation", "initial_potential",
+    "final_potential", "max_potential_increase")
 _BOOL_FIELDS = frozenset({"success", "synchronized", "collided"})
 _INT_FIELDS = frozenset({"seed", "steps", "collisions", "body_collisions", "obstacle_collisions",
                          "env_collisions"})
@@ -333,6 +343,9 @@ def aggregate(rows: list) -> dict:
         "final_e_R_median": eR, "final_e_R_q25": eR25, "final_e_R_q75": eR75,
         "effort_mean": float(np.mean([r["effort"] for r in rows])),
         "effort_per_body_mean": float(np.mean([r["effort_per_body"] for r in rows])),
+        "effort_after_first_sync_share": (
+            float(sum(r["effort_after_first_sync"] for r in rows)
+                  / max(sum(r["effort"] for r in rows), 1e-300))),
         "constraint_violation_max": max(r["constraint_violation"] for r in rows),
         "max_potential_increase": max(r["max_potential_increase"] for r in rows),
     }

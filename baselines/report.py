@@ -103,7 +103,9 @@ def summary_lines(s: dict, config: dict) -> list:
         ("min clearance (m)", (f"{_num(s['min_clearance'])} (distance - r to what can be hit; "
                               f"median over episodes {_num(s['min_clearance_median'])})")),
         ("effort per body (m^2/s + rad^2/s)", (f"mean {_num(s['effort_per_body_mean'])} (sum "
-                                               "over steps of (|v|^2 + |w|^2) dt)")),
+                                               "over steps of (|v|^2 + |w|^2) dt; "
+                                               f"{_pct_or_dash(s['effort_after_first_sync_share'])}"
+                                               " of it after the first sync)")),
         ("constraint violation (m/s)", (f"max {_num(s['constraint_violation_max'])} (speed "
                                         "along a forbidden axis)")),
         ("max V_c increase / step", f"{_num(s['max_potential_increase'])} (potential, SPEC 6)"),

@@ -200,9 +200,13 @@ def test_success_needs_synchronization_at_the_end_and_no_collision():
     ok = em.summarize(_series([1.0, 0.05, 0.01], [0.5, 0.01, 0.0]), cfg)
     assert ok["success"] and ok["synchronized"] and ok["time_to_sync"] == pytest.approx(0.5)
     assert ok["effort"] == pytest.approx(1.0) and ok["effort_per_body"] == pytest.approx(0.25)
+    # first synchronized at sample 1 (e_p 0.05 < 0.1, e_R 0.01 < 0.05): steps 1 -> 2 after it
+    assert ok["effort_after_first_sync"] == pytest.approx(0.5)
     assert ok["max_potential_increase"] < 0 and ok["steps"] == 2
     lost = em.summarize(_series([1.0, 0.05, 0.2], [0.0, 0.0, 0.0]), cfg)
     assert not lost["success"] and math.isnan(lost["time_to_sync"])
+    never = em.summarize(_series([1.0, 0.5, 0.2], [0.0, 0.0, 0.0]), cfg)
+    assert never["effort_after_first_sync"] == 0.0
     hit = em.summarize(_series([1.0, 0.05, 0.01], [0.0, 0.0, 0.0], obstacle_hits=[0, 0, 1]), cfg)
     assert hit["synchronized"] and hit["collided"] and not hit["success"]
     assert hit["obstacle_collisions"] == 1 and hit["body_collisions"] == 0

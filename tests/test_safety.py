@@ -58,7 +58,8 @@ CASES = {
     "crowd-random": ("crowd", dict(max_steps=150), RandomPolicy),
     "crowd-charge": ("crowd", dict(max_steps=150), Charge),
     "obstacles-charge": ("formation_obstacles", dict(max_steps=200, v_max=2.0), Charge),
-    "obstacles-m2-random": ("formation_obstacles", dict(max_steps=150, constraints=2), RandomPolicy),
+    "obstacles-m2-random": ("formation_obstacles", dict(max_steps=150, constraints=2),
+                            RandomPolicy),
     "crowd-few-slots": ("crowd", dict(max_steps=150, n_nearby=2), Charge),
     "passivity-crowd": ("crowd", dict(max_steps=300), "passivity"),
 }

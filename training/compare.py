@@ -36,8 +36,10 @@ COLUMNS = (
     ("synced after first", "sync_fraction_after_first_median"),
     ("final e_p (m)", "final_e_p_median"), ("final e_R (rad)", "final_e_R_median"),
     ("min clearance (m)", "min_clearance"), ("effort / body", "effort_per_body_mean"),
+    ("effort after first sync", "effort_after_first_sync_share"),
 )
-_PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median"}
+_PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
+        "effort_after_first_sync_share"}
 
 
 def entries(name: str) -> list:

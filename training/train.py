@@ -11,8 +11,8 @@ learning curve: SPEC 7 figures of the episodes finished in each rollout), ``tb/`
 SB3's own figures plus ``spec7/success``, ``spec7/e_p``, ``spec7/e_R``, ``spec7/collided``,
 ``spec7/min_clearance``), ``checkpoints/`` (model and ``VecNormalize`` statistics every
 ``checkpoint_every`` agent-steps); training stops at ``timesteps`` or, with ``max_minutes``, at
-the first rollout after that much wall time; at the end ``model.zip``, ``vecnormalize.pkl``, the torch-free
-``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command, wall time, throughput,
+the first rollout after that much wall time; at the end ``model.zip``, ``vecnormalize.pkl``, the
+torch-free ``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command, wall time, throughput,
 versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. eval_seeds - 1``,
 which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
 least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
