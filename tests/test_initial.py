@@ -237,6 +237,14 @@ def test_batched_starts_equal_the_per_env_sampler(name, overrides):
         p_ref, R_ref = _reference_poses(cfg, ref)
         assert np.array_equal(P[e], p_ref) and np.array_equal(R[e], R_ref), f"env {e}"
     assert shared.random() == ref.random()  # the generator ends where the per-env loop leaves it
+    # two generators shared among the envs, interleaved: each is drawn from in env order
+    a, b = np.random.default_rng(1), np.random.default_rng(2)
+    mix = [a, b, a, a, b, b, a, b] * 3
+    P, R = sample_starts(cfg, mix)
+    refs = {id(a): np.random.default_rng(1), id(b): np.random.default_rng(2)}
+    for e, g in enumerate(mix):
+        p_ref, R_ref = _reference_poses(cfg, refs[id(g)])
+        assert np.array_equal(P[e], p_ref) and np.array_equal(R[e], R_ref), f"mixed env {e}"
 
 
 def test_batch_reset_senses_what_it_validated():

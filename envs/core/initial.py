@@ -134,9 +134,10 @@ def sample_starts(cfg, rngs, sites=None, check=None):
     P = np.empty((m, n, 3))
     Rs = np.empty((m, n, 3, 3))
     shared = len({id(g) for g in rngs}) < m
-    states = [g.bit_generator.state for g in rngs] if shared else None
     start = 0
     while start < m:
+        if shared:  # every generator's state before this batch's draws
+            saved = {id(g): (g, g.bit_generator.state) for g in rngs[start:]}
         p, R = _build(cfg, [_draw(cfg, g, sites) for g in rngs[start:]], sites)
         bad = start + np.flatnonzero(~check(np.arange(start, m), p, R))
         # own generators: every env keeps its first try or goes on from it alone; a shared one:
@@ -145,17 +146,15 @@ def sample_starts(cfg, rngs, sites=None, check=None):
         P[start:stop] = p[:stop - start]
         Rs[start:stop] = R[:stop - start]
         for e in (bad if not shared else bad[:1]):
-            g = rngs[e]
-            if shared:  # replay the shared generator to just after env e's first try
-                g.bit_generator.state = states[start]
+            if shared:  # replay every generator to where it stood after env e's first try
+                for g, state in saved.values():
+                    g.bit_generator.state = state
                 for k in range(start, e + 1):
-                    if rngs[k] is g:
-                        _draw(cfg, g, sites)
-            P[e], Rs[e] = _retry(cfg, g, sites, check, e)
+                    _draw(cfg, rngs[k], sites)
+            P[e], Rs[e] = _retry(cfg, rngs[e], sites, check, e)
         if not shared or not bad.size:
             break
         start = int(bad[0]) + 1
-        states[start:] = [g.bit_generator.state for g in rngs[start:]]
     return P, Rs
 
 
