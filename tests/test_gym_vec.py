@@ -1,0 +1,198 @@
+"""The Gymnasium vector env over the batched core (training/gym_vec.py), against Gymnasium's own
+checks and wrappers and against the SB3 vector env it shares its logic with."""
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.utils.passive_env_checker import check_obs, check_space
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+from gymnasium.wrappers.vector import DictInfoToList, RecordEpisodeStatistics
+
+from envs import rigid_body_sync_v0
+from training import make_gym_vec_env
+from training.gym_vec import ENV_ID
+
+
+def actions_for(env, T, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1, 1, (T, env.num_envs, env.action_size))
+
+
+def test_slot_e_n_plus_i_is_body_i_of_env_e_and_env_e_starts_as_seed_plus_e():
+    E, seed, T = 3, 40, 6
+    env = make_gym_vec_env("formation_obstacles", E, seed=seed)
+    n = env.n_agents
+    obs, _ = env.reset()
+    acts = actions_for(env, T)
+    got = [obs]
+    for t in range(T):
+        got.append(env.step(acts[t])[0])
+    for e in range(E):
+        ref = rigid_body_sync_v0.parallel_env("formation_obstacles")
+        o, _ = ref.reset(seed=seed + e)
+        agents = ref.possible_agents
+        assert np.array_equal(got[0][e * n:(e + 1) * n], np.stack([o[a] for a in agents]))
+        for t in range(T):
+            o, *_ = ref.step(dict(zip(agents, acts[t][e * n:(e + 1) * n])))
+            assert np.array_equal(got[t + 1][e * n:(e + 1) * n], np.stack([o[a] for a in agents]))
+
+
+def test_same_step_mode_equals_the_sb3_vec_env_step_for_step():
+    pytest.importorskip("stable_baselines3")
+    from training import make_vec_env
+
+    kw = dict(seed=5, max_steps=7, reward_mode="log_progress")
+    g = make_gym_vec_env("crowd", 2, autoreset_mode=AutoresetMode.SAME_STEP, **kw)
+    s = make_vec_env("crowd", 2, **kw)
+    assert np.array_equal(g.reset()[0], s.reset())
+    ends = 0
+    for a in actions_for(g, 20):  # crosses two auto-resets
+        o, r, term, trunc, info = g.step(a)
+        o2, r2, d2, info2 = s.step(a)
+        assert np.array_equal(o, o2) and np.array_equal(r.astype(np.float32), r2)
+        assert np.array_equal(term | trunc, d2)
+        for k in np.flatnonzero(d2):
+            ends += 1
+            assert np.array_equal(info["final_obs"][k], info2[k]["terminal_observation"])
+            assert trunc[k] == info2[k]["TimeLimit.truncated"]
+            assert info["episode"]["r"][k] == info2[k]["episode"]["r"]
+            assert info["episode"]["l"][k] == info2[k]["episode"]["l"]
+            assert info["is_success"][k] == info2[k]["is_success"]
+            if "metrics" in info2[k]:
+                for key, value in info2[k]["metrics"].items():
+                    assert info["metrics"]["_" + key][k]
+                    np.testing.assert_equal(info["metrics"][key][k], value)
+    assert ends == 2 * g.num_envs
+
+
+def test_next_step_mode_returns_the_same_starts_one_step_later():
+    kw = dict(seed=9, max_steps=4)
+    nxt = make_gym_vec_env("sync", 2, **kw)
+    same = make_gym_vec_env("sync", 2, autoreset_mode="SameStep", **kw)
+    nxt.reset()
+    same.reset()
+    zeros = np.zeros((nxt.num_envs, nxt.action_size))
+    for _ in range(4):
+        o, r, term, trunc, _ = nxt.step(zeros)
+        o2, r2, *_ , info2 = same.step(zeros)
+    assert trunc.all() and not term.any()
+    assert np.array_equal(o, np.stack(info2["final_obs"]))
+    o, r, term, trunc, info = nxt.step(np.full_like(zeros, np.float64(0.5)))  # ignored
+    assert np.array_equal(o, o2) and not (term | trunc).any() and not r.any() and info == {}
+    assert np.array_equal(nxt.step(zeros)[0], same.step(zeros)[0])
+
+
+def test_gymnasium_make_vec_builds_it_and_counts_slots():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # make_vec warns of a missing or bad autoreset_mode
+        env = gym.make_vec("training.gym_vec:" + ENV_ID, num_envs=12, scenario="sync", seed=2,
+                           max_steps=50)
+    assert env.num_envs == 12 and env.unwrapped.batch_size == 3
+    assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    ref = make_gym_vec_env("sync", 3, seed=2, max_steps=50)
+    assert data_equivalence(env.reset(), ref.reset(), exact=True)
+    a = actions_for(ref, 1)[0]
+    assert data_equivalence(env.step(a), ref.step(a), exact=True)
+    with pytest.raises(ValueError, match="multiple of n_agents = 4"):
+        gym.make_vec(ENV_ID, num_envs=6, scenario="sync")
+
+
+def test_passes_gymnasiums_checks_of_spaces_data_and_determinism():
+    """Gymnasium ships no vector-env checker: its env checker's pieces, applied to each call."""
+    env = make_gym_vec_env("formation_obstacles", 2, max_steps=5)
+    N = env.num_envs
+    check_space(env.single_observation_space, "observation", lambda s: None)
+    check_space(env.single_action_space, "action", lambda s: None)
+    assert env.observation_space == batch_space(env.single_observation_space, N)
+    assert env.action_space == batch_space(env.single_action_space, N)
+    obs, info = env.reset(seed=123)
+    check_obs(obs, env.observation_space, "reset")
+    assert isinstance(info, dict)
+    first = env.reset(seed=123)
+    assert data_equivalence(first, (obs, info), exact=True)  # check_reset_seed_determinism
+    assert not data_equivalence(env.reset(seed=124)[0], obs)
+    env.reset(seed=123)
+    env.action_space.seed(0)
+    trace = []
+    for _ in range(12):
+        out = env.step(env.action_space.sample())
+        o, r, term, trunc, inf = out
+        check_obs(o, env.observation_space, "step")
+        assert r.shape == (N,) and np.issubdtype(r.dtype, np.floating)
+        assert term.dtype == np.bool_ and trunc.dtype == np.bool_ and term.shape == (N,)
+        assert not np.shares_memory(o, obs)  # check_returned_data_not_reused
+        obs = o
+        trace.append(out)
+    env.reset(seed=123)
+    env.action_space.seed(0)
+    again = [env.step(env.action_space.sample()) for _ in range(12)]
+    # check_step_determinism; the infos hold NaN (never synchronized), equal to itself here
+    assert data_equivalence([o[:4] for o in trace], [o[:4] for o in again], exact=True)
+    for out in trace + again:  # episode["t"] is wall time
+        out[4].get("episode", {}).pop("t", None)
+    assert any("episode" in out[4] for out in trace)
+    np.testing.assert_equal([o[4] for o in trace], [o[4] for o in again])
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_gymnasiums_episode_statistics_agree_with_the_envs_own(mode):
+    import inspect
+
+    if mode is AutoresetMode.SAME_STEP and "SAME_STEP" not in inspect.getsource(
+            RecordEpisodeStatistics.step):
+        pytest.skip(f"gymnasium {gym.__version__}'s RecordEpisodeStatistics counts SAME_STEP "
+                    f"episodes as NEXT_STEP ones (one step short)")
+    env = make_gym_vec_env("crowd", 2, max_steps=6, autoreset_mode=mode)
+    w = DictInfoToList(RecordEpisodeStatistics(env, stats_key="gym_episode"))
+    w.reset(seed=0)
+    seen = 0
+    for a in actions_for(env, 16):
+        _, _, term, trunc, infos = w.step(a)
+        for k, info in enumerate(infos):
+            if "gym_episode" in info:
+                seen += 1
+                assert info["episode"]["l"] == info["gym_episode"]["l"]
+                assert info["episode"]["r"] == pytest.approx(info["gym_episode"]["r"], rel=1e-12)
+                assert ("metrics" in info) == (k % env.n_agents == 0)
+    assert seen >= 2 * env.num_envs
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(num_envs=0), "num_envs"), (dict(seed=-1), "seed"),
+    (dict(autoreset_mode="Disabled"), "autoreset_mode"),
+    (dict(constraints=[0, 1, 2, 1, 0], scenario="nonholonomic"), "parameter sharing.*body_0")])
+def test_bad_construction_arguments_raise_naming_the_field(bad, match):
+    kw = {"scenario": "sync", "num_envs": 2, **bad}
+    with pytest.raises(ValueError, match=match):
+        make_gym_vec_env(kw.pop("scenario"), kw.pop("num_envs"), **kw)
+
+
+def test_bad_reset_and_step_arguments_raise_and_change_nothing():
+    env = make_gym_vec_env("sync", 2)
+    with pytest.raises(ValueError, match="call reset"):
+        env.step(np.zeros((8, 6)))
+    env.reset(seed=0)
+    p0 = env.sim.p.copy()
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=-3)
+    with pytest.raises(ValueError, match="options"):
+        env.reset(options={"positions": p0[0]})
+    bad = np.zeros((8, 6))
+    bad[5, 1] = np.inf
+    with pytest.raises(ValueError, match=r"slot 5 \(env 1, body_1\)"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((8, 5)))
+    assert np.array_equal(env.sim.p, p0)
+
+
+def test_render_gives_one_frame_per_simulated_env():
+    pytest.importorskip("matplotlib")
+    env = make_gym_vec_env("formation_obstacles", 2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frames = env.render()
+    assert len(frames) == 2 and frames[0].ndim == 3 and frames[0].shape[2] == 3
+    env.close()

@@ -1,0 +1,173 @@
+"""The batched core seen as ``num_envs * n`` slots: what the SB3 and the Gymnasium vector envs share.
+
+:class:`BatchSlots` is a mixin holding one :class:`envs.core.batch.BatchSim`, slot ``e * n + i``
+being body ``i`` of env ``e``. It owns the construction checks (one action size for parameter
+sharing), each env's own start stream (env ``e`` from ``seeded_rng(seed + e)``, continued at
+every reset), action checks and padding, the per-episode bookkeeping (returns, lowest clearance,
+first synchronized step) and the end-of-episode record; :mod:`training.vec_env` and
+:mod:`training.gym_vec` only translate these into their library's step and info conventions.
+It imports neither SB3 nor Gymnasium.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from envs.core.batch import BatchSim, seeded_rng
+from envs.rigid_body_sync import raw_env
+
+
+class BatchSlots:
+    """Mixin: see the module docstring. ``batch_size`` is the number of simulated envs,
+    ``n_agents`` the bodies per env; ``slots`` is their product."""
+
+    def _init_slots(self, who: str, scenario: str, num_envs, seed, render_mode, action_filter,
+                    threads, overrides: dict):
+        """Build the batch; ``who`` names the caller in errors. Returns the ParallelEnv template
+        (the one home of the spaces and of the config's validation)."""
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
+                or num_envs < 1:
+            raise ValueError(f"{who}: num_envs must be an integer >= 1, got {num_envs!r}")
+        check_seed(seed, who)
+        template = raw_env(scenario, render_mode=render_mode, **overrides)
+        self.config = cfg = template.config
+        self.scenario = scenario
+        sizes = template.action_model.sizes
+        if len(set(sizes.tolist())) > 1:
+            raise ValueError(
+                f"{who}: parameter sharing needs one action space, but the bodies' action "
+                f"sizes differ ({dict(zip(template.possible_agents, sizes.tolist()))}, from "
+                f"constraints m = {cfg.constraints.tolist()}); give every body the same "
+                f"constraints, or use the ParallelEnv with one policy per action size")
+        self.n_agents = n = cfg.n_agents
+        self.batch_size = E = int(num_envs)
+        self.slots = E * n
+        self.action_size = int(sizes[0])
+        self.possible_agents = list(template.possible_agents)
+        self.render_mode = render_mode
+        self.sim = BatchSim(cfg, num_envs=E, threads=threads)
+        self.obs_layout = self.sim.layout
+        self.action_model = self.sim.action_model
+        self._who = who
+        self._base_seed = int(seed)
+        self._rngs = [seeded_rng(self._base_seed + e) for e in range(E)]
+        self._pending_seed = None
+        self.action_filter = action_filter
+        self._padded = np.zeros((E, n, 6))
+        self._returns = np.zeros(E * n)
+        self._min_clear = np.full(E, np.inf)
+        self._first_sync = np.full(E, -1, dtype=np.int64)
+        self._t0 = time.time()
+        self._renderers = None
+        self._started = False
+        return template
+
+    # ------------------------------------------------------------------ seeding and reset
+    def _reset_slots(self) -> np.ndarray:
+        """Reset every env (from the pending seed's streams if one was set, else continuing each
+        env's stream); returns the (slots, D) observations (a copy)."""
+        if self._pending_seed is not None:
+            self._base_seed = self._pending_seed
+            self._rngs = [seeded_rng(self._base_seed + e) for e in range(self.batch_size)]
+            self._pending_seed = None
+        self.sim.reset(self._rngs)
+        self._returns[:] = 0.0
+        self._min_clear[:] = self.sim.clearance.min(axis=1)
+        self._first_sync[:] = np.where(self.sim.synchronized, 0, -1)
+        self._started = True
+        if self._renderers is not None:
+            for e, r in enumerate(self._renderers):
+                r.reset(self.sim.p[e])
+        return self.sim.obs.reshape(self.slots, -1).copy()
+
+    def _restart(self, ids) -> None:
+        """Start the next episode of the envs ``ids`` from their own streams."""
+        sim, n = self.sim, self.n_agents
+        sim.reset([self._rngs[e] for e in ids], env_ids=ids)
+        for e in ids:
+            self._returns[e * n:(e + 1) * n] = 0.0
+            self._min_clear[e] = sim.clearance[e].min()
+            self._first_sync[e] = 0 if sim.synchronized[e] else -1
+            if self._renderers is not None:
+                self._renderers[e].reset(sim.p[e])
+
+    # ------------------------------------------------------------------ step
+    def _step_slots(self, actions) -> np.ndarray:
+        """Check ``actions`` (slots, k), step every env that has not ended (an ended one waits
+        for :meth:`_restart`) and update the episode records; returns the (E,) mask of envs that
+        ended in this step."""
+        if not self._started:
+            raise ValueError("step: call reset() before the first step")
+        E, n, k = self.batch_size, self.n_agents, self.action_size
+        a = np.asarray(actions)
+        if a.shape != (E * n, k) or a.dtype.kind not in "fiu":
+            raise ValueError(f"step: actions must be real numbers of shape ({E * n}, {k}) (one row "
+                             f"per slot e * n + i), got {a.dtype} {a.shape}")
+        if not np.isfinite(a).all():
+            slot = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+            raise ValueError(f"step: action of slot {slot} (env {slot // n}, "
+                             f"{self.possible_agents[slot % n]}) must be finite, got "
+                             f"{a[slot].tolist()}")
+        sim = self.sim
+        waiting = sim.terminated | sim.truncated  # ended before this step: not stepped
+        self._padded[:, :, :k] = a.reshape(E, n, k)
+        padded = self._padded
+        if self.action_filter is not None:  # residual or safety map, from what the bodies saw
+            padded = self.action_filter(sim.obs, padded)
+        sim.step(padded)
+        stepped = np.repeat(~waiting, n)
+        self._returns += np.where(stepped, sim.rewards.reshape(E * n), 0.0)
+        self._min_clear = np.where(waiting, self._min_clear,
+                                   np.minimum(self._min_clear, sim.clearance.min(axis=1)))
+        synced = sim.synchronized
+        self._first_sync = np.where((self._first_sync < 0) & synced & ~waiting, sim.t,
+                                    self._first_sync)
+        return (sim.terminated | sim.truncated) & ~waiting
+
+    def _episode_end(self, e: int) -> dict:
+        """The record of env ``e``'s episode that just ended: ``truncated`` (the time limit, not a
+        collision), ``success`` (synchronized at the end without a collision, SPEC 7),
+        ``length``, ``returns`` (n,) per body, and ``metrics`` (the SPEC 7 figures, for
+        logging)."""
+        sim, cfg, n = self.sim, self.config, self.n_agents
+        synced = bool(sim.synchronized[e])
+        success = synced and sim.collisions[e] == 0
+        length = int(sim.t[e])
+        first = int(self._first_sync[e])
+        metrics = {"success": float(success), "e_p": float(sim.e_p[e]),
+                   "e_R": float(sim.e_R[e]), "collided": float(sim.collisions[e] > 0),
+                   "min_clearance": float(self._min_clear[e]), "length": length,
+                   "first_sync_time": first * cfg.dt if first >= 0 else float("nan")}
+        return {"truncated": bool(sim.truncated[e] and not sim.terminated[e]),
+                "success": success, "length": length,
+                "returns": self._returns[e * n:(e + 1) * n].copy(), "metrics": metrics}
+
+    def _elapsed(self) -> float:
+        """Seconds since the vector env was built (``episode["t"]``)."""
+        return round(time.time() - self._t0, 6)
+
+    # ------------------------------------------------------------------ rendering
+    def _frames(self, who: str) -> list:
+        """One RGB frame per simulated env (``render_mode="rgb_array"``)."""
+        if self.render_mode != "rgb_array":
+            raise ValueError(f"{who}: needs render_mode='rgb_array', this vec env has "
+                             f"{self.render_mode!r}")
+        if self._renderers is None:
+            from envs.render import Renderer  # matplotlib only when rendering
+
+            self._renderers = [Renderer(self.config, self.sim.p[e])
+                               for e in range(self.batch_size)]
+        return [r.rgb(self.sim.p[e], self.sim.R[e], step=int(self.sim.t[e]))
+                for e, r in enumerate(self._renderers)]
+
+    def _close_renderers(self) -> None:
+        if getattr(self, "_renderers", None) is not None:  # also from a half-built env's __del__
+            for r in self._renderers:
+                r.close()
+            self._renderers = None
+
+
+def check_seed(seed, who: str = "make_vec_env") -> None:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{who}: seed must be an integer >= 0, got {seed!r}")

@@ -1,0 +1,191 @@
+"""A Gymnasium ``VectorEnv`` over the batched core: every body of every env is one slot.
+
+``make_gym_vec_env(scenario, num_envs, seed=0, **overrides)`` runs ``num_envs`` copies of the
+scenario in one :class:`envs.core.batch.BatchSim` and shows ``num_envs * n`` slots, slot
+``e * n + i`` being body ``i`` of env ``e`` (one shared policy: parameter sharing), exactly as
+:mod:`training.vec_env` (the SB3 one; both build on :mod:`training.batch_slots`). One core call
+steps every env. Registered as :data:`ENV_ID`, so ``gymnasium.make_vec(ENV_ID,
+num_envs=E * n, scenario=..., **overrides)`` builds the same env as ``make_gym_vec_env(scenario,
+E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is refused).
+
+- seeding: ``reset(seed=s)`` restarts env ``e`` from ``seeded_rng(s + e)`` (Gymnasium's ``seed +
+  i`` convention, and the SB3 vec env's), ``reset()`` without a seed continues each env's
+  stream; the constructor's ``seed`` is the stream before any seeded reset.
+- auto-reset (``autoreset_mode``, a ``gymnasium.vector.AutoresetMode`` or its value): when env
+  ``e`` ends (a collision terminates every body,
+  ``max_steps`` truncates; a collision at the time limit is a termination), its ``n`` slots
+  report it together. ``NEXT_STEP`` (Gymnasium's default, what RLlib's env runners need): the
+  next ``step`` ignores those slots' actions and returns the next start with reward 0.
+  ``SAME_STEP`` (the SB3 vec env's): the returned observation is already the next start and
+  ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last one. Either way the starts are
+  the same: each env's next draw from its own stream.
+- episode infos, in the step where env ``e`` ends (Gymnasium's ``_key`` masks mark the slots):
+  ``episode`` (``r`` the body's return, ``l`` the length, ``t`` seconds since the env was built,
+  as Gymnasium's ``RecordEpisodeStatistics``), ``is_success`` (synchronized at the end without a
+  collision, SPEC 7), and on slot ``e * n`` ``metrics`` (the SPEC 7 figures of the episode).
+- ``action_filter``: an optional ``f(obs (E, n, D), padded actions (E, n, 6)) -> padded
+  actions`` applied before the step (a residual policy's base action, a safety filter).
+
+Bodies with different constraints (different action sizes) are refused with an error naming them.
+"""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector.utils import batch_space
+
+from .batch_slots import BatchSlots, check_seed
+
+#: the Gymnasium id that ``gymnasium.make_vec`` builds (registered on import of ``training``'s
+#: ``make_gym_vec_env``, or of this module)
+ENV_ID = "RigidBodySync-v0"
+
+try:
+    from gymnasium.vector import AutoresetMode
+except ImportError:  # the vector API this module speaks is Gymnasium 1.1's
+    raise ImportError(f"training.gym_vec needs gymnasium >= 1.1 (AutoresetMode), this is "
+                      f"{gym.__version__}") from None
+
+_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+
+
+class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
+    """See the module docstring. ``num_envs`` (Gymnasium's) is the number of slots,
+    ``batch_size * n_agents``; ``batch_size`` is the number of simulated envs."""
+
+    def __init__(self, scenario: str = "sync", num_envs: int = 8, seed: int = 0,
+                 render_mode: str | None = None, action_filter=None, threads=None,
+                 autoreset_mode=AutoresetMode.NEXT_STEP, **overrides):
+        mode = next((m for m in _MODES if autoreset_mode in (m, m.value)), None)
+        if mode is None:
+            raise ValueError(f"make_gym_vec_env: autoreset_mode must be one of "
+                             f"{[m.value for m in _MODES]} (gymnasium.vector.AutoresetMode), got "
+                             f"{autoreset_mode!r}")
+        template = self._init_slots("make_gym_vec_env", scenario, num_envs, seed, render_mode,
+                                    action_filter, threads, overrides)
+        self.autoreset_mode = mode
+        self.num_envs = self.slots
+        self.single_observation_space = template.observation_space(self.possible_agents[0])
+        self.single_action_space = template.action_space(self.possible_agents[0])
+        self.observation_space = batch_space(self.single_observation_space, self.slots)
+        self.action_space = batch_space(self.single_action_space, self.slots)
+        self.metadata = {"render_modes": ["rgb_array"], "autoreset_mode": mode,
+                         "render_fps": template.metadata["render_fps"]}
+        self._waiting = np.zeros(self.batch_size, dtype=np.bool_)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """All envs to a new start: env ``e`` from ``seeded_rng(seed + e)``, or continuing its
+        stream without ``seed``. Returns ``(observations (slots, D), {})``."""
+        if seed is not None:
+            check_seed(seed, "reset")
+            self._pending_seed = int(seed)
+        if options:
+            raise ValueError(f"reset: options are not supported by the vector env (set starts "
+                             f"through the ParallelEnv's reset options), got {options!r}")
+        self._waiting[:] = False
+        return self._reset_slots(), {}
+
+    def step(self, actions):
+        ended = self._step_slots(actions)
+        sim, n = self.sim, self.n_agents
+        if self._waiting.any():  # next_step: last step's ended envs start over now
+            self._restart(np.flatnonzero(self._waiting))
+        obs = sim.obs.reshape(self.slots, -1).copy()
+        rewards = sim.rewards.reshape(self.slots).copy()
+        rewards[np.repeat(self._waiting, n)] = 0.0
+        self._waiting[:] = False
+        terminated = np.repeat(ended & sim.terminated, n)
+        truncated = np.repeat(ended & ~sim.terminated, n)
+        infos = {}
+        if ended.any():
+            ids = np.flatnonzero(ended)
+            infos = self._end_infos(ids)
+            if self.autoreset_mode == AutoresetMode.SAME_STEP:
+                final = np.zeros(self.slots, dtype=np.bool_)
+                final[np.repeat(ended, n)] = True
+                final_obs = np.empty(self.slots, dtype=object)
+                final_info = np.empty(self.slots, dtype=object)
+                for s in np.flatnonzero(final):
+                    final_obs[s] = obs[s].copy()
+                    final_info[s] = {}
+                infos.update(final_obs=final_obs, _final_obs=final, final_info=final_info,
+                             _final_info=final.copy())
+                self._restart(ids)
+                for e in ids:
+                    obs[e * n:(e + 1) * n] = sim.obs[e]
+            else:
+                self._waiting[ids] = True
+        return obs, rewards, terminated, truncated, infos
+
+    def _end_infos(self, ids) -> dict:
+        """Gymnasium's batched infos (arrays with ``_key`` masks) for the envs ``ids`` that just
+        ended."""
+        N, n = self.slots, self.n_agents
+        mask = np.zeros(N, dtype=np.bool_)
+        r, l_, t = np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N)
+        success = np.zeros(N, dtype=np.bool_)
+        first = np.zeros(N, dtype=np.bool_)
+        metrics = {}
+        elapsed = self._elapsed()
+        for e in ids:
+            end = self._episode_end(int(e))
+            sl = slice(e * n, (e + 1) * n)
+            mask[sl] = True
+            r[sl] = end["returns"]
+            l_[sl] = end["length"]
+            t[sl] = elapsed
+            success[sl] = end["success"]
+            first[e * n] = True
+            for key, value in end["metrics"].items():
+                metrics.setdefault(key, np.zeros(N))[e * n] = value
+        for key in list(metrics):
+            metrics[f"_{key}"] = first.copy()
+        return {"episode": {"r": r, "l": l_, "t": t, "_r": mask.copy(), "_l": mask.copy(),
+                            "_t": mask.copy()},
+                "_episode": mask, "is_success": success, "_is_success": mask.copy(),
+                "metrics": metrics, "_metrics": first}
+
+    def render(self):
+        """One RGB frame per simulated env (a tuple; ``render_mode="rgb_array"``)."""
+        return tuple(self._frames("render"))
+
+    def close_extras(self, **kwargs) -> None:
+        self._close_renderers()
+
+
+def make_gym_vec_env(scenario: str = "sync", num_envs: int = 8, seed: int = 0,
+                     render_mode: str | None = None, action_filter=None, threads=None,
+                     autoreset_mode=AutoresetMode.NEXT_STEP, **overrides) -> GymVecEnv:
+    """``num_envs`` copies of ``scenario`` (config ``overrides`` applied) as one Gymnasium
+    ``VectorEnv`` of ``num_envs * n`` slots; see :mod:`training.gym_vec`. ``threads``: numba
+    threads stepping the batch (``BatchSim``'s default: ``NUMBA_NUM_THREADS``)."""
+    return GymVecEnv(scenario, num_envs, seed=seed, render_mode=render_mode,
+                     action_filter=action_filter, threads=threads,
+                     autoreset_mode=autoreset_mode, **overrides)
+
+
+def _from_slots(num_envs: int = 8, scenario: str = "sync", **kwargs) -> GymVecEnv:
+    """``gymnasium.make_vec``'s entry point: ``num_envs`` counts slots (Gymnasium's meaning), so
+    it must be a multiple of the scenario's body count."""
+    from envs.rigid_body_sync import _options_config  # the one home of the override aliases
+
+    n = _options_config(scenario, {k: v for k, v in kwargs.items()
+                                   if k not in _VEC_ARGS}).n_agents
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
+            or num_envs < n or num_envs % n:
+        raise ValueError(f"gymnasium.make_vec({ENV_ID!r}): num_envs counts slots (envs x "
+                         f"bodies) and must be a positive multiple of n_agents = {n} for "
+                         f"{scenario!r}, got {num_envs!r}")
+    return GymVecEnv(scenario, int(num_envs) // n, **kwargs)
+
+
+_VEC_ARGS = ("seed", "render_mode", "action_filter", "threads", "autoreset_mode")
+
+
+def register() -> None:
+    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
+    if ENV_ID not in gym.registry:
+        gym.register(ENV_ID, vector_entry_point=_from_slots)
+
+
+register()
