@@ -133,8 +133,8 @@ def plain(v):
         return v.tolist()
     if isinstance(v, np.generic):
         return v.item()
-    if hasattr(v, "weights"):  # a Graph
-        return v.weights.tolist()
+    if hasattr(v, "to_plain"):  # a Graph
+        return v.to_plain()
     return v
 
 

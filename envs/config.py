@@ -85,7 +85,8 @@ class Config:
         """A new validated config with ``overrides`` applied to this one's raw fields."""
         raw = getattr(self, "_raw", None)
         if raw is None:  # built directly, not by build_config: start from its field values
-            raw = {k: v for k, v in self.to_dict().items() if k != "scenario"}
+            raw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                   if f.name != "scenario"}
         return build_config(dict(raw, **overrides), scenario=self.scenario)
 
     def to_dict(self) -> dict:
@@ -94,7 +95,7 @@ class Config:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, Graph):
-                v = v.weights.tolist()
+                v = v.to_plain()
             elif isinstance(v, np.ndarray):
                 v = v.tolist()
             out[f.name] = v
@@ -248,14 +249,12 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     spacing = _positive("formation_spacing", c.get("formation_spacing", 1.0))
     offsets = _offsets(c.get("offsets", "none"), n, spacing, planar)
     if collisions and n > 1:
-        dd = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
-        dd[np.arange(n), np.arange(n)] = np.inf
-        if dd.min() < R - 1e-12:
-            i, j = np.unravel_index(np.argmin(dd), dd.shape)
+        i, j, dij = _closest_offsets(offsets, R - 1e-12)
+        if i >= 0:
             raise ValueError(
                 f"config field 'offsets': with collisions on, formation offsets must satisfy "
                 f"|d_i - d_j| >= avoidance_radius = {R} (SPEC 4); bodies {i} and {j} are "
-                f"{dd[i, j]:.4g} apart (give offsets such as 'circle' with formation_spacing >= "
+                f"{dij:.4g} apart (give offsets such as 'circle' with formation_spacing >= "
                 f"{R}, or collisions=False)")
     S = c.get("sensing_radius", None)
     S = 2.0 * R if S is None else _positive("sensing_radius", S)
@@ -329,10 +328,32 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         init_radius=_positive("init_radius", c.get("init_radius", 4.0)), init_jitter=jitter,
         init_attitude=att, scenario=scenario,
     )
+    # a config on which every reset would fail is refused here, where that can be decided
+    # without drawing (issue 7 item 18); the rest is said at reset
+    from .core.initial import start_problem
+
+    problem = start_problem(cfg)
+    if problem is not None:
+        raise ValueError(f"config: {problem}")
     for arr in (m_arr, obstacles, offsets, v_c, w_c, centre):
         arr.setflags(write=False)
     object.__setattr__(cfg, "_raw", dict(raw))
     return cfg
+
+
+def _closest_offsets(d, radius):
+    """``(i, j, |d_i - d_j|)`` of the closest pair nearer than ``radius``, or ``(-1, -1, inf)``:
+    all pairs for small formations, the core's grid search (no n x n matrix) for large ones."""
+    n = d.shape[0]
+    if n <= 2048:
+        dd = np.linalg.norm(d[:, None] - d[None], axis=-1)
+        dd[np.arange(n), np.arange(n)] = np.inf
+        i, j = np.unravel_index(np.argmin(dd), dd.shape)
+        return (int(i), int(j), float(dd[i, j])) if dd[i, j] < radius else (-1, -1, math.inf)
+    from .core.neighbours import closest_pair
+
+    i, j, d2 = closest_pair(np.ascontiguousarray(d), float(radius))
+    return int(i), int(j), math.sqrt(d2)
 
 
 def _obstacles(obs, planar):

@@ -12,7 +12,7 @@ import pytest
 from gymnasium.utils import seeding
 
 from envs import rigid_body_sync_v0
-from envs.core.batch import _step_kernel
+from envs.core.batch import _kernel as _step_kernel
 from envs.core.initial import sample_poses
 from envs.core.metrics import sync_errors_dense
 from envs.core.potentials import obstacle_distances, potential_shares

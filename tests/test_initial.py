@@ -1,6 +1,8 @@
 """Initial pose sampling and validation of envs.core.initial (SPEC 1, 4)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -266,7 +268,10 @@ def test_batch_reset_senses_what_it_validated():
 def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
     """Item 14: the lattice no longer grows one site a side through a huge obstacle; it jumps
     past sides that hold no clear site and stops at SITE_LIMIT sites."""
-    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 1e4)])
+    with pytest.raises(ValueError, match="fewer than n_agents = 4 lattice sites"):
+        make_config("sync", obstacles=[(0.0, 0.0, 0.0, 1e4)])  # refused where it is built
+    # a Config made without build_config (no validation) still fails fast at reset
+    cfg = dataclasses.replace(make_config("sync"), obstacles=np.array([[0.0, 0.0, 0.0, 1e4]]))
     msg = lattice_sites(cfg)
     assert isinstance(msg, str) and "init_center" in msg and "obstacles" in msg
     assert f"within {SITE_LIMIT} sites" in msg
@@ -290,7 +295,11 @@ def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
 def test_configs_on_which_every_reset_fails_say_which_field_to_change(overrides, words):
     """Item 18: a start that cannot be drawn names the field, before drawing where decidable;
     the batch keeps its state."""
-    cfg = make_config("sync", **overrides)
+    try:
+        cfg = make_config("sync", **overrides)
+    except ValueError as err:  # decidable without drawing: refused where the config is built
+        assert all(w in str(err) for w in words), str(err)
+        return
     sim = BatchSim(cfg, 2)
     before = sim.p.copy()
     with pytest.raises(ValueError) as err:

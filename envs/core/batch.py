@@ -183,7 +183,7 @@ def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clea
                       eR, rew, t, ncoll, terminated, truncated, ws)
 
 
-_step_kernel = _kernel  # the name tests/test_env.py counts compiled signatures of
+
 
 
 @njit(cache=True, nogil=True, parallel=True)

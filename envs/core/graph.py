@@ -278,6 +278,15 @@ class Graph:
         """Number of arcs ``(i, j)`` with ``w_ij > 0``."""
         return int(self._S.nnz)
 
+    def to_plain(self):
+        """JSON-friendly weights: the dense nested list up to :data:`DENSE_MAX` bodies, else
+        ``{"n": n, "rows": [...], "cols": [...], "weights": [...]}`` (the nonzero ``w_ij``)."""
+        if self.n <= DENSE_MAX:
+            return self.weights.tolist()
+        S = self._S.tocoo()
+        return {"n": self.n, "rows": S.row.tolist(), "cols": S.col.tolist(),
+                "weights": S.data.tolist()}
+
     def csr(self):
         """Neighbour lists as CSR arrays ``(indptr, indices, weights)`` in increasing ``j``."""
         S = self._S
