@@ -2,7 +2,8 @@
 # projected avoidance law (nonholonomic_avoidance), which succeeds in only 18 of 50 starts here
 # (twisted attitude equilibria; bodies pinned where an obstacle's repulsion balances the pull).
 scenario: formation_obstacles
-overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 5, effort_weight: 0.05}
+overrides: {reward_mode: log_progress, constraints: 2, n_nearby: 5, effort_weight: 0.01,
+            log_progress_c: 1.0e-4}
 baseline: nonholonomic_avoidance
 safety_filter: true
 timesteps: 40000000
@@ -13,3 +14,6 @@ num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
 # effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
 # and spinning together (invisible to V, 75 % of its effort came after it synchronized)
+# second run: effort_weight back to 0.01 (steering a nose-only body takes turning) and
+# log_progress_c 1e-4 (at 1e-3 the attitude share of V at eps_R, 1.25e-3, barely pays); the
+# first run (effort 0.05, c 1e-3) reached 0 % success in 40M agent-steps
