@@ -2,9 +2,13 @@
 # lattice formation on the grid graph, compared with the avoidance law. Trained through the
 # safety filter; n_nearby fixed at 12 (the default for n >= 13) for transfer to other sizes.
 scenario: crowd
-overrides: {reward_mode: log_progress, n_nearby: 12, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, n_nearby: 12, effort_weight: 0.05}
 baseline: avoidance
 safety_filter: true
 timesteps: 40000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
+ppo: {learning_rate: 'linear:3e-4'}
+# second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
+# succeeded but used 2.6x the baseline's effort, most of it after synchronizing (the
+# bodies kept moving together, which V does not see)

@@ -3,7 +3,7 @@
 # without it, 72M agent-steps of the first probe still collided in 4 of 20 runs. n_nearby fixed
 # at 5 so that the observation layout does not depend on n_agents (transfer to other sizes).
 scenario: formation_obstacles
-overrides: {reward_mode: log_progress, n_nearby: 5, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, n_nearby: 5, effort_weight: 0.05}
 baseline: avoidance
 safety_filter: true
 timesteps: 40000000
@@ -12,3 +12,7 @@ num_envs: 32
 # linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
 # exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
 ppo: {learning_rate: 'linear:3e-4'}
+ppo: {learning_rate: 'linear:3e-4'}
+# second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
+# succeeded but used 5x the baseline's effort, most of it after synchronizing (the
+# bodies kept moving together, which V does not see)

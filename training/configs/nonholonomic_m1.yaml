@@ -5,8 +5,12 @@
 # policy transfers to other ring sizes). effort_weight: without it learned policies used 2-9x
 # the analytic effort in the first probe.
 scenario: nonholonomic
-overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.01}
+overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.05}
 baseline: nonholonomic
 timesteps: 30000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
+ppo: {learning_rate: 'linear:3e-4'}
+# second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
+# succeeded but used 7x the baseline's effort, most of it after synchronizing (the
+# bodies kept moving together, which V does not see)
