@@ -14,5 +14,4 @@ num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
 ppo: {learning_rate: 'linear:3e-4'}
 # second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
-# succeeded but used 5x the baseline's effort, most of it after synchronizing (the
-# bodies kept moving together, which V does not see)
+# succeeded but used 5x the baseline's effort

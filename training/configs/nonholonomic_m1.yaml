@@ -12,5 +12,5 @@ max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
 # second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
-# succeeded but used 7x the baseline's effort, most of it after synchronizing (the
-# bodies kept moving together, which V does not see)
+# succeeded but used 7x the baseline's effort (75 % of it after
+# synchronizing: the bodies kept moving together, which V does not see)
