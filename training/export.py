@@ -1,4 +1,5 @@
-"""SB3 PPO model + ``VecNormalize`` statistics -> one ``policy.npz`` that numpy can run.
+"""SB3 PPO model + ``VecNormalize`` statistics -> one ``policy.npz`` that numpy can run (the
+RLlib backend writes the same file through :func:`write_policy_file`).
 
 The SB3 zip stays beside it for resuming and fine-tuning; the npz is what
 :func:`training.load_policy` reads, so running a shipped policy needs no torch.
@@ -37,22 +38,36 @@ def export_policy(model, vec_normalize, meta: dict, path: str, overwrite: bool =
     """Write the actor of ``model`` and the observation statistics of ``vec_normalize`` (a
     ``VecNormalize`` or ``None``) with ``meta`` to ``path``; refuses to replace a file unless
     ``overwrite``."""
+    norm = None
+    if vec_normalize is not None and vec_normalize.norm_obs:
+        norm = {"mean": vec_normalize.obs_rms.mean, "var": vec_normalize.obs_rms.var,
+                "clip": vec_normalize.clip_obs, "epsilon": vec_normalize.epsilon}
+    return write_policy_file(path, actor_layers(model), norm, activation_name(model), meta,
+                             overwrite=overwrite)
+
+
+def write_policy_file(path: str, layers: list, norm: dict | None, activation: str, meta: dict,
+                      overwrite: bool = False) -> str:
+    """``policy.npz`` from an actor's ``layers`` (``[(W, b), ...]``, the last giving the mean
+    action), the observation map ``clip((obs - mean) / sqrt(var + epsilon), +-clip)`` (``norm``
+    with those keys, or ``None`` for none), the hidden ``activation`` and ``meta``; any backend's
+    exporter ends here. Refuses to replace a file unless ``overwrite``."""
     if os.path.exists(path) and not overwrite:
         raise FileExistsError(f"export: {path} exists; pass overwrite=True to replace it")
     arrays = {}
-    for k, (W, b) in enumerate(actor_layers(model)):
+    for k, (W, b) in enumerate(layers):
         arrays[f"w{k}"] = W
         arrays[f"b{k}"] = b
     D = arrays["w0"].shape[1]
-    if vec_normalize is not None and vec_normalize.norm_obs:
-        arrays.update(obs_mean=vec_normalize.obs_rms.mean.astype(np.float64),
-                      obs_var=vec_normalize.obs_rms.var.astype(np.float64),
-                      clip_obs=np.float64(vec_normalize.clip_obs),
-                      epsilon=np.float64(vec_normalize.epsilon), norm_obs=np.bool_(True))
+    if norm is not None:
+        arrays.update(obs_mean=np.asarray(norm["mean"], dtype=np.float64),
+                      obs_var=np.asarray(norm["var"], dtype=np.float64),
+                      clip_obs=np.float64(norm["clip"]),
+                      epsilon=np.float64(norm["epsilon"]), norm_obs=np.bool_(True))
     else:
         arrays.update(obs_mean=np.zeros(D), obs_var=np.ones(D), clip_obs=np.float64(np.inf),
                       epsilon=np.float64(0.0), norm_obs=np.bool_(False))
-    arrays["activation"] = np.str_(activation_name(model))
+    arrays["activation"] = np.str_(activation)
     arrays["meta"] = np.str_(json.dumps(meta, sort_keys=True))
     tmp = path + ".tmp.npz"
     np.savez(tmp, **arrays)

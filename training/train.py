@@ -362,6 +362,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--backend", choices=["sb3", "rllib"], default="sb3",
+                   help="stable-baselines3 (default) or RLlib (training.rllib_train; the rllib "
+                        "extra)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="rllib: join this Ray cluster (default: a local Ray)")
+    p.add_argument("--env-runners", type=int, default=1, metavar="R",
+                   help="rllib: env runners sampling in parallel (default: %(default)s)")
     return p
 
 
@@ -376,8 +383,17 @@ def main(argv=None) -> int:
                           timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
                           residual=args.residual, safety_filter=args.safety_filter)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
-        info = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite,
-                     progress_bar=not args.no_progress, command=command)
+        if args.backend == "rllib":
+            from .rllib_train import train as train_rllib
+
+            info = train_rllib(cfg, args.out, env_runners=args.env_runners,
+                               ray_address=args.ray_address, resume=args.resume,
+                               overwrite=args.overwrite, command=command)
+        elif args.ray_address is not None or args.env_runners != 1:
+            raise ValueError("--ray-address and --env-runners need --backend rllib")
+        else:
+            info = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite,
+                         progress_bar=not args.no_progress, command=command)
     except (KeyError, ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
