@@ -275,7 +275,8 @@ def checked_seeds(seeds, *, sized: bool = False):
 def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
              gains: dict | None = None, record: bool = True, keep_poses: int = 1,
              progress: bool = False, label: str | None = None, out: str | None = None,
-             resume: bool = False, overwrite: bool = False) -> EvalResult:
+             resume: bool = False, overwrite: bool = False, workers: int | None = None,
+             ray_address: str | None = None) -> EvalResult:
     """Run ``policy`` for one episode per seed of ``seeds`` on ``scenario`` with config
     ``overrides``; SPEC 7 metrics per episode and over episodes.
 
@@ -291,19 +292,26 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
     writable, or not empty without ``overwrite`` or ``resume``), that gets each episode's row and
     series as it finishes (:class:`EpisodeLog`); with ``resume`` the seeds already there are read
     back, not run. :meth:`EvalResult.save` then writes the summary and plots there.
+
+    ``workers``: run the episodes on that many Ray workers (:mod:`baselines.parallel`; a local
+    Ray unless one is running or ``ray_address`` names a cluster); the result is the serial
+    one, bit for bit, and each row is written as its episode finishes, in the order they finish.
     """
     return _evaluate(scenario, policy, seeds, overrides=overrides, gains=gains, record=record,
                      keep_poses=keep_poses, progress=progress, label=label,
                      out_for=None if out is None else (lambda name: out), resume=resume,
-                     overwrite=overwrite)
+                     overwrite=overwrite, workers=workers, ray_address=ray_address)
 
 
 def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, progress, label,
-              out_for, resume, overwrite) -> EvalResult:
+              out_for, resume, overwrite, workers=None, ray_address=None) -> EvalResult:
     """:func:`evaluate`, with the output directory ``out_for(policy label)`` (a table names it
     after the policy, known only once the policy is built)."""
     from envs import rigid_body_sync_v0
 
+    from .parallel import check_workers
+
+    check_workers(workers, ray_address)
     seeds = checked_seeds(seeds, sized=resume)
     total = len(seeds) if hasattr(seeds, "__len__") else None
     overrides = dict(overrides or {})
@@ -320,28 +328,13 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
         log = None if out is None else EpisodeLog(
             out, run_identity(scenario, name, overrides, gains), seeds, overwrite=overwrite,
             resume=resume)
-        rows, series, ran = [], [], []
-        for k, seed in enumerate(seeds):
-            t0 = time.perf_counter()
-            done = None if log is None else log.get(seed, record)
-            if done is not None:
-                row, s = done
-                if s is not None and k >= keep_poses:
-                    s.positions = s.rotations = None
-            else:
-                s = run_episode(env, pol, seed, keep_poses=record and k < keep_poses)
-                row = summarize(s, cfg)
-                if log is not None:
-                    log.add(row, s if record else None)
-            rows.append(row)
-            ran.append(seed)
-            if record:
-                series.append(s)
-            if progress:
-                note = " (from episodes.csv)" if done is not None else ""
-                print(progress_line(f"{scenario}/{name}", k, total, row,
-                                    time.perf_counter() - t0) + note, file=sys.stderr,
-                      flush=True)
+        if workers is not None:
+            rows, series, ran = _run_parallel(scenario, policy, seeds, overrides, gains, log,
+                                              cfg, record, keep_poses, progress, name, total,
+                                              workers, ray_address)
+        else:
+            rows, series, ran = _run_serial(env, pol, seeds, log, cfg, record, keep_poses,
+                                            progress, f"{scenario}/{name}", total)
     finally:
         env.close()
     config = {k: plain(getattr(cfg, k)) for k in _CONFIG_KEYS}
@@ -351,6 +344,75 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
                       overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
                       summary=aggregate(rows), config=config, series=series, cfg=cfg,
                       gains={k: plain(v) for k, v in gains.items()}, out=out)
+
+
+def _run_serial(env, pol, seeds, log, cfg, record, keep_poses, progress, tag, total) -> tuple:
+    """The episodes of :func:`_evaluate` one after the other on ``env``; ``(rows, series,
+    seeds)``."""
+    rows, series, ran = [], [], []
+    for k, seed in enumerate(seeds):
+        t0 = time.perf_counter()
+        done = _logged(log, seed, k, record, keep_poses)
+        if done is not None:
+            row, s = done
+        else:
+            s = run_episode(env, pol, seed, keep_poses=record and k < keep_poses)
+            row = summarize(s, cfg)
+            if log is not None:
+                log.add(row, s if record else None)
+        rows.append(row)
+        ran.append(seed)
+        if record:
+            series.append(s)
+        if progress:
+            note = " (from episodes.csv)" if done is not None else ""
+            print(progress_line(tag, k, total, row, time.perf_counter() - t0) + note,
+                  file=sys.stderr, flush=True)
+    return rows, series, ran
+
+
+def _logged(log, seed: int, k: int, record: bool, keep_poses: int):
+    """``(row, series or None)`` of the ``k``-th seed if ``log`` holds it (its poses dropped
+    unless ``k < keep_poses``), else ``None``."""
+    done = None if log is None else log.get(seed, record)
+    if done is not None and done[1] is not None and k >= keep_poses:
+        done[1].positions = done[1].rotations = None
+    return done
+
+
+def _run_parallel(scenario, policy, seeds, overrides, gains, log, cfg, record, keep_poses,
+                  progress, name, total, workers, ray_address) -> tuple:
+    """The episodes of :func:`_evaluate` on ``workers`` Ray workers: seeds already in ``log`` are
+    read back, the others run remotely and are logged as they finish; ``(rows, series, seeds)``
+    in seed order, as the serial loop gives them."""
+    from .parallel import run_seeds
+
+    got = {}  # k -> (seed, row, series)
+    t0 = time.perf_counter()
+
+    def finish(k, seed, row, s, note=""):
+        got[k] = (seed, row, s if record else None)
+        if progress:
+            print(progress_line(f"{scenario}/{name}", len(got) - 1, total, row,
+                                time.perf_counter() - t0) + note, file=sys.stderr, flush=True)
+
+    def jobs():
+        for k, seed in enumerate(seeds):
+            done = _logged(log, seed, k, record, keep_poses)
+            if done is None:
+                yield k, seed, record and k < keep_poses
+            else:
+                finish(k, seed, *done, " (from episodes.csv)")
+
+    for k, seed, s in run_seeds(scenario, policy, overrides, gains, jobs(), workers,
+                                ray_address):
+        row = summarize(s, cfg)
+        if log is not None:
+            log.add(row, s if record else None)
+        finish(k, seed, row, s)
+    order = sorted(got)
+    return ([got[k][1] for k in order], [got[k][2] for k in order] if record else [],
+            [got[k][0] for k in order])
 
 
 def policy_names() -> list:
@@ -365,14 +427,16 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                   overrides: dict | None = None, gains: dict | None = None,
                   out: str | None = None, plots: bool = True, gif: bool = False,
                   progress: bool = True, keep_series: bool = False, resume: bool = False,
-                  overwrite: bool = False) -> tuple:
+                  overwrite: bool = False, workers: int | None = None,
+                  ray_address: str | None = None) -> tuple:
     """Evaluate every policy on every scenario (default: all of both) over seeds
     ``seed .. seed + episodes - 1``. Returns ``(markdown, results)`` with ``results`` a list of
     :class:`EvalResult` and :class:`NotApplicable`. With ``out`` (checked first, as in
     :func:`evaluate`, with ``resume``/``overwrite``): each pair into
     ``out/<scenario>/<policy>/`` (safe path components, made unique), the table into
     ``out/results.md`` and ``out/results.json``; the time series are then dropped from memory
-    unless ``keep_series`` (``series.npz`` has them)."""
+    unless ``keep_series`` (``series.npz`` has them). ``workers``/``ray_address``: as in
+    :func:`evaluate`."""
     from envs import SCENARIOS
 
     scenarios = list(SCENARIOS) if not scenarios else list(scenarios)
@@ -392,7 +456,7 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                 res = _evaluate(sc, name, seeds, overrides=overrides, gains=gains,
                                 record=out is not None, keep_poses=1, progress=progress,
                                 label=None, out_for=out_for, resume=resume,
-                                overwrite=overwrite)
+                                overwrite=overwrite, workers=workers, ray_address=ray_address)
             except PolicyNotApplicable as err:
                 if progress:
                     print(f"[{sc}/{name}] not applicable: {err}", file=sys.stderr, flush=True)
@@ -484,6 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every (scenario, policy) pair into OUT/results.md")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the episodes on N Ray workers (the rllib extra; results as serial)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --workers: the Ray cluster to join (default: a local Ray)")
     return p
 
 
@@ -499,6 +567,10 @@ def _usage_error(args) -> str | None:
         return "--resume and --overwrite need --out"
     if not args.policy and not args.table:
         return "give --policy NAME (or 'all'), or --table"
+    if args.workers is not None and args.workers < 1:
+        return f"--workers must be an integer >= 1, got {args.workers}"
+    if args.ray_address is not None and args.workers is None:
+        return "--ray-address needs --workers N"
     return None
 
 
@@ -519,7 +591,8 @@ def main(argv=None) -> int:
     progress = not args.quiet
     single = not args.table and len(scenarios) == 1 and len(policies) == 1 \
         and policies[0] != "all"
-    where = {"out": args.out, "resume": args.resume, "overwrite": args.overwrite}
+    where = {"out": args.out, "resume": args.resume, "overwrite": args.overwrite,
+             "workers": args.workers, "ray_address": args.ray_address}
     try:
         if single:
             seeds = range(args.seed, args.seed + args.episodes)
