@@ -3,7 +3,8 @@
 # begin in the wrong order. A learned policy can pass on opposite diagonal lanes. Trained
 # through the safety filter.
 scenario: gap_swap
-overrides: {reward_mode: log_progress, effort_weight: 0.05, log_progress_c: 1.0e-5}
+overrides: {reward_mode: log_progress, effort_weight: 0.05, log_progress_c: 1.0e-4,
+            c_att: 4.0}
 baseline: avoidance
 safety_filter: true
 timesteps: 30000000
@@ -14,6 +15,7 @@ num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
 # effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
 # and spinning together (invisible to V, 75 % of its effort came after it synchronized)
-# log_progress_c 1e-5, not the default 1e-3: with graph_weight 0.4 the attitude share of V at
-# e_R = eps_R is 2.5e-4, below 1e-3, where the log stops paying (the first run stalled at
-# e_R ~ 0.1)
+# log_progress_c 1e-4 and c_att 4 (the attitude weight in V, which only the reward sees):
+# with graph_weight 0.4 the attitude share of V at e_R = eps_R is 2.5e-4 (c_att 1), below
+# the default c = 1e-3 where the log stops paying; the first run (c 1e-3) learned the swap
+# but stalled at e_R ~ 0.1, a second (c 1e-5) learned neither in 16M agent-steps
