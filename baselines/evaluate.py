@@ -14,6 +14,8 @@ CLI::
         [--gain k_p=2 ...]
     python -m baselines.evaluate --scenario crowd --policy all --episodes 20 --out runs/crowd
     python -m baselines.evaluate --table --episodes 50 --out docs/results
+    python -m baselines.evaluate --scenario crowd --policy avoidance --episodes 500 \
+        --workers 32 [--ray-address ADDR]   # Ray workers (the rllib extra; docs/SCALE.md)
 
 One scenario and one policy write into ``--out``: ``run.json`` (what ran) first, then each
 episode's row of ``episodes.csv`` and its ``series/seed_<s>.npz`` as it finishes, then
