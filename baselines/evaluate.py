@@ -626,6 +626,9 @@ def main(argv=None) -> int:
         print(f"error: {err.args[0] if isinstance(err, KeyError) and err.args else err}",
               file=sys.stderr)
         return 2
+    except ImportError as err:  # --workers without Ray installed
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     except OSError as err:  # the disk failed mid-run: finished episodes are in episodes.csv
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -24,7 +24,9 @@ def connect(ray_address: str | None, num_cpus: int):
     ``ray_address``, else a local Ray with ``num_cpus`` CPUs (left running for later calls)."""
     try:
         import ray
-    except ImportError:
+
+        ray.init  # noqa: B018  (a folder named ray in the cwd, e.g. Ray's /tmp/ray, is not Ray)
+    except (ImportError, AttributeError):
         raise ImportError("Ray is not installed: pip install -e '.[rllib]' (the rllib extra "
                           "brings ray)") from None
     if not ray.is_initialized():
