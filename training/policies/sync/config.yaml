@@ -2,12 +2,15 @@ name: sync
 scenario: sync
 overrides:
   reward_mode: log_progress
+  effort_weight: 0.05
 baseline: passivity
 algo: ppo
 timesteps: 20000000
+max_minutes: 30
 num_envs: 32
 seed: 1000000
 torch_threads: 1
+env_threads: 1
 residual: null
 residual_scale: 0.5
 safety_filter: false
@@ -22,7 +25,7 @@ ppo:
   n_steps: 128
   batch_size: 4096
   n_epochs: 5
-  learning_rate: 0.0003
+  learning_rate: linear:3e-4
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2
