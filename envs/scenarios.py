@@ -63,18 +63,18 @@ SCENARIOS: dict = {
         init_spacing=0.45, init_fill=0.9, init_attitude=math.pi / 4,
     ),
     # SPEC 5.4's deadlock, on purpose: two bodies must swap places through the gap that four
-    # spheres (radius 5, surfaces 0.57 from the x-axis) leave around the axis. They start on the
-    # axis in random order; in the wrong order they meet head-on and the avoidance law stops them
-    # at d = 0.551, where the pull 0.4 (0.8 + 0.551) balances the repulsion and the spheres hold
-    # them on the axis. avoidance: 27/50 succeed (median 3.25 s, worst 4.25 s); the other 23 are
-    # the wrong-order starts, and 21 of them are still stuck at 4x the horizon (passivity
-    # collides in all 23). A way past exists (opposite diagonal lanes keep 0.18 m clearance) ->
-    # 10 s horizon.
+    # spheres (radius 5, surfaces 0.62 from the x-axis, just beyond R = 0.6, so that the
+    # formation on the axis feels no sphere) leave around the axis. They start on the axis in
+    # random order; in the wrong order they meet head-on and the avoidance law stops them at
+    # d = 0.551, where the pull 0.4 (0.8 + 0.551) balances the repulsion and the spheres hold
+    # them on the axis. avoidance: 27/50 succeed (median 3.25 s); the other 23 are the
+    # wrong-order starts, and 21 of them are still stuck at 4x the horizon (passivity collides
+    # in all 23). A way past exists (opposite diagonal lanes) -> 10 s horizon.
     "gap_swap": dict(
         n_agents=2, graph="complete", graph_weight=0.4, constraints=0, collisions=True,
         offsets="circle", formation_spacing=0.8, obstacles=[
-            (0.0, 5.57, 0.0, 5.0), (0.0, -5.57, 0.0, 5.0), (0.0, 0.0, 5.57, 5.0),
-            (0.0, 0.0, -5.57, 5.0)],
+            (0.0, 5.62, 0.0, 5.0), (0.0, -5.62, 0.0, 5.0), (0.0, 0.0, 5.62, 5.0),
+            (0.0, 0.0, -5.62, 5.0)],
         dt=0.05, max_steps=200, v_max=1.0, w_max=2.0, init="lattice", init_spacing=0.3,
         init_fill=0.02, init_jitter=0.1, init_attitude=math.pi / 4,
     ),

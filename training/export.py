@@ -73,3 +73,57 @@ def write_policy_file(path: str, layers: list, norm: dict | None, activation: st
     np.savez(tmp, **arrays)
     os.replace(tmp, path)  # a reader never sees half a file
     return path
+
+
+def export_checkpoint(run: str, out: str, steps: int | None = None,
+                      overwrite: bool = False) -> str:
+    """``policy.npz`` at ``out`` from run folder ``run``'s checkpoint at ``steps`` agent-steps
+    (default: the newest), e.g. of a run stopped before its end."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .config import load_config
+    from .train import latest_checkpoint, policy_meta
+    from .vec_env import make_vec_env
+
+    cfg = load_config(os.path.join(run, "config.yaml"))
+    if steps is None:
+        found = latest_checkpoint(run)
+        if found is None:
+            raise FileNotFoundError(f"export: {run!r} has no checkpoint")
+        steps, model_path, norm_path = found
+    else:
+        model_path = os.path.join(run, "checkpoints", f"model_{steps}.zip")
+        norm_path = os.path.join(run, "checkpoints", f"vecnormalize_{steps}.pkl")
+        if not (os.path.exists(model_path) and os.path.exists(norm_path)):
+            raise FileNotFoundError(f"export: no checkpoint at {steps} agent-steps in {run!r}")
+    venv = make_vec_env(cfg["scenario"], 1, seed=cfg["seed"], **cfg["overrides"])
+    norm = VecNormalize.load(norm_path, venv)
+    model = PPO.load(model_path, device="cpu")
+    return export_policy(model, norm, policy_meta(cfg, venv, steps), out, overwrite=overwrite)
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m training.export",
+                                description="Export a training run's checkpoint to policy.npz")
+    p.add_argument("run", help="a training output folder (python -m training.train --out)")
+    p.add_argument("--steps", type=int, default=None, help="checkpoint (default: the newest)")
+    p.add_argument("--out", required=True, help="the policy.npz to write")
+    p.add_argument("--overwrite", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        path = export_checkpoint(args.run, args.out, args.steps, overwrite=args.overwrite)
+    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

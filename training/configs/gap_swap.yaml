@@ -15,7 +15,8 @@ num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
 # effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
 # and spinning together (invisible to V, 75 % of its effort came after it synchronized)
-# log_progress_c 1e-4 and c_att 4 (the attitude weight in V, which only the reward sees):
-# with graph_weight 0.4 the attitude share of V at e_R = eps_R is 2.5e-4 (c_att 1), below
-# the default c = 1e-3 where the log stops paying; the first run (c 1e-3) learned the swap
-# but stalled at e_R ~ 0.1, a second (c 1e-5) learned neither in 16M agent-steps
+# log_progress_c 1e-4 and c_att 4 (the attitude weight in V, which only the reward sees): with
+# graph_weight 0.4 the attitude share of V at e_R = eps_R is 2.5e-4 at c_att 1, below the
+# default c = 1e-3 where the log stops paying. Earlier runs, with the spheres' surfaces at
+# 0.57 < R from the axis, could not learn the last precision at any c: the formation itself
+# sat in the spheres' potential (0.03 per body), which hid the errors from the reward.
