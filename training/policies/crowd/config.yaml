@@ -3,7 +3,7 @@ scenario: crowd
 overrides:
   reward_mode: log_progress
   n_nearby: 12
-  effort_weight: 0.01
+  effort_weight: 0.05
 baseline: avoidance
 algo: ppo
 timesteps: 40000000
@@ -11,6 +11,7 @@ max_minutes: 30
 num_envs: 32
 seed: 1000000
 torch_threads: 1
+env_threads: 1
 residual: null
 residual_scale: 0.5
 safety_filter: true
@@ -25,7 +26,7 @@ ppo:
   n_steps: 128
   batch_size: 4096
   n_epochs: 5
-  learning_rate: 0.0003
+  learning_rate: linear:3e-4
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2
