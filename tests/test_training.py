@@ -241,3 +241,14 @@ def test_every_shipped_policy_loads_on_its_scenario_and_acts_in_its_action_space
             assert env.action_space(a).contains(acts[a]), (name, a)
         info = json.load(open(os.path.join(path, "train_info.json")))
         assert info["timesteps"] > 0 and info["wall_s"] > 0 and info["segments"][0]["command"]
+
+
+def test_each_shipped_policy_was_trained_by_its_shipped_config():
+    """``training/configs/<name>.yaml`` is the config a shipped policy ran with, so that
+    ``python -m training.train --scenario <name>`` reproduces it."""
+    from training.shipped import shipped_policies
+
+    for name, (_, _, path, _) in shipped_policies().items():
+        shipped = tc.load_config(tc.config_path(name))
+        as_run = tc.load_config(os.path.join(path, "config.yaml"))
+        assert shipped == as_run, name

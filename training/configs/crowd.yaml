@@ -9,5 +9,5 @@ timesteps: 40000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
-# second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
-# succeeded but used 2.6x the baseline's effort
+# This is the shipped (second) run's config; the first (effort 0.01, constant lr) also
+# synchronized every start behind the filter, in 6.9 s instead of 5.9 s (median, seeds 0-9).

@@ -5,12 +5,11 @@
 # policy transfers to other ring sizes). effort_weight: without it learned policies used 2-9x
 # the analytic effort in the first probe.
 scenario: nonholonomic
-overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.05}
+overrides: {reward_mode: log_progress, constraints: 1, n_nearby: 0, effort_weight: 0.01}
 baseline: nonholonomic
 timesteps: 30000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
-ppo: {learning_rate: 'linear:3e-4'}
-# second run: effort_weight 0.05 and a linear lr decay; the first (effort 0.01, constant lr)
-# succeeded but used 7x the baseline's effort (75 % of it after
-# synchronizing: the bodies kept moving together, which V does not see)
+# This is the shipped run's config. A second run with effort_weight 0.05 and a linear lr decay
+# also synchronized every start but took 17.4 s (median, seeds 0-19) instead of 10.3 s and
+# used more effort, not less (52 vs 43 per body; the oracle law uses 5.7): see docs/RESULTS.md.
