@@ -3,8 +3,9 @@
     python benchmarks/training_speed.py            # about 2 minutes
     python benchmarks/training_speed.py --quick    # about 20 s
 
-1. ``training.make_vec_env`` with random actions: agent-steps per second at 1, 64 and 1,024
-   envs of 10 bodies (``crowd`` with ``n_agents=10``, collisions on, auto-resets included), bare
+1. ``training.make_vec_env`` with random actions, one numba thread (training's default):
+   agent-steps per second at 1, 64 and 1,024 envs of 10 bodies (``crowd`` with ``n_agents=10``,
+   collisions on, auto-resets included), bare
    and through the safety filter (``baselines.safety``), as training with ``safety_filter`` runs.
 2. A PPO run with the shipped ``sync`` config's settings (32 envs): the time spent inside the vec
    env (``step_wait`` and ``reset``) against the whole ``learn`` call, one torch thread.
@@ -28,7 +29,7 @@ from training.train import action_filter  # noqa: E402
 
 
 def vec_rate(num_envs: int, seconds: float, safety: bool) -> float:
-    v = make_vec_env("crowd", num_envs, seed=0, n_agents=10)
+    v = make_vec_env("crowd", num_envs, seed=0, threads=1, n_agents=10)
     if safety:
         v.action_filter = action_filter({"residual": None, "safety_filter": True}, v)
     v.reset()
@@ -48,11 +49,12 @@ def ppo_split(timesteps: int) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from training.config import config_path, load_config
+    from training.config import config_path, learning_rate, load_config
 
     torch.set_num_threads(1)
     cfg = load_config(config_path("sync"))
-    v = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=0, **cfg["overrides"])
+    v = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=0, threads=cfg["env_threads"],
+                     **cfg["overrides"])
     spent = {"env": 0.0}
     step_wait, reset = v.step_wait, v.reset
 
@@ -68,9 +70,10 @@ def ppo_split(timesteps: int) -> dict:
     v.step_wait, v.reset = timed(step_wait), timed(reset)
     norm = VecNormalize(v, gamma=cfg["ppo"]["gamma"], **cfg["vec_normalize"])
     pol = cfg["policy"]
+    ppo = dict(cfg["ppo"], learning_rate=learning_rate(cfg["ppo"]["learning_rate"]))
     model = PPO("MlpPolicy", norm, seed=0, device="cpu", policy_kwargs=dict(
         net_arch=pol["net_arch"], log_std_init=pol["log_std_init"],
-        activation_fn=torch.nn.Tanh), **cfg["ppo"])
+        activation_fn=torch.nn.Tanh), **ppo)
     model.learn(cfg["ppo"]["n_steps"] * v.num_envs)  # warm-up rollout (compiles)
     spent["env"] = 0.0
     t0 = time.perf_counter()

@@ -147,13 +147,16 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True) -> 
                                                   "results": [r.to_dict() for r in ok]}),
                                         indent=1, allow_nan=False))
     if plots and ok and ok[0].series:
-        written += overlay_plots(ok, folder, title=name)
+        # the learned entries and the shipped baseline; every entry stays in the table
+        baseline = shipped_policies()[name][3]
+        shown = [r for r in ok if r.policy.startswith("learned") or r.policy == baseline]
+        written += overlay_plots(shown, folder, title=name)
     return written
 
 
 def overlay_plots(results: list, folder: str, title: str) -> list:
     """Median (line) and 25-75 % band of e_p, e_R and clearance over time, one colour per
-    policy, on shared axes."""
+    policy of ``results``, on shared axes."""
     from matplotlib.figure import Figure
 
     from baselines.plots import band
