@@ -125,6 +125,10 @@ def table(name: str, results: list, extra: dict | None = None) -> str:
         s = r.summary
         lines.append("| " + " | ".join([r.policy] + [fmt(k, s[k]) for _, k in COLUMNS[1:]])
                      + " |")
+    if meta.get("safety_filter"):
+        lines += ["", f"`learned ({name})` trained through the safety filter: "
+                      f"`learned ({name}) + filter` is the policy as trained; the row without "
+                      "the filter shows how much it leans on it."]
     skipped = [r for r in results if isinstance(r, NotApplicable)]
     if skipped:
         lines += ["", "Not applicable: " + "; ".join(f"{r.policy} ({r.reason.split(';')[0]})"
@@ -230,8 +234,13 @@ def main(argv=None) -> int:
     if not shipped:
         print("error: no shipped policies under training/policies/", file=sys.stderr)
         return 2
-    names = [n for n in shipped if (not args.policy or n in args.policy)
-             and (not args.scenario or shipped[n][0] in args.scenario)]
+    from envs import SCENARIOS
+
+    order = list(SCENARIOS)  # the scenarios' order (sync first), then by name
+    names = sorted((n for n in shipped if (not args.policy or n in args.policy)
+                    and (not args.scenario or shipped[n][0] in args.scenario)),
+                   key=lambda n: (order.index(shipped[n][0]) if shipped[n][0] in order
+                                  else len(order), n))
     unknown = [n for n in args.policy if n not in shipped] + \
         [s for s in args.scenario if s not in {v[0] for v in shipped.values()}]
     if unknown or not names:
