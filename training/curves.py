@@ -1,6 +1,6 @@
 """Learning curves of the shipped policies, from each one's ``curve.csv`` (numpy, matplotlib).
 
-    python -m training.curves --out docs/results/training    # one PNG per policy, and all.png
+    python -m training.curves --out runs/curves    # curve_<name>.png per shipped policy
 
 Each row of ``curve.csv`` is one PPO rollout: the SPEC 7 figures of the episodes that ended in
 it (stochastic policy, training starts), against agent-steps and wall time. Plotted: success
@@ -68,11 +68,17 @@ def plot_policy(name: str, folder: str, path: str, eps=(0.1, 0.05)) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m training.curves", description=__doc__.split(
         "\n\n")[0])
-    p.add_argument("--out", required=True, help="directory for the PNGs")
+    p.add_argument("--out", required=True, help="directory for the PNGs (refused if not empty)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the curve_*.png this tool wrote there (nothing else)")
     args = p.parse_args(argv)
-    from baselines.output import prepare_out_dir
+    from baselines.output import OutputError, prepare_out_dir
 
-    prepare_out_dir(args.out, overwrite=True, patterns=("curve_*.png",))
+    try:
+        prepare_out_dir(args.out, overwrite=args.overwrite, patterns=("curve_*.png",))
+    except OutputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     from envs.scenarios import make_config
 
     for name, (scenario, overrides, folder, _) in shipped_policies().items():
