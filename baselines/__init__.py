@@ -24,6 +24,18 @@ def make(name: str, env, **gains) -> Policy:
     return policy
 
 
+def applicable(env) -> list:
+    """A policy for ``env`` of every registered controller that accepts it (those whose SPEC
+    assumptions ``env`` breaks are left out)."""
+    out = []
+    for name in POLICIES:
+        try:
+            out.append(make(name, env))
+        except ValueError:
+            pass
+    return out
+
+
 def __getattr__(name):
     # ``baselines.evaluate`` is both the harness module (``python -m baselines.evaluate``) and,
     # being a callable module, the function ``evaluate``; imported lazily so that ``-m`` does
@@ -35,4 +47,4 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["POLICIES", "Policy", "evaluate", "make"]
+__all__ = ["POLICIES", "Policy", "applicable", "evaluate", "make"]

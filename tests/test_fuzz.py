@@ -292,13 +292,7 @@ def _rendezvous_start(env):
 
 # ---------------------------------------------------------------------- one case
 def _policies(env):
-    out = []
-    for name in baselines.POLICIES:
-        try:
-            out.append(baselines.make(name, env))
-        except ValueError:
-            pass
-    return out
+    return baselines.applicable(env)
 
 
 @pytest.mark.parametrize("case", range(CASES))

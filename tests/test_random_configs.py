@@ -41,12 +41,7 @@ def test_random_config_stays_finite_and_in_its_spaces(draw):
         env = rigid_body_sync_v0.parallel_env(sc, **kw)
     except (ValueError, KeyError):
         pytest.skip(f"drawn config invalid by design: {sc} {kw}")
-    policies = []
-    for name in baselines.POLICIES:
-        try:
-            policies.append(baselines.make(name, env))
-        except ValueError:
-            pass
+    policies = baselines.applicable(env)
     obs, infos = env.reset(seed=int(rng.integers(2**31)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
