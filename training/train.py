@@ -28,7 +28,6 @@ import json
 import math
 import os
 import platform
-import shutil
 import sys
 import time
 
@@ -39,37 +38,28 @@ from .config import config_path, dump, learning_rate, load_config
 #: what this tool writes into --out (all that --overwrite may clear)
 OUTPUTS = ("config.yaml", "curve.csv", "tb", "checkpoints", "model.zip", "vecnormalize.pkl",
            "policy.npz", "train_info.json", "eval.json")
+#: the file names under those (checkpoints/, tb/) that --overwrite deletes
+_OUTPUT_PATTERNS = tuple(o for o in OUTPUTS if "." in o) + (
+    "model_*.zip", "vecnormalize_*.pkl", "events.out.tfevents.*", "*.tmp")
 CURVE_FIELDS = ("timesteps", "wall_s", "episodes", "success_rate", "collision_rate",
                 "e_p_median", "e_R_median", "min_clearance_min", "first_sync_time_median",
                 "return_mean", "agent_steps_per_s")
 
 
 def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
-    """Check ``out`` before any work: a directory (created), empty, unless ``resume`` (must hold
-    a run) or ``overwrite`` (this tool's files in it are removed)."""
-    if resume and overwrite:
-        raise ValueError("give --resume or --overwrite, not both")
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise ValueError(f"--out {out!r} is a file, not a directory")
-    present = sorted(os.listdir(out)) if os.path.isdir(out) else []
-    if resume:
-        if "config.yaml" not in present:
-            raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
-        return
-    if present and not overwrite:
-        raise ValueError(f"--out {out!r} is not empty ({', '.join(present[:5])}"
-                         f"{', ...' if len(present) > 5 else ''}); pass --resume to continue the "
-                         f"run in it or --overwrite to replace it")
-    foreign = [p for p in present if p not in OUTPUTS]
-    if foreign:
-        raise ValueError(f"--overwrite: {out!r} holds files this tool did not write "
-                         f"({', '.join(foreign[:5])}); choose another --out")
-    for name in present:
-        path = os.path.join(out, name)
-        shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
-    os.makedirs(out, exist_ok=True)
-    if not os.access(out, os.W_OK):
-        raise ValueError(f"--out {out!r} is not writable")
+    """Check ``out`` before any work (:func:`baselines.output.prepare_out_dir`): a directory
+    (created), empty, unless ``resume`` (must hold a run) or ``overwrite`` (this tool's files
+    in it are removed; a folder holding anything else is refused)."""
+    from baselines.output import prepare_out_dir
+
+    if resume and not overwrite and not os.path.exists(os.path.join(out, "config.yaml")):
+        raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
+    if overwrite and os.path.isdir(out):
+        foreign = [p for p in sorted(os.listdir(out)) if p not in OUTPUTS]
+        if foreign:
+            raise ValueError(f"--overwrite: {out!r} holds files this tool did not write "
+                             f"({', '.join(foreign[:5])}); choose another --out")
+    prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
 def latest_checkpoint(out: str):
