@@ -100,6 +100,43 @@ def test_parallel_envs_are_bit_identical_to_serial(scenario, overrides):
             assert np.array_equal(x, y)
 
 
+@pytest.mark.parametrize("scenario, overrides", [
+    ("crowd", dict(n_agents=32, max_steps=25)),
+    ("formation_obstacles", dict(reward_mode="log_progress")),
+    ("nonholonomic", dict(constraints=2, reward_mode="progress")),
+    ("gap_swap", {}),
+    ("sync", dict(reward_mode="global", n_agents=2, graph="line")),
+])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_few_bodies_kernels_are_bit_identical_to_the_full_ones(scenario, overrides, threads):
+    """Up to SMALL_BODIES bodies the kernels without the grid and the pruned diameters (faster
+    to compile) step, sense, score and auto-reset exactly as the full kernels do."""
+    from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
+
+    cfg = make_config(scenario, **overrides)
+    assert cfg.n_agents <= SMALL_BODIES
+    seeds = list(range(5))
+    small = BatchSim(cfg, len(seeds), threads=threads)
+    full = BatchSim(cfg, len(seeds), threads=threads)
+    assert small._kernels is _SMALL
+    full._small = False
+    assert full._kernels is _FULL
+    a = _run(small, seeds, 30)
+    b = _run(full, seeds, 30)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            assert np.array_equal(u, v)
+
+
+def test_the_kernel_follows_the_body_count_and_force_grid():
+    from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
+
+    assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES))._kernels is _SMALL
+    assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES + 1))._kernels is _FULL
+    assert BatchSim(make_config("crowd", n_agents=10), force_grid=True)._kernels is _FULL
+
+
 def test_thread_count_is_per_batch_and_checked():
     import numba
 

@@ -12,7 +12,6 @@ import pytest
 from gymnasium.utils import seeding
 
 from envs import rigid_body_sync_v0
-from envs.core.batch import _kernel as _step_kernel
 from envs.core.initial import sample_poses
 from envs.core.metrics import sync_errors_dense
 from envs.core.potentials import obstacle_distances, potential_shares
@@ -147,10 +146,13 @@ def test_a_clone_reuses_the_compiled_step(clone):
     env = make("formation_obstacles")
     env.reset(seed=0)
     env.step({a: np.zeros(env.action_space(a).shape) for a in env.agents})
-    compiled = len(_step_kernel.signatures)
+    kernel = env.unwrapped._sim._kernels[0]
+    compiled = len(kernel.signatures)
+    assert compiled >= 1
     twin = clone(env)
     twin.step({a: np.zeros(twin.action_space(a).shape) for a in twin.agents})
-    assert len(_step_kernel.signatures) == compiled
+    assert twin.unwrapped._sim._kernels[0] is kernel
+    assert len(kernel.signatures) == compiled
     assert not twin.config.offsets.flags.writeable
     assert not twin.unwrapped.action_model.basis.flags.writeable
 

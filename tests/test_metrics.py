@@ -5,9 +5,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from envs.core.metrics import (
+    SMALL_BODIES,
     _diameter,
     _diameter_dense,
     _quat,
+    errors_env,
+    errors_env_small,
+    errors_workspace,
     is_synchronized,
     sync_errors,
     sync_errors_dense,
@@ -22,11 +26,21 @@ def quats(R):
     return q
 
 
+def small_errors(p, R):
+    n = len(p)
+    return errors_env_small(np.ascontiguousarray(p, dtype=float),
+                            np.ascontiguousarray(R, dtype=float), np.zeros((n, 3)),
+                            errors_workspace(n))
+
+
 def check_positions(z):
-    """Pruned == every-pair maximum of the same distance, bit for bit; == numpy within 1e-12."""
+    """Pruned == every-pair maximum of the same distance, bit for bit; == numpy within 1e-12.
+    Up to SMALL_BODIES points the few-bodies kernel's errors give the same bits."""
     z = np.ascontiguousarray(z, dtype=float)
     got = _diameter(z, False)
     assert got == _diameter_dense(z, False)
+    if len(z) <= SMALL_BODIES:
+        assert small_errors(z, np.tile(np.eye(3), (len(z), 1, 1)))[0] == got
     ref = np.linalg.norm(z[:, None] - z[None], axis=-1).max() if len(z) > 1 else 0.0
     assert abs(got - ref) <= 1e-12 * max(1.0, ref)
 
@@ -36,6 +50,8 @@ def check_attitudes(R):
     q = quats(R)
     got = _diameter(q, True)
     assert got == _diameter_dense(q, True)
+    if len(R) <= SMALL_BODIES:
+        assert small_errors(np.zeros((len(R), 3)), R)[1] == got
     _, ref = sync_errors_dense(np.zeros((len(R), 3)), R, np.zeros((len(R), 3)))
     assert abs(got - ref) <= 1e-12 * max(1.0, ref)
     return got
@@ -100,6 +116,18 @@ def attitude_clouds():
 @pytest.mark.parametrize("name,R", list(attitude_clouds()), ids=[c[0] for c in attitude_clouds()])
 def test_attitude_diameter_is_exact(name, R):
     check_attitudes(R)
+
+
+@pytest.mark.parametrize("name,R", list(attitude_clouds()), ids=[c[0] for c in attitude_clouds()])
+def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
+    """errors_env_small (the few-bodies kernel's) == errors_env on every cloud's first n rows."""
+    rng = np.random.default_rng(7)
+    for n in sorted({m for m in (1, 2, 3, 7, SMALL_BODIES) if m <= len(R)}):
+        Rn = np.ascontiguousarray(R[:n])
+        p = rng.normal(size=(n, 3)) * rng.uniform(1e-9, 1e3)
+        off = rng.normal(size=(n, 3))
+        ref = errors_env(p, Rn, off, np.empty((n, 4)), np.empty((n, 3)))
+        assert errors_env_small(p, Rn, off, errors_workspace(n)) == ref
 
 
 def test_many_random_clouds_both_errors():

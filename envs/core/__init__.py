@@ -100,16 +100,17 @@ def _install_cache_locators() -> None:
 
 _install_cache_locators()
 
-# a cold compile of the step: about 15 s of CPU on the 2-core project machine (benchmarks/README.md)
-_COMPILE_SECONDS = 20
+# a cold compile of the step on the 2-core project machine (benchmarks/README.md)
+_COMPILE_SECONDS = 25
 _noticed = set()
 _notice_lock = threading.Lock()
 
 
 @contextmanager
-def compile_notice(key: str, delay: float = 0.5):
+def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS):
     """Run the body; if this is the first body run under ``key`` in the process and it takes
-    longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr."""
+    longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr,
+    with ``seconds`` as the expected compile time."""
     with _notice_lock:
         first = key not in _noticed
         _noticed.add(key)
@@ -119,7 +120,7 @@ def compile_notice(key: str, delay: float = 0.5):
 
     def say():
         print(f"{_APP}: compiling the simulation kernels with numba (first run only, up to "
-              f"about {_COMPILE_SECONDS} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+              f"about {seconds} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
 
     timer = threading.Timer(delay, say)
     timer.daemon = True

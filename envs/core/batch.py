@@ -33,7 +33,9 @@ from . import compile_notice
 from .constraints import ActionModel
 from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
-from .metrics import errors_env_ws, errors_workspace_jit
+from .metrics import SMALL_BODIES, errors_env_small, errors_env_ws, errors_workspace_jit
+from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
+                         visit_all_pairs)
 from .sensing import sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_1
 
@@ -101,9 +103,12 @@ def _workspace(n, k_near, k_obs):
 # alone and again inside every caller: ~7% less CPU for a cold compile, same results.
 @njit(cache=True, nogil=True, inline="always")
 def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
-              t, ncoll, terminated, truncated, ws):
+              t, ncoll, terminated, truncated, ws, structure, visitor, errors):
     """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its
-    observations, ``V``, clearances, hits and errors only."""
+    observations, ``V``, clearances, hits and errors only. ``structure``, ``visitor``, ``errors``:
+    the compiled neighbour search and errors, for any number of bodies or for few (:func:`_kernel`,
+    :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
+    first-class functions and called indirectly."""
     n = p.shape[1]
     dt = fc[_F_DT]
     scale = fc[_F_SCALE]
@@ -137,10 +142,10 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
     sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
                  fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
                  ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
-                 ic[_I_GRID] != 0, sws)
+                 structure(p[e], fc[_F_S], ic[_I_GRID] != 0), visitor, sws)
     every = ic[_I_EVERY]
     if sense_only or every == 1 or (t[e] + 1) % every == 0:
-        ep[e], eR[e] = errors_env_ws(p[e], R[e], offsets, ews)
+        ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
     if sense_only:
         return
     if mode == 2:
@@ -170,28 +175,24 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
     truncated[e] = t[e] >= ic[_I_MAXSTEPS] and nh == 0
 
 
-@njit(cache=True, nogil=True)
-def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
-            rew, t, ncoll, terminated, truncated):
-    """:func:`_env_step` for every env flagged in ``active`` (``auto``: every env not done)."""
+# The kernels: one pair (serial, threads) per choice of neighbour search and errors. The few-bodies
+# pair gives the same results bit for bit where it applies (SMALL_BODIES) and compiles in about
+# half the time, since it leaves out the cell grid and the pruned diameters.
+@njit(cache=True, nogil=True, inline="always")
+def _serial(structure, visitor, errors, sense_only, active, auto, p, R, actions, fc, ic, twist,
+            obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     arrs = _unpack_jit(fc, ic, n)
     ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
     for e in range(p.shape[0]):
         if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
             _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep,
-                      eR, rew, t, ncoll, terminated, truncated, ws)
+                      eR, rew, t, ncoll, terminated, truncated, ws, structure, visitor, errors)
 
 
-
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-                     hit, ep, eR, rew, t, ncoll, terminated, truncated):
-    """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
-    threads, each with its own scratch: every env is computed by the same code on the same data
-    as in the serial kernel, so results are bit-identical."""
+@njit(cache=True, nogil=True, inline="always")
+def _threaded(structure, visitor, errors, chunks, sense_only, active, auto, p, R, actions, fc, ic,
+              twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     E = p.shape[0]
     arrs = _unpack_jit(fc, ic, n)
@@ -200,7 +201,53 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
         for e in range(c * E // chunks, (c + 1) * E // chunks):
             if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
                 _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
-                          ep, eR, rew, t, ncoll, terminated, truncated, ws)
+                          ep, eR, rew, t, ncoll, terminated, truncated, ws, structure, visitor,
+                          errors)
+
+
+@njit(cache=True, nogil=True)
+def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
+            rew, t, ncoll, terminated, truncated):
+    """:func:`_env_step` for every env flagged in ``active`` (``auto``: every env not done)."""
+    _serial(search_structure, visit, errors_env_ws, sense_only, active, auto, p, R, actions, fc,
+            ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+                     hit, ep, eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
+    threads, each with its own scratch: every env is computed by the same code on the same data
+    as in the serial kernel, so results are bit-identical."""
+    _threaded(search_structure, visit, errors_env_ws, chunks, sense_only, active, auto, p, R,
+              actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+              truncated)
+
+
+@njit(cache=True, nogil=True)
+def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
+                  eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_kernel` for at most ``SMALL_BODIES`` bodies and no forced grid: all pairs."""
+    _serial(all_pairs_structure, visit_all_pairs, errors_env_small, sense_only, active, auto, p,
+            R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+            truncated)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
+                           clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_kernel_parallel` for what :func:`_kernel_small` serves."""
+    _threaded(all_pairs_structure, visit_all_pairs, errors_env_small, chunks, sense_only, active,
+              auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
+              terminated, truncated)
+
+
+#: the kernels by their search: (serial, threads), for any number of bodies / for few
+_FULL = (_kernel, _kernel_parallel)
+_SMALL = (_kernel_small, _kernel_parallel_small)
+# all pairs below the grid's threshold, every pair of the errors: both as the full kernel does
+if not SMALL_BODIES < GRID_MIN_BODIES:
+    raise ImportError("envs.core.batch: the few-bodies kernel would skip the grid it must use")
 
 
 def seeded_rng(seed: int) -> np.random.Generator:
@@ -237,6 +284,7 @@ class BatchSim:
         self.layout = ObservationLayout(cfg.graph.max_degree, k_near, cfg.n_obstacle_slots)
         self._csr = cfg.graph.csr()
         self._force_grid = bool(force_grid)
+        self._small = n <= SMALL_BODIES and not self._force_grid
         self._fc, self._ic = _pack(cfg, self.action_model.basis, self._csr, self._force_grid,
                                    k_near, self.metrics_every)
         self._sites = lattice_sites(cfg) if cfg.init == "lattice" else None
@@ -308,7 +356,7 @@ class BatchSim:
                 self._run(True, active, False, sensed)
                 return ~sensed[6][idx].any(axis=1)
 
-            with compile_notice(self._kernel_key(m)):
+            with self._compiling(m):
                 P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
             if fixed_p is not None or fixed_R is not None:
                 for e in range(m):  # validate every env before writing any
@@ -372,8 +420,17 @@ class BatchSim:
         self._run(False, self._no_active if auto else active, auto, self._state_arrays(),
                   actions)
 
-    def _kernel_key(self, envs):
-        return "serial" if min(self.threads, envs) == 1 else "parallel"
+    @property
+    def _kernels(self):
+        """(serial, threads) kernels for this body count (module globals, so a pickled or
+        copied BatchSim reuses the compiled ones)."""
+        return _SMALL if self._small else _FULL
+
+    def _compiling(self, envs):
+        """The first-run notice of the kernel that steps ``envs`` envs (compile times measured
+        in benchmarks/README.md, with a margin for a busy machine)."""
+        return compile_notice((self._small, min(self.threads, envs) > 1),
+                              seconds=15 if self._small else 25)
 
     def _run(self, sense_only, active, auto, state, actions=None):
         """One kernel call on ``state`` (:meth:`_state_arrays`), serial or over threads."""
@@ -383,14 +440,15 @@ class BatchSim:
             actions = self._no_actions(m)
         args = (sense_only, active, auto, p, R, actions, self._fc, self._ic, *rest)
         chunks = min(self.threads, m)
-        with compile_notice(self._kernel_key(m)):
+        serial, threaded = self._kernels
+        with self._compiling(m):
             if chunks == 1:
-                _kernel(*args)
+                serial(*args)
                 return
             before = numba.get_num_threads()
             numba.set_num_threads(chunks)
             try:
-                _kernel_parallel(chunks, *args)
+                threaded(chunks, *args)
             finally:
                 numba.set_num_threads(before)
 

@@ -63,23 +63,31 @@ def _quat(R, q):
 
 
 @njit(cache=True, nogil=True)
+def _fold(x, a, b):
+    """``(|q_a - s q_b|^2, |q_a + s q_b|^2)`` of quaternion rows ``a``, ``b``, with ``s`` the sign
+    of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation)."""
+    s = 0.0
+    for k in range(4):
+        s += x[a, k] * x[b, k]
+    sg = 1.0 if s >= 0.0 else -1.0
+    dm = 0.0
+    dp = 0.0
+    for k in range(4):
+        u = x[a, k] - sg * x[b, k]
+        v = x[a, k] + sg * x[b, k]
+        dm += u * u
+        dp += v * v
+    return dm, dp
+
+
+@njit(cache=True, nogil=True)
 def _dist(x, a, b, angular):
     """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit
     quaternions."""
     if angular:
         # angle between rotations from unit quaternions, with the half-angle form
         # 2 atan2(|qa - qb|, |qa + qb|) (sign-folded) that keeps full precision near 0
-        s = 0.0
-        for k in range(4):
-            s += x[a, k] * x[b, k]
-        sg = 1.0 if s >= 0.0 else -1.0
-        dm = 0.0
-        dp = 0.0
-        for k in range(4):
-            u = x[a, k] - sg * x[b, k]
-            v = x[a, k] + sg * x[b, k]
-            dm += u * u
-            dp += v * v
+        dm, dp = _fold(x, a, b)
         return 4.0 * math.atan2(math.sqrt(dm), math.sqrt(dp))
     s = 0.0
     for k in range(x.shape[1]):
@@ -362,19 +370,71 @@ def _diameter_dense(x, angular):
     return D
 
 
+@njit(cache=True, nogil=True)
+def _points(p, R, offsets, z_buf, quat_buf, idx):
+    """The errors' point sets (SPEC 7): ``z_i = p_i + offset_i`` and each ``R_i``'s unit
+    quaternion; ``idx`` = 0, 1, ..."""
+    for i in range(p.shape[0]):
+        for k in range(3):
+            z_buf[i, k] = p[i, k] + offsets[i, k]
+        _quat(R[i], quat_buf[i])
+        idx[i] = i
+
+
 @njit(cache=True, nogil=True, inline="always")
 def errors_env_ws(p, R, offsets, ws):
     """``(e_p, e_R)`` for one env (SPEC 7), scratch ``ws`` from :func:`errors_workspace`."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
-    n = p.shape[0]
-    for i in range(n):
-        for k in range(3):
-            z_buf[i, k] = p[i, k] + offsets[i, k]
-        _quat(R[i], quat_buf[i])
+    _points(p, R, offsets, z_buf, quat_buf, idx)
     # `angular` as a run-time value: literal True/False would compile every callee twice
     angular = quat_buf.shape[1] == 4
     return (_diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2),
             _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2))
+
+
+@njit(cache=True, nogil=True)
+def _fold_ratio(x, a, b):
+    """``dm / dp`` of :func:`_fold`, the floating-point values :func:`_dist` takes the angle
+    ``4 atan2(sqrt dm, sqrt dp)`` of, which increases with it."""
+    dm, dp = _fold(x, a, b)
+    return dm / dp  # dp = 2 + 2 |q_a . q_b| >= 2 for unit quaternions
+
+
+@njit(cache=True, nogil=True)
+def _angle_all_pairs(x, n):
+    """Largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
+    ``x``, any cloud: the pairs whose :func:`_fold_ratio` is within ``_EVAL`` of the largest are
+    evaluated exactly (a relative ``_EVAL`` in the ratio moves the angle by far more than
+    rounding, so no other pair can hold the maximum)."""
+    best = 0.0
+    for a in range(n - 1):
+        for b in range(a + 1, n):
+            k = _fold_ratio(x, a, b)
+            if k > best:
+                best = k
+    thr = (1.0 - _EVAL) * best
+    val = 0.0
+    for a in range(n - 1):
+        for b in range(a + 1, n):
+            if _fold_ratio(x, a, b) >= thr:
+                d = _dist(x, a, b, True)
+                if d > val:
+                    val = d
+    return val
+
+
+#: up to this many bodies :func:`errors_env_small` gives what :func:`errors_env_ws` gives
+SMALL_BODIES = _ALL_PAIRS
+
+
+@njit(cache=True, nogil=True)
+def errors_env_small(p, R, offsets, ws):
+    """:func:`errors_env_ws` for at most ``SMALL_BODIES`` bodies, bit for bit (both return the
+    largest :func:`_dist` over all pairs, SPEC 7), by checking every pair: far less code to compile
+    than the pruned search, which only pays for more bodies."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
+    _points(p, R, offsets, z_buf, quat_buf, idx)
+    return _all_pairs(z_buf, idx, p.shape[0], False), _angle_all_pairs(quat_buf, p.shape[0])
 
 
 @njit(cache=True, nogil=True)

@@ -228,6 +228,21 @@ def visit(a, p, grid, lo, hi, nb, nid, npos, m):
             sweep_windows(keys, dims, a, lo, hi)
             m = load_cell(ps, order, lo, hi, nb, nid, npos)
         return order[a], m
+    return visit_all_pairs(a, p, grid, lo, hi, nb, nid, npos, m)
+
+
+@njit(cache=True, nogil=True)
+def all_pairs_structure(p, radius, force_grid):
+    """The all-pairs marker, of :func:`search_structure`'s type: what it returns below
+    ``GRID_MIN_BODIES`` without ``force_grid``. A kernel for few bodies calls this and
+    :func:`visit_all_pairs` instead, and so never compiles the grid."""
+    e = np.empty(0, np.int64)
+    return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
+
+
+@njit(cache=True, nogil=True)
+def visit_all_pairs(a, p, grid, lo, hi, nb, nid, npos, m):
+    """:func:`visit` on the all-pairs marker."""
     if a == 0:
         m = load_all(p, nb, nid, npos)
     return a, m
@@ -239,8 +254,7 @@ def search_structure(p, radius, force_grid):
     n = p.shape[0]
     if force_grid or n >= GRID_MIN_BODIES:
         return build_grid(p, radius)
-    e = np.empty(0, np.int64)
-    return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
+    return all_pairs_structure(p, radius, force_grid)
 
 
 @njit(cache=True, nogil=True)

@@ -124,15 +124,18 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
               obs, V, clear, hit, force_grid):
     """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses."""
     sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
-                 u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit, force_grid,
+                 u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit,
+                 search_structure(p, S, force_grid), visit,
                  sense_workspace_jit(p.shape[0], k_near, k_obs))
 
 
 @njit(cache=True, nogil=True, inline="always")
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
-                 obs, V, clear, hit, force_grid, ws):
-    """:func:`sense_env` with scratch ``ws`` from :func:`sense_workspace`.
+                 obs, V, clear, hit, grid, visitor, ws):
+    """:func:`sense_env` with ``grid`` from :func:`~envs.core.neighbours.search_structure`
+    (radius ``S``), ``visitor`` :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on
+    the all-pairs marker) and scratch ``ws`` from :func:`sense_workspace`.
 
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
     each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
@@ -146,12 +149,11 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_near = off_nbr + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
     buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
-    grid = search_structure(p, S, force_grid)
     lo[:] = 0
     hi[:] = 0
     loaded = 0
     for pos in range(n):
-        i, loaded = visit(pos, p, grid, lo, hi, nb, nid, npos, loaded)
+        i, loaded = visitor(pos, p, grid, lo, hi, nb, nid, npos, loaded)
         c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
         Ri = R[i]
         row = obs[i]
