@@ -90,3 +90,57 @@ def test_a_read_only_install_caches_in_the_user_cache_dir(tmp_path, cache_home_w
     expected = home if cache_home_writable else tmp_path / "tmp"
     assert cache_dir.startswith(str(expected)), cache_dir
     assert _nbi(cache_dir) and not _nbi(install)
+
+
+_SIGNATURES = """
+import importlib, pkgutil, sys
+import numpy as np
+import envs.core
+from envs.core import warm
+from envs.core.batch import BatchSim
+from envs.scenarios import make_config
+from numba.core.registry import CPUDispatcher
+
+for kind, n in (("small", 10), ("full", 60)):
+    for call in warm.leaves(kind):  # what the helper process compiles
+        call()
+    sim = BatchSim(make_config("crowd", n_agents=n), 2, threads=1)
+    assert sim._small == (kind == "small")
+    sim.reset([np.random.default_rng(0), np.random.default_rng(1)])
+    sim.step(np.zeros((2, n, 6)))
+for info in pkgutil.iter_modules(envs.core.__path__):
+    mod = importlib.import_module("envs.core." + info.name)
+    for name, f in vars(mod).items():
+        if isinstance(f, CPUDispatcher) and len(f.signatures) > 1:
+            print(info.name, name, *f.signatures, sep="\\n  ")
+"""
+
+
+def test_the_compile_helper_compiles_what_the_kernels_call(tmp_path):
+    """The helper's calls (envs.core.warm) use the kernels' argument types, so the kernels load
+    them instead of compiling them, and no core function is compiled twice (e.g. once more for a
+    literal 0): after the helper's calls and a cold reset and step of both kernels, every core
+    function holds one signature."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), RIGID_BODY_SYNC_COMPILE_HELPER="0",
+               PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", _SIGNATURES], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "", "compiled more than once:\n" + out.stdout
+
+
+def test_the_compile_helper_runs_and_is_skipped_when_asked(monkeypatch):
+    from envs.core import warm
+
+    assert subprocess.run([sys.executable, "-m", "envs.core.warm", "nope"], cwd=ROOT,
+                          capture_output=True).returncode == 2
+    with pytest.raises(ValueError, match="kind must be one of"):
+        warm.start("nope")
+    monkeypatch.setenv("RIGID_BODY_SYNC_COMPILE_HELPER", "0")
+    monkeypatch.setattr(warm, "_started", set())
+    assert warm.start("small") is None
+    monkeypatch.setenv("RIGID_BODY_SYNC_COMPILE_HELPER", "1")
+    proc = warm.start("small")
+    if warm._cores() >= 2:
+        assert proc.wait(timeout=300) == 0
+        assert warm.start("small") is None  # once per process

@@ -107,10 +107,10 @@ _notice_lock = threading.Lock()
 
 
 @contextmanager
-def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS):
+def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_slow=None):
     """Run the body; if this is the first body run under ``key`` in the process and it takes
     longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr,
-    with ``seconds`` as the expected compile time."""
+    with ``seconds`` as the expected compile time, and call ``on_slow()`` (from a timer thread)."""
     with _notice_lock:
         first = key not in _noticed
         _noticed.add(key)
@@ -121,6 +121,8 @@ def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS):
     def say():
         print(f"{_APP}: compiling the simulation kernels with numba (first run only, up to "
               f"about {seconds} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+        if on_slow is not None:
+            on_slow()
 
     timer = threading.Timer(delay, say)
     timer.daemon = True

@@ -428,9 +428,13 @@ class BatchSim:
 
     def _compiling(self, envs):
         """The first-run notice of the kernel that steps ``envs`` envs (compile times measured
-        in benchmarks/README.md, with a margin for a busy machine)."""
+        in benchmarks/README.md, with a margin for a busy machine), which also starts the
+        compile helper (:mod:`envs.core.warm`)."""
+        from .warm import start
+
+        kind = "small" if self._small else "full"
         return compile_notice((self._small, min(self.threads, envs) > 1),
-                              seconds=15 if self._small else 25)
+                              seconds=15 if self._small else 25, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
         """One kernel call on ``state`` (:meth:`_state_arrays`), serial or over threads."""

@@ -164,7 +164,7 @@ def _pruned(x, angular, rad, idx, keys):
             c[k] += x[a, k]
     for k in range(d):
         c[k] /= n
-    far = 0
+    far = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for a in range(n):
         s = 0.0
         for k in range(d):
@@ -196,7 +196,7 @@ def _pruned(x, angular, rad, idx, keys):
     if best == 0.0:
         return 0.0  # every point equals the farthest one
     lim = (1.0 - _PRUNE) * best
-    m = 0
+    m = np.int64(0)
     for a in range(n):
         s = rad[a] + rho
         if s * s >= lim:
@@ -434,7 +434,8 @@ def errors_env_small(p, R, offsets, ws):
     than the pruned search, which only pays for more bodies."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
     _points(p, R, offsets, z_buf, quat_buf, idx)
-    return _all_pairs(z_buf, idx, p.shape[0], False), _angle_all_pairs(quat_buf, p.shape[0])
+    euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
+    return _all_pairs(z_buf, idx, p.shape[0], not euclidean), _angle_all_pairs(quat_buf, p.shape[0])
 
 
 @njit(cache=True, nogil=True)

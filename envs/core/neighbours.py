@@ -291,7 +291,7 @@ def _all_lists(p, radius, force_grid, sweep):
     counts = np.zeros(n, np.int64)
     out_j = np.zeros((n, n), np.int64)
     out_d2 = np.zeros((n, n))
-    m = 0
+    m = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for a in range(n):
         if sweep and order.shape[0] > 0:  # as the step visits them
             i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
@@ -331,7 +331,7 @@ def closest_pair(p, radius):
     r2 = radius * radius
     buf_j, buf_d2, lo, hi, nb, nid, npos, d2 = _sweep_scratch(n)
     bi, bj, bd = -1, -1, np.inf
-    m = 0
+    m = np.int64(0)  # (as in _all_lists)
     for a in range(n):
         i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
         c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)

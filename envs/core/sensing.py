@@ -89,7 +89,7 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
                 top_d[rk] = dq
                 top_j[rk] = jq
         return min(m, k)
-    cnt = 0
+    cnt = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for q in range(m):
         d2q = sel_d2[q]
         # the top-k test of _insert, inline: most candidates are not among the k nearest
@@ -151,7 +151,7 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
     lo[:] = 0
     hi[:] = 0
-    loaded = 0
+    loaded = np.int64(0)  # (as in _k_nearest)
     for pos in range(n):
         i, loaded = visitor(pos, p, grid, lo, hi, nb, nid, npos, loaded)
         c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
@@ -215,7 +215,7 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                 row[base + a] = Ri[0, a] * d0 + Ri[1, a] * d1 + Ri[2, a] * d2
             row[base + 3] = 1.0
         # obstacles: closest surface point pt_ik (SPEC 4)
-        cnt = 0
+        cnt = np.int64(0)
         for k in range(K):
             e0 = p[i, 0] - centres[k, 0]
             e1 = p[i, 1] - centres[k, 1]

@@ -1,0 +1,105 @@
+"""A second process for the first compile of a step kernel (the first run, issue 7).
+
+Numba types a kernel's callees one after another, on one core. When a kernel's first compile
+starts (the first-run notice fires), :func:`start` launches ``python -m envs.core.warm KIND``,
+which compiles the callees the kernel reaches last (the errors of SPEC 7 first, then the
+nearest-k selection, the avoidance term, the candidate scan) with the argument types the kernel
+passes, into the same cache; the kernel, reaching them, loads them instead of compiling them. A
+callee that both processes compile is compiled twice, which costs time and nothing else (numba
+writes its cache files atomically). Results never depend on it. It is skipped on one core, with
+``NUMBA_DISABLE_JIT=1``, and when ``RIGID_BODY_SYNC_COMPILE_HELPER=0``.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+
+import numpy as np
+
+from . import CACHE_DIR
+from .metrics import errors_env_small, errors_env_ws, errors_workspace_jit
+from .neighbours import all_pairs_structure, scan, search_structure, visit, visit_all_pairs
+from .potentials import avoidance_1
+from .sensing import _insert, _k_nearest, sense_workspace_jit
+
+KINDS = ("small", "full")
+_started = set()
+_lock = threading.Lock()
+#: the helper processes started here (kept so they are not reaped as garbage while running)
+helpers = []
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def start(kind: str):
+    """Launch the helper for the ``kind`` kernels ("small" or "full") once per process; return
+    its ``Popen``, or ``None`` when it is skipped or already started."""
+    if kind not in KINDS:
+        raise ValueError(f"warm: kind must be one of {KINDS}, got {kind!r}")
+    from numba import config
+
+    if (os.environ.get("RIGID_BODY_SYNC_COMPILE_HELPER", "1") == "0" or config.DISABLE_JIT
+            or _cores() < 2):
+        return None
+    with _lock:
+        if kind in _started:
+            return None
+        _started.add(kind)
+    env = dict(os.environ)
+    if CACHE_DIR:
+        env["NUMBA_CACHE_DIR"] = CACHE_DIR  # where this process's locator writes
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [env.get("PYTHONPATH")] if p])
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "envs.core.warm", kind], env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+    helpers.append(proc)
+    return proc
+
+
+def leaves(kind: str):
+    """The helper's calls for ``kind``, in the order it makes them (the reverse of the kernel's),
+    on a tiny problem whose arrays have the kernel's types (its workspaces' own)."""
+    n, k_near, k_obs = 4, 2, 1
+    p = np.zeros((n, 3))
+    R = np.tile(np.eye(3), (n, 1, 1))
+    off = np.zeros((n, 3))
+    ews = errors_workspace_jit(n)
+    (buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
+     d2w) = sense_workspace_jit(n, k_near, k_obs)
+    if kind == "small":
+        errors, structure, visitor = errors_env_small, all_pairs_structure, visit_all_pairs
+    else:
+        errors, structure, visitor = errors_env_ws, search_structure, visit
+    return [
+        lambda: errors(p, R, off, ews),
+        lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
+        lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, top_d, top_j),
+        lambda: avoidance_1(0.5, 0.1, 1.0),
+        lambda: scan(nb, nid, npos, 0, p[0], 0, 1.0, d2w, buf_j, buf_d2),
+        lambda: visitor(0, p, structure(p, 1.0, False), lo, hi, nb, nid, npos, 0),
+    ]
+
+
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1 or args[0] not in KINDS:
+        print(f"usage: python -m envs.core.warm {{{','.join(KINDS)}}}", file=sys.stderr)
+        return 2
+    for call in leaves(args[0]):
+        call()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
