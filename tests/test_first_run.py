@@ -30,7 +30,8 @@ def test_a_slow_first_call_is_announced_once_on_stderr(capfd):
 
 
 def test_the_cache_follows_numba_cache_dir():
-    assert envs.core.CACHE_DIR == os.environ.get("NUMBA_CACHE_DIR", envs.core.CACHE_DIR)
+    # numba reads an empty NUMBA_CACHE_DIR as unset
+    assert envs.core.CACHE_DIR == (os.environ.get("NUMBA_CACHE_DIR") or envs.core.CACHE_DIR)
     assert not str(envs.core.CACHE_DIR).startswith(str(ROOT / "envs"))
 
 
