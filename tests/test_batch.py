@@ -129,6 +129,27 @@ def test_few_bodies_kernels_are_bit_identical_to_the_full_ones(scenario, overrid
             assert np.array_equal(u, v)
 
 
+@pytest.mark.parametrize("scenario, overrides", [
+    ("crowd", dict(n_agents=300, reward_mode="progress")),
+    ("formation_obstacles", dict(n_agents=260, graph="ring", reward_mode="global",
+                                 init_radius=25.0)),
+])
+def test_a_lone_large_env_split_between_threads_is_bit_identical(scenario, overrides):
+    """One env of at least SPLIT_MIN_BODIES bodies on two threads (its bodies split between
+    them, _kernel_bodies) steps, senses, scores and resets exactly as on one thread."""
+    from envs.core.batch import SPLIT_MIN_BODIES, _kernel_bodies
+
+    cfg = make_config(scenario, **overrides)
+    assert cfg.n_agents >= SPLIT_MIN_BODIES
+    a = _run(BatchSim(cfg, 1, threads=1), [3], 12)
+    b = _run(BatchSim(cfg, 1, threads=2), [3], 12)
+    assert _kernel_bodies.signatures  # the split kernel ran
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            assert np.array_equal(u, v)
+
+
 def test_the_kernel_follows_the_body_count_and_force_grid():
     from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
 

@@ -95,6 +95,7 @@ def test_a_read_only_install_caches_in_the_user_cache_dir(tmp_path, cache_home_w
 
 _SIGNATURES = """
 import importlib, pkgutil, sys
+import numba
 import numpy as np
 import envs.core
 from envs.core import warm
@@ -109,6 +110,10 @@ for kind, n in (("small", 10), ("full", 60)):
     assert sim._small == (kind == "small")
     sim.reset([np.random.default_rng(0), np.random.default_rng(1)])
     sim.step(np.zeros((2, n, 6)))
+if numba.config.NUMBA_NUM_THREADS > 1:  # a lone large env, its bodies split between threads
+    sim = BatchSim(make_config("crowd", n_agents=300), 1, threads=2)
+    sim.reset([np.random.default_rng(0)])
+    sim.step(np.zeros((1, 300, 6)))
 for info in pkgutil.iter_modules(envs.core.__path__):
     mod = importlib.import_module("envs.core." + info.name)
     for name, f in vars(mod).items():

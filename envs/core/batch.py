@@ -102,52 +102,59 @@ def _workspace(n, k_near, k_obs):
 # inside the kernel instead of compiling each as its own library, which LLVM would optimize once
 # alone and again inside every caller: ~7% less CPU for a cold compile, same results.
 @njit(cache=True, nogil=True, inline="always")
-def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
-              t, ncoll, terminated, truncated, ws, structure, visitor, errors):
-    """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its
-    observations, ``V``, clearances, hits and errors only. ``structure``, ``visitor``, ``errors``:
-    the compiled neighbour search and errors, for any number of bodies or for few (:func:`_kernel`,
-    :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
-    first-class functions and called indirectly."""
+def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, Rt, pt, a):
+    """Bodies ``i0 <= i < i1`` of env ``e``: decode the actions, integrate on SE(3), and keep
+    each body's effort and previous ``V_i``; ``Rt``, ``pt``, ``a`` are scratch."""
+    for i in range(i0, i1):
+        # decode: twist = basis_i @ clip(a, -1, 1)  (SPEC 4)
+        for c in range(6):
+            x = actions[e, i, c]
+            a[c] = -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
+        for k in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += basis[i, k, c] * a[c]
+            twist[e, i, k] = acc
+        se3_step_1(R[e, i], p[e, i], twist[e, i, :3], twist[e, i, 3:], dt, Rt, pt)
+        for k in range(3):  # element copies: an array assignment compiles a shape check
+            p[e, i, k] = pt[k]
+            for c in range(3):
+                R[e, i, k, c] = Rt[k, c]
+        s = 0.0
+        for k in range(6):
+            s += twist[e, i, k] * twist[e, i, k]
+        effort[i] = s * dt
+        Vprev[i] = V[e, i]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws):
+    """:func:`~envs.core.sensing.sense_env_ws` of env ``e``'s search positions
+    ``pos0 <= pos < pos1``."""
+    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
+    sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
+                 fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
+                 ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
+                 grid, visitor, pos0, pos1, sws)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _score(e, sense_only, p, R, ic, fc, offsets, V, hit, ep, eR, rew, t, ncoll, terminated,
+           truncated, Vprev, effort, errors, ews):
+    """Env ``e`` after its bodies moved and sensed: the errors (every ``metrics_every`` steps),
+    then, unless ``sense_only``, rewards, step and collision counts and episode flags."""
     n = p.shape[1]
+    every = ic[_I_EVERY]
+    if sense_only or every == 1 or (t[e] + 1) % every == 0:
+        ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
+    if sense_only:
+        return
     dt = fc[_F_DT]
     scale = fc[_F_SCALE]
     effort_w = fc[_F_EFFORT]
     penalty = fc[_F_PENALTY]
     log_c = fc[_F_LOGC]
     mode = ic[_I_MODE]
-    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
-    Rt, pt, a, Vprev, effort, sws, ews = ws
-    if not sense_only:
-        for i in range(n):
-            # decode: twist = basis_i @ clip(a, -1, 1)  (SPEC 4)
-            for c in range(6):
-                x = actions[e, i, c]
-                a[c] = -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
-            for k in range(6):
-                acc = 0.0
-                for c in range(6):
-                    acc += basis[i, k, c] * a[c]
-                twist[e, i, k] = acc
-            se3_step_1(R[e, i], p[e, i], twist[e, i, :3], twist[e, i, 3:], dt, Rt, pt)
-            for k in range(3):  # element copies: an array assignment compiles a shape check
-                p[e, i, k] = pt[k]
-                for c in range(3):
-                    R[e, i, k, c] = Rt[k, c]
-            s = 0.0
-            for k in range(6):
-                s += twist[e, i, k] * twist[e, i, k]
-            effort[i] = s * dt
-            Vprev[i] = V[e, i]
-    sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
-                 fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
-                 ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
-                 structure(p[e], fc[_F_S], ic[_I_GRID] != 0), visitor, sws)
-    every = ic[_I_EVERY]
-    if sense_only or every == 1 or (t[e] + 1) % every == 0:
-        ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
-    if sense_only:
-        return
     if mode == 2:
         tot = 0.0
         for i in range(n):
@@ -173,6 +180,48 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
     ncoll[e] += nh
     terminated[e] = nh > 0
     truncated[e] = t[e] >= ic[_I_MAXSTEPS] and nh == 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
+              t, ncoll, terminated, truncated, ws, structure, visitor, errors):
+    """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its
+    observations, ``V``, clearances, hits and errors only. ``structure``, ``visitor``, ``errors``:
+    the compiled neighbour search and errors, for any number of bodies or for few (:func:`_kernel`,
+    :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
+    first-class functions and called indirectly."""
+    n = p.shape[1]
+    Rt, pt, a, Vprev, effort, sws, ews = ws
+    if not sense_only:
+        _move(e, 0, n, p, R, actions, arrs[0], fc[_F_DT], twist, V, Vprev, effort, Rt, pt, a)
+    grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+    # np.int64(0), not 0: a literal would compile the visitor once more, for Literal[int](0)
+    _sense(e, np.int64(0), n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws)
+    _score(e, sense_only, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
+           truncated, Vprev, effort, errors, ews)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
+                    ep, eR, rew, t, ncoll, terminated, truncated, ws):
+    """:func:`_env_step` (full search and errors) with env ``e``'s bodies split into ``chunks``
+    runs moved, then sensed, by numba's threads, each run with its own scratch; the errors and
+    rewards after them on one thread. Each body's results depend on its own data only, so they
+    are the serial ones bit for bit."""
+    n = p.shape[1]
+    Rt, pt, a, Vprev, effort, sws, ews = ws
+    k_near = ic[_I_KNEAR]
+    k_obs = ic[_I_KOBS]
+    if not sense_only:
+        for c in prange(chunks):
+            _move(e, c * n // chunks, (c + 1) * n // chunks, p, R, actions, arrs[0], fc[_F_DT],
+                  twist, V, Vprev, effort, np.empty((3, 3)), np.empty(3), np.empty(6))
+    grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+    for c in prange(chunks):
+        _sense(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear, hit,
+               grid, visit, sense_workspace_jit(n, k_near, k_obs))
+    _score(e, sense_only, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
+           truncated, Vprev, effort, errors_env_ws, ews)
 
 
 # The kernels: one pair (serial, threads) per choice of neighbour search and errors. The few-bodies
@@ -242,11 +291,27 @@ def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, 
               terminated, truncated)
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _kernel_bodies(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+                   hit, ep, eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_kernel` with each env's bodies split between ``chunks`` threads
+    (:func:`_env_step_split`): for an env too large to wait for one thread, bit-identical."""
+    n = p.shape[1]
+    arrs = _unpack_jit(fc, ic, n)
+    ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
+    for e in range(p.shape[0]):
+        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+            _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V,
+                            clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws)
+
+
+#: from this many bodies a lone env's bodies are split between the threads (_kernel_bodies)
+SPLIT_MIN_BODIES = 256
 #: the kernels by their search: (serial, threads), for any number of bodies / for few
 _FULL = (_kernel, _kernel_parallel)
 _SMALL = (_kernel_small, _kernel_parallel_small)
 # all pairs below the grid's threshold, every pair of the errors: both as the full kernel does
-if not SMALL_BODIES < GRID_MIN_BODIES:
+if not SMALL_BODIES < min(GRID_MIN_BODIES, SPLIT_MIN_BODIES):
     raise ImportError("envs.core.batch: the few-bodies kernel would skip the grid it must use")
 
 
@@ -433,7 +498,8 @@ class BatchSim:
         from .warm import start
 
         kind = "small" if self._small else "full"
-        return compile_notice((self._small, min(self.threads, envs) > 1),
+        return compile_notice((self._small, min(self.threads, envs) > 1,
+                               envs == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES),
                               seconds=15 if self._small else 25, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
@@ -446,7 +512,10 @@ class BatchSim:
         chunks = min(self.threads, m)
         serial, threaded = self._kernels
         with self._compiling(m):
-            if chunks == 1:
+            if m == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES:
+                chunks = self.threads
+                threaded = _kernel_bodies
+            elif chunks == 1:
                 serial(*args)
                 return
             before = numba.get_num_threads()

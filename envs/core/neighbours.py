@@ -218,17 +218,22 @@ scan_workspace_jit = njit(cache=True, nogil=True)(scan_workspace)
 
 
 @njit(cache=True, nogil=True)
-def visit(a, p, grid, lo, hi, nb, nid, npos, m):
-    """Body at search position ``a`` (visited for ``a = 0, 1, ...``) and the count of loaded
-    candidates: on the grid, the windows sweep to its cell and the cell is loaded when ``a``
-    starts one; all pairs load every body once. Then :func:`scan` with ``me = a``."""
+def visit(a, first, p, grid, lo, hi, nb, nid, npos, m):
+    """Body at search position ``a`` (visited for ``a = first, first + 1, ...``) and the count
+    of loaded candidates: on the grid, the windows are searched for the cell of ``first``, sweep
+    to each later cell and the cell is loaded when ``a`` starts one; all pairs load every body
+    once. Then :func:`scan` with ``me = a``. Runs from different ``first`` (threads over one
+    env's bodies) load each cell's candidates in the same order."""
     order, keys, _, dims, ps = grid
     if order.shape[0] > 0:
-        if a == 0 or keys[a] != keys[a - 1]:
+        if a == first:
+            search_windows(keys, dims, a, lo, hi)
+            m = load_cell(ps, order, lo, hi, nb, nid, npos)
+        elif keys[a] != keys[a - 1]:
             sweep_windows(keys, dims, a, lo, hi)
             m = load_cell(ps, order, lo, hi, nb, nid, npos)
         return order[a], m
-    return visit_all_pairs(a, p, grid, lo, hi, nb, nid, npos, m)
+    return visit_all_pairs(a, first, p, grid, lo, hi, nb, nid, npos, m)
 
 
 @njit(cache=True, nogil=True)
@@ -241,9 +246,9 @@ def all_pairs_structure(p, radius, force_grid):
 
 
 @njit(cache=True, nogil=True)
-def visit_all_pairs(a, p, grid, lo, hi, nb, nid, npos, m):
+def visit_all_pairs(a, first, p, grid, lo, hi, nb, nid, npos, m):
     """:func:`visit` on the all-pairs marker."""
-    if a == 0:
+    if a == first:
         m = load_all(p, nb, nid, npos)
     return a, m
 
@@ -294,7 +299,7 @@ def _all_lists(p, radius, force_grid, sweep):
     m = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for a in range(n):
         if sweep and order.shape[0] > 0:  # as the step visits them
-            i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
+            i, m = visit(a, 0, p, grid, lo, hi, nb, nid, npos, m)
             c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
         else:
             i = a
@@ -333,7 +338,7 @@ def closest_pair(p, radius):
     bi, bj, bd = -1, -1, np.inf
     m = np.int64(0)  # (as in _all_lists)
     for a in range(n):
-        i, m = visit(a, p, grid, lo, hi, nb, nid, npos, m)
+        i, m = visit(a, 0, p, grid, lo, hi, nb, nid, npos, m)
         c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
         for q in range(c):
             j = buf_j[q]

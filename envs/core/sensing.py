@@ -125,22 +125,23 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses."""
     sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
                  u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit,
-                 search_structure(p, S, force_grid), visit,
+                 search_structure(p, S, force_grid), visit, np.int64(0), p.shape[0],
                  sense_workspace_jit(p.shape[0], k_near, k_obs))
 
 
 @njit(cache=True, nogil=True, inline="always")
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
-                 obs, V, clear, hit, grid, visitor, ws):
-    """:func:`sense_env` with ``grid`` from :func:`~envs.core.neighbours.search_structure`
-    (radius ``S``), ``visitor`` :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on
-    the all-pairs marker) and scratch ``ws`` from :func:`sense_workspace`.
+                 obs, V, clear, hit, grid, visitor, pos0, pos1, ws):
+    """:func:`sense_env` for the bodies at search positions ``pos0 <= pos < pos1``, with ``grid``
+    from :func:`~envs.core.neighbours.search_structure` (radius ``S``), ``visitor``
+    :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on the all-pairs marker) and
+    scratch ``ws`` from :func:`sense_workspace`.
 
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
     each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
-    candidates only, so the visiting order changes nothing."""
-    n = p.shape[0]
+    candidates only, so neither the visiting order nor a split of the positions between threads
+    (each with its own ``ws``) changes anything."""
     K = centres.shape[0]
     r2 = r * r
     R2 = R_avoid * R_avoid
@@ -149,11 +150,9 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_near = off_nbr + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
     buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
-    lo[:] = 0
-    hi[:] = 0
     loaded = np.int64(0)  # (as in _k_nearest)
-    for pos in range(n):
-        i, loaded = visitor(pos, p, grid, lo, hi, nb, nid, npos, loaded)
+    for pos in range(pos0, pos1):
+        i, loaded = visitor(pos, pos0, p, grid, lo, hi, nb, nid, npos, loaded)
         c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
         Ri = R[i]
         row = obs[i]
