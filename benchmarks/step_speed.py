@@ -253,6 +253,8 @@ def main(argv=None) -> None:
     div = 4 if args.quick else 1
     import numba
 
+    from envs.core.batch import SPLIT_MIN_BODIES
+
     threads = numba.config.NUMBA_NUM_THREADS
     print(f"machine: {_load()}; NUMBA_NUM_THREADS = {threads}")
 
@@ -331,18 +333,21 @@ def main(argv=None) -> None:
                       f"({'met' if tr < 0.02 else 'NOT met'})")
 
     if args.scale:
-        print("\nscaling: one env of n bodies (crowd), per body; e_p/e_R = the step's share "
-              "spent on the exact diameters (SPEC 7)")
-        print(f"{'bodies':>8}{'step ms':>10}{'us/body':>9}{'e_p/e_R':>9}{'reset ms':>10}"
-              f"{'us/body':>9}")
+        print("\nscaling: one env of n bodies (crowd), per body; e_p/e_R = the one-thread "
+              "step's share spent on the exact diameters (SPEC 7); from "
+              f"{SPLIT_MIN_BODIES} bodies {threads} threads split the bodies between them")
+        print(f"{'bodies':>8}{'step ms':>10}{f'{threads} thr ms':>10}{'us/body':>9}{'e_p/e_R':>9}"
+              f"{'reset ms':>10}{'us/body':>9}")
         for n in args.scale:
             k = max(2, min(30, 30_000 // n) // div)
             r = max(1, min(repeats, 50_000 // n))
-            t = time_core(n, 1, k, r)
+            t1 = time_core(n, 1, k, r)
+            tt = time_core(n, 1, k, r, threads=threads) if threads > 1 else t1
+            t = min(t1, tt)
             t_no = time_core(n, 1, k, r, metrics_every=10**9)
-            tr = time_reset(n, 1, r)
-            print(f"{n:>8}{t * 1e3:10.3f}{t / n * 1e6:9.3f}{max(0.0, 1 - t_no / t):9.0%}"
-                  f"{tr * 1e3:10.2f}{tr / n * 1e6:9.3f}")
+            tr = time_reset(n, 1, r, threads=threads)
+            print(f"{n:>8}{t1 * 1e3:10.3f}{tt * 1e3:10.3f}{t / n * 1e6:9.3f}"
+                  f"{max(0.0, 1 - t_no / t1):9.0%}{tr * 1e3:10.2f}{tr / n * 1e6:9.3f}")
             for size, limit in ((1000, 5e-4), (10_000, 5e-3), (100_000, 0.1)):
                 if n == size:
                     checks.append(f"{size} bodies < {limit * 1e3:g} ms: {t * 1e3:.2f} ms "
