@@ -131,6 +131,7 @@ def test_few_bodies_kernels_are_bit_identical_to_the_full_ones(scenario, overrid
 
 @pytest.mark.parametrize("scenario, overrides", [
     ("crowd", dict(n_agents=300, reward_mode="progress")),
+    ("crowd", dict(n_agents=64, max_steps=5)),  # the smallest split, with truncations
     ("formation_obstacles", dict(n_agents=260, graph="ring", reward_mode="global",
                                  init_radius=25.0)),
 ])

@@ -306,7 +306,7 @@ def _kernel_bodies(chunks, sense_only, active, auto, p, R, actions, fc, ic, twis
 
 
 #: from this many bodies a lone env's bodies are split between the threads (_kernel_bodies)
-SPLIT_MIN_BODIES = 256
+SPLIT_MIN_BODIES = 64  # measured: 1.15x at 64 bodies, 1.35x at 100, 1.7x at 256 (quiet machine)
 #: the kernels by their search: (serial, threads), for any number of bodies / for few
 _FULL = (_kernel, _kernel_parallel)
 _SMALL = (_kernel_small, _kernel_parallel_small)
