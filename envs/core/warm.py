@@ -27,7 +27,7 @@ from .sensing import _insert, _k_nearest, sense_workspace_jit
 KINDS = ("small", "full")
 _started = set()
 _lock = threading.Lock()
-#: the helper processes started here (kept so they are not reaped as garbage while running)
+#: the helper processes started here
 helpers = []
 
 
@@ -64,6 +64,8 @@ def start(kind: str):
     except OSError:
         return None
     helpers.append(proc)
+    # reap it when it ends, so a long-running caller keeps no zombie process
+    threading.Thread(target=proc.wait, daemon=True).start()
     return proc
 
 
