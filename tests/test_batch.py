@@ -157,6 +157,12 @@ def test_the_kernel_follows_the_body_count_and_force_grid():
     assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES))._kernels is _SMALL
     assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES + 1))._kernels is _FULL
     assert BatchSim(make_config("crowd", n_agents=10), force_grid=True)._kernels is _FULL
+    big = make_config("crowd", n_agents=100)
+    if BatchSim(big).threads > 1:  # a lone env's bodies are split; never in a larger batch
+        assert BatchSim(big, 1, threads=2)._split
+        assert not BatchSim(big, 4, threads=2)._split
+    assert not BatchSim(big, 1, threads=1)._split
+    assert not BatchSim(make_config("crowd", n_agents=63), 1)._split
 
 
 def test_thread_count_is_per_batch_and_checked():

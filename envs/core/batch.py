@@ -486,6 +486,13 @@ class BatchSim:
                   actions)
 
     @property
+    def _split(self) -> bool:
+        """Whether this batch's lone env has its bodies split between the threads. Only a
+        one-env batch: in a larger one a reset of a single env keeps to the serial kernel, so
+        training never waits for a third kernel to compile."""
+        return self.num_envs == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES
+
+    @property
     def _kernels(self):
         """(serial, threads) kernels for this body count (module globals, so a pickled or
         copied BatchSim reuses the compiled ones)."""
@@ -498,8 +505,7 @@ class BatchSim:
         from .warm import start
 
         kind = "small" if self._small else "full"
-        return compile_notice((self._small, min(self.threads, envs) > 1,
-                               envs == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES),
+        return compile_notice((self._small, min(self.threads, envs) > 1, self._split),
                               seconds=15 if self._small else 25, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
@@ -512,7 +518,7 @@ class BatchSim:
         chunks = min(self.threads, m)
         serial, threaded = self._kernels
         with self._compiling(m):
-            if m == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES:
+            if self._split:
                 chunks = self.threads
                 threaded = _kernel_bodies
             elif chunks == 1:
