@@ -151,6 +151,20 @@ def test_a_lone_large_env_split_between_threads_is_bit_identical(scenario, overr
             assert np.array_equal(u, v)
 
 
+def test_a_batch_on_threads_uses_one_kernel_for_steps_and_single_env_resets(monkeypatch):
+    """Auto-resetting one env of a threaded batch goes through the threaded kernel (one chunk),
+    so a vector env compiles one kernel, not two."""
+    import envs.core.batch as batch
+
+    def serial(*args):
+        raise AssertionError("the serial kernel was called")
+
+    sim = BatchSim(make_config("crowd", n_agents=10, max_steps=4), 3, threads=2)
+    monkeypatch.setattr(batch, "_SMALL", (serial, batch._SMALL[1]))
+    out = _run(sim, [0, 1, 2], 10)
+    assert any(len(x) == 2 for x in out)  # single-env resets happened
+
+
 def test_the_kernel_follows_the_body_count_and_force_grid():
     from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
 

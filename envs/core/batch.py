@@ -421,7 +421,7 @@ class BatchSim:
                 self._run(True, active, False, sensed)
                 return ~sensed[6][idx].any(axis=1)
 
-            with self._compiling(m):
+            with self._compiling():
                 P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
             if fixed_p is not None or fixed_R is not None:
                 for e in range(m):  # validate every env before writing any
@@ -498,14 +498,14 @@ class BatchSim:
         copied BatchSim reuses the compiled ones)."""
         return _SMALL if self._small else _FULL
 
-    def _compiling(self, envs):
-        """The first-run notice of the kernel that steps ``envs`` envs (compile times measured
-        in benchmarks/README.md, with a margin for a busy machine), which also starts the
-        compile helper (:mod:`envs.core.warm`)."""
+    def _compiling(self):
+        """The first-run notice of this batch's kernel (compile times measured in
+        benchmarks/README.md, with a margin for a busy machine), which also starts the compile
+        helper (:mod:`envs.core.warm`)."""
         from .warm import start
 
         kind = "small" if self._small else "full"
-        return compile_notice((self._small, min(self.threads, envs) > 1, self._split),
+        return compile_notice((self._small, self.threads > 1 and self.num_envs > 1, self._split),
                               seconds=15 if self._small else 25, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
@@ -517,13 +517,15 @@ class BatchSim:
         args = (sense_only, active, auto, p, R, actions, self._fc, self._ic, *rest)
         chunks = min(self.threads, m)
         serial, threaded = self._kernels
-        with self._compiling(m):
+        with self._compiling():
             if self._split:
                 chunks = self.threads
                 threaded = _kernel_bodies
-            elif chunks == 1:
+            elif self.threads == 1 or self.num_envs == 1:
                 serial(*args)
                 return
+            # a batch on threads resets single envs with the threaded kernel too (one chunk):
+            # one compiled kernel per batch instead of two
             before = numba.get_num_threads()
             numba.set_num_threads(chunks)
             try:
