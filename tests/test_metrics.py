@@ -10,6 +10,7 @@ from envs.core.metrics import (
     _diameter_dense,
     _quat,
     errors_env,
+    errors_env_parallel,
     errors_env_small,
     errors_workspace,
     is_synchronized,
@@ -128,6 +129,20 @@ def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
         off = rng.normal(size=(n, 3))
         ref = errors_env(p, Rn, off, np.empty((n, 4)), np.empty((n, 3)))
         assert errors_env_small(p, Rn, off, errors_workspace(n)) == ref
+
+
+@pytest.mark.parametrize("name,R", [c for c in attitude_clouds() if len(c[1]) >= 100],
+                         ids=[c[0] for c in attitude_clouds() if len(c[1]) >= 100])
+@pytest.mark.parametrize("chunks", [1, 2, 3])
+def test_errors_with_the_spread_search_on_threads_are_bit_for_bit(name, R, chunks):
+    """errors_env_parallel (a split env's errors: a spread cloud's rows dealt out to threads)
+    == errors_env on every large adversarial cloud, near-ties included."""
+    n = len(R)
+    R = np.ascontiguousarray(R)
+    p = np.random.default_rng(8).normal(size=(n, 3))
+    off = np.zeros((n, 3))
+    ref = errors_env(p, R, off, np.empty((n, 4)), np.empty((n, 3)))
+    assert errors_env_parallel(p, R, off, chunks) == ref
 
 
 def test_many_random_clouds_both_errors():

@@ -33,7 +33,8 @@ from . import compile_notice
 from .constraints import ActionModel
 from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
-from .metrics import SMALL_BODIES, errors_env_small, errors_env_ws, errors_workspace_jit
+from .metrics import (SMALL_BODIES, errors_env_small, errors_env_threads, errors_env_ws,
+                      errors_workspace_jit)
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
 from .sensing import sense_env_ws, sense_workspace_jit
@@ -139,13 +140,20 @@ def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor,
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _score(e, sense_only, p, R, ic, fc, offsets, V, hit, ep, eR, rew, t, ncoll, terminated,
-           truncated, Vprev, effort, errors, ews):
-    """Env ``e`` after its bodies moved and sensed: the errors (every ``metrics_every`` steps),
-    then, unless ``sense_only``, rewards, step and collision counts and episode flags."""
-    n = p.shape[1]
+def _errors_due(e, sense_only, ic, t):
+    """Whether env ``e`` measures its errors now (every ``metrics_every`` steps, and at reset)."""
     every = ic[_I_EVERY]
-    if sense_only or every == 1 or (t[e] + 1) % every == 0:
+    return sense_only or every == 1 or (t[e] + 1) % every == 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _score(e, sense_only, measure, p, R, ic, fc, offsets, V, hit, ep, eR, rew, t, ncoll,
+           terminated, truncated, Vprev, effort, errors, ews):
+    """Env ``e`` after its bodies moved and sensed: the errors when due (unless ``measure`` is
+    off: the caller measured them), then, unless ``sense_only``, rewards, step and collision
+    counts and episode flags."""
+    n = p.shape[1]
+    if measure and _errors_due(e, sense_only, ic, t):
         ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
     if sense_only:
         return
@@ -197,7 +205,7 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
     grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
     # np.int64(0), not 0: a literal would compile the visitor once more, for Literal[int](0)
     _sense(e, np.int64(0), n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws)
-    _score(e, sense_only, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
+    _score(e, sense_only, True, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
            truncated, Vprev, effort, errors, ews)
 
 
@@ -205,9 +213,10 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
 def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
                     ep, eR, rew, t, ncoll, terminated, truncated, ws):
     """:func:`_env_step` (full search and errors) with env ``e``'s bodies split into ``chunks``
-    runs moved, then sensed, by numba's threads, each run with its own scratch; the errors and
-    rewards after them on one thread. Each body's results depend on its own data only, so they
-    are the serial ones bit for bit."""
+    runs moved, then sensed, by numba's threads, each run with its own scratch; then the errors
+    (a spread attitude cloud's search on the threads too) and the rewards. Each body's results
+    depend on its own data only, and the errors are exact, so all are the serial ones bit for
+    bit."""
     n = p.shape[1]
     Rt, pt, a, Vprev, effort, sws, ews = ws
     k_near = ic[_I_KNEAR]
@@ -220,7 +229,9 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
     for c in prange(chunks):
         _sense(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear, hit,
                grid, visit, sense_workspace_jit(n, k_near, k_obs))
-    _score(e, sense_only, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
+    if _errors_due(e, sense_only, ic, t):
+        ep[e], eR[e] = errors_env_threads(p[e], R[e], arrs[1], ews, chunks)
+    _score(e, sense_only, False, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
            truncated, Vprev, effort, errors_env_ws, ews)
 
 

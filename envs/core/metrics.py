@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .neighbours import radix_argsort
 from .so3 import rotation_angle
@@ -259,13 +259,31 @@ def _spread_angle(q, qt, cand_a, cand_b):
     screened by a vectorized count of ``b > a`` with ``|dot| <= s + 2 _EVAL`` (``s`` the smallest
     so far); only rows with a hit (a handful) are scanned exactly. ``qt`` (4, n), ``cand_a``,
     ``cand_b`` (n,) are scratch."""
-    n = q.shape[0]
-    for a in range(n):
+    _transpose(q, qt)
+    # np.int64: literal 0 and 1 would compile _spread_rows again beside the threaded caller's
+    best, nc = _spread_rows(q, qt, np.int64(0), np.int64(1), cand_a, cand_b)
+    if nc < 0:
+        return _spread_angle_all(q)  # many near-ties (clustered attitudes)
+    return _spread_value(q, best, cand_a, cand_b, nc)
+
+
+@njit(cache=True, nogil=True)
+def _transpose(q, qt):
+    for a in range(q.shape[0]):
         for k in range(4):
             qt[k, a] = q[a, k]
+
+
+@njit(cache=True, nogil=True)
+def _spread_rows(q, qt, a0, step, cand_a, cand_b):
+    """:func:`_spread_angle`'s scan of rows ``a0, a0 + step, ...``: ``(s, nc)``, the smallest
+    ``|dot|`` met and the count of candidate pairs written to ``cand_a``/``cand_b`` (``-1`` when
+    they overflow). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is among them, so
+    runs over disjoint rows, merged, give the candidates of one run over all rows."""
+    n = q.shape[0]
     best = math.inf
     nc = 0
-    for a in range(n - 1):
+    for a in range(a0, n - 1, step):
         if _count_near_orthogonal(qt[0, a], qt[1, a], qt[2, a], qt[3, a], qt[0, a + 1:],
                                   qt[1, a + 1:], qt[2, a + 1:], qt[3, a + 1:],
                                   best + 2.0 * _EVAL) == 0:
@@ -275,14 +293,46 @@ def _spread_angle(q, qt, cand_a, cand_b):
             if s <= best + _EVAL:
                 best = min(best, s)
                 if nc == cand_a.shape[0]:
-                    return _spread_angle_all(q)  # many near-ties (clustered attitudes)
+                    return best, -1
                 cand_a[nc] = a
                 cand_b[nc] = b
                 nc += 1
+    return best, nc
+
+
+@njit(cache=True, nogil=True)
+def _spread_value(q, best, cand_a, cand_b, nc):
+    """Largest :func:`_dist` among the first ``nc`` candidates with ``|dot| <= best + _EVAL``."""
     val = 0.0
     for c in range(nc):
         if _absdot(q, cand_a[c], cand_b[c]) <= best + _EVAL:
             val = max(val, _dist(q, cand_a[c], cand_b[c], True))
+    return val
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _spread_angle_threads(q, qt, chunks):
+    """:func:`_spread_angle` with the rows dealt out to ``chunks`` of numba's threads (inside a
+    parallel kernel), bit for bit: the same candidate set, so the same largest angle."""
+    n = q.shape[0]
+    _transpose(q, qt)
+    cand_a = np.empty((chunks, n), np.int64)
+    cand_b = np.empty((chunks, n), np.int64)
+    bests = np.empty(chunks)
+    counts = np.empty(chunks, np.int64)
+    for c in prange(chunks):
+        # np.int64: the prange index is typed uint64, which would compile _spread_rows again
+        b, k = _spread_rows(q, qt, np.int64(c), chunks, cand_a[c], cand_b[c])
+        bests[c] = b
+        counts[c] = k
+    best = math.inf
+    for c in range(chunks):
+        if counts[c] < 0:
+            return _spread_angle_all(q)
+        best = min(best, bests[c])
+    val = 0.0
+    for c in range(chunks):
+        val = max(val, _spread_value(q, best, cand_a[c], cand_b[c], counts[c]))
     return val
 
 
@@ -315,15 +365,10 @@ errors_workspace_jit = njit(cache=True, nogil=True)(errors_workspace)
 
 
 @njit(cache=True, nogil=True)
-def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
-    """Exact diameter of points ``x`` (n, d): Euclidean, or for unit quaternions (n, 4) the largest
-    rotation angle; both equal the largest :func:`_dist` over all pairs. ``rad``, ``keys`` (n,),
-    ``idx``, ``idx2`` (n,) int, ``q`` (n, 4) and ``qt`` (4, n) are scratch."""
+def _align(x, q):
+    """Write into ``q`` the quaternions ``x`` (n >= 1, 4) sign-aligned to a reference near their
+    mean; return whether the cloud is compact (all within ``_COMPACT_DOT`` of it)."""
     n = x.shape[0]
-    if n < 2:
-        return 0.0
-    if not angular:
-        return _pruned(x, angular, rad, idx, keys)
     # the reference of the compact test: the mean of the quaternions sign-aligned to the first
     # (much tighter than the first one itself, e.g. for any large cloud within pi/4 of I)
     c = np.zeros(4)
@@ -345,6 +390,20 @@ def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
             q[a, k] = sg * x[a, k]  # exact: _dist folds signs, so it sees the same pairs
         if sg * s < _COMPACT_DOT:
             compact = False
+    return compact
+
+
+@njit(cache=True, nogil=True)
+def _diameter_ws(x, angular, rad, idx, keys, q, qt, idx2):
+    """Exact diameter of points ``x`` (n, d): Euclidean, or for unit quaternions (n, 4) the largest
+    rotation angle; both equal the largest :func:`_dist` over all pairs. ``rad``, ``keys`` (n,),
+    ``idx``, ``idx2`` (n,) int, ``q`` (n, 4) and ``qt`` (4, n) are scratch."""
+    n = x.shape[0]
+    if n < 2:
+        return 0.0
+    if not angular:
+        return _pruned(x, angular, rad, idx, keys)
+    compact = _align(x, q)
     if compact:
         return _pruned(q, angular, rad, idx, keys)
     return _spread_angle(q, qt, idx, idx2)
@@ -436,6 +495,25 @@ def errors_env_small(p, R, offsets, ws):
     _points(p, R, offsets, z_buf, quat_buf, idx)
     euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
     return _all_pairs(z_buf, idx, p.shape[0], not euclidean), _angle_all_pairs(quat_buf, p.shape[0])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def errors_env_threads(p, R, offsets, ws, chunks):
+    """:func:`errors_env_ws` with a spread attitude cloud's search split between ``chunks``
+    threads (:func:`_spread_angle_threads`, inside a parallel kernel), bit for bit."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
+    _points(p, R, offsets, z_buf, quat_buf, idx)
+    angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
+    e_p = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
+    if p.shape[0] < 2 or _align(quat_buf, q):
+        return e_p, _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2)
+    return e_p, _spread_angle_threads(q, qt, chunks)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def errors_env_parallel(p, R, offsets, chunks):
+    """:func:`errors_env_threads` with its own scratch (tests compare it with errors_env)."""
+    return errors_env_threads(p, R, offsets, errors_workspace_jit(p.shape[0]), chunks)
 
 
 @njit(cache=True, nogil=True)
