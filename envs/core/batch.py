@@ -499,8 +499,8 @@ class BatchSim:
     @property
     def _split(self) -> bool:
         """Whether this batch's lone env has its bodies split between the threads. Only a
-        one-env batch: in a larger one a reset of a single env keeps to the serial kernel, so
-        training never waits for a third kernel to compile."""
+        one-env batch: in a larger one a reset of a single env keeps to the batch's own kernel,
+        so training never waits for another kernel to compile."""
         return self.num_envs == 1 and self.threads > 1 and self.n >= SPLIT_MIN_BODIES
 
     @property
