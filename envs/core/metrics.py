@@ -505,8 +505,10 @@ def errors_env_threads(p, R, offsets, ws, chunks):
     _points(p, R, offsets, z_buf, quat_buf, idx)
     angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
     e_p = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
-    if p.shape[0] < 2 or _align(quat_buf, q):
-        return e_p, _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2)
+    if p.shape[0] < 2:
+        return e_p, 0.0
+    if _align(quat_buf, q):  # as _diameter_ws goes on after its own _align
+        return e_p, _pruned(q, angular, rad, idx, keys)
     return e_p, _spread_angle_threads(q, qt, chunks)
 
 
