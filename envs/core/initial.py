@@ -9,18 +9,21 @@ grows until enough remain, up to :data:`SITE_LIMIT` sites).
 phase, radius and angle jittered, and (3D) height jittered. Attitudes: uniform axis, angle uniform
 in ``[0, init_attitude]`` (planar: yaw in ``[-init_attitude, init_attitude]``).
 
-:func:`sample_starts` draws many envs' starts at once: each env's generator is called exactly as
-:func:`sample_poses` calls it (same numbers, same order), the geometry is computed for all envs
-with array operations, and the batch checks them all in one compiled call.
+:func:`sample_starts` draws many envs' starts at once: one compiled call draws every env's numbers
+from its own generator (:mod:`envs.core.start_draws`: what numpy's calls would give, in the order
+given there), the geometry is computed for all envs with array operations, and the batch checks
+them all in one compiled call.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
 from .neighbours import closest_pair
 from .potentials import obstacle_distances
 from .so3 import exp_so3, rotation_defect
+from .start_draws import draw_starts
 
 _ROTATION_TOL = 1e-6
 #: largest coordinate or length accepted anywhere: keeps V_c, observations and rewards finite
@@ -138,7 +141,7 @@ def sample_starts(cfg, rngs, sites=None, check=None):
     while start < m:
         if shared:  # every generator's state before this batch's draws
             saved = {id(g): (g, g.bit_generator.state) for g in rngs[start:]}
-        p, R = _build(cfg, [_draw(cfg, g, sites) for g in rngs[start:]], sites)
+        p, R = _build(cfg, draw_starts(cfg, rngs[start:], sites), sites)
         bad = start + np.flatnonzero(~check(np.arange(start, m), p, R))
         # own generators: every env keeps its first try or goes on from it alone; a shared one:
         # the envs after the first failure drew too early, and are drawn again after its retries
@@ -149,8 +152,7 @@ def sample_starts(cfg, rngs, sites=None, check=None):
             if shared:  # replay every generator to where it stood after env e's first try
                 for g, state in saved.values():
                     g.bit_generator.state = state
-                for k in range(start, e + 1):
-                    _draw(cfg, rngs[k], sites)
+                draw_starts(cfg, rngs[start:e + 1], sites)
             P[e], Rs[e] = _retry(cfg, rngs[e], sites, check, e)
         if not shared or not bad.size:
             break
@@ -161,7 +163,7 @@ def sample_starts(cfg, rngs, sites=None, check=None):
 def _retry(cfg, rng, sites, check, e):
     """Tries 2 to 100 of env ``e`` (its first failed), drawn from ``rng``."""
     for attempt in range(1, _TRIES):
-        p, R = _build(cfg, [_draw(cfg, rng, sites)], sites)
+        p, R = _build(cfg, draw_starts(cfg, [rng], sites), sites)
         if check(np.array([e]), p, R)[0]:
             return p[0], R[0]
     raise ValueError(_failure(cfg, p[0], R[0]))
@@ -180,50 +182,31 @@ def _failure(cfg, p, R):
             f"({why}); {fix}")
 
 
-def _draw(cfg, rng, sites):
-    """One try's random numbers for one env, drawn in the order the start is built."""
-    n = cfg.n_agents
-    if cfg.init == "lattice":
-        pos = (rng.choice(len(sites), size=n, replace=False), rng.uniform(-1.0, 1.0, size=(n, 3)))
-    else:
-        j = cfg.init_jitter
-        pos = (rng.uniform(0.0, 2.0 * math.pi), rng.uniform(-j, j, n), rng.uniform(-j, j, n),
-               None if cfg.planar else rng.uniform(-j, j, n))
-    if cfg.planar:
-        rot = (None, rng.uniform(-cfg.init_attitude, cfg.init_attitude, n))
-    else:
-        rot = (rng.normal(size=(n, 3)), rng.uniform(0.0, cfg.init_attitude, n))
-    return pos, rot
-
-
 def _build(cfg, draws, sites):
-    """Positions and rotations of every env from its draws, with array operations over envs
-    (each element computed as the per-env code of a single env computes it)."""
-    m = len(draws)
-    n = cfg.n_agents
+    """Positions and rotations of every env from its draws (:func:`~envs.core.start_draws.
+    draw_starts`), with array operations over envs (each element computed as for one env)."""
+    chosen, unit, phase, ring, axis, angle = draws
+    m, n = angle.shape
     if cfg.init == "lattice":
         a = cfg.init_spacing
-        chosen = sites[np.stack([d[0][0] for d in draws])]
-        jit = np.stack([d[0][1] for d in draws]) * cfg.init_jitter * a
+        jit = unit * cfg.init_jitter * a
         if cfg.planar:
             jit[..., 2] = 0.0
-        p = chosen + jit
+        p = sites[chosen] + jit
     else:
-        ang = 2.0 * math.pi * np.arange(n) / n + np.array([d[0][0] for d in draws])[:, None]
-        ang = ang + np.stack([d[0][1] for d in draws]) * (2.0 * math.pi / n)
-        rad = cfg.init_radius * (1.0 + np.stack([d[0][2] for d in draws]))
+        ang = 2.0 * math.pi * np.arange(n) / n + phase[:, None]
+        ang = ang + ring[:, 0] * (2.0 * math.pi / n)
+        rad = cfg.init_radius * (1.0 + ring[:, 1])
         p = np.zeros((m, n, 3))
         p[..., 0] = rad * np.cos(ang)
         p[..., 1] = rad * np.sin(ang)
         if not cfg.planar:
-            p[..., 2] = np.stack([d[0][3] for d in draws]) * cfg.init_radius
+            p[..., 2] = ring[:, 2] * cfg.init_radius
         p = p + cfg.init_center
-    angle = np.stack([d[1][1] for d in draws])
     if cfg.planar:
         axis = np.zeros((m, n, 3))
         axis[..., 2] = 1.0
     else:
-        axis = np.stack([d[1][0] for d in draws])
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
     return p, exp_so3(axis * angle[..., None])
 
