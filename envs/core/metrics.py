@@ -354,11 +354,14 @@ def _spread_angle_all(q):
 
 def errors_workspace(n):
     """Scratch arrays of :func:`errors_env_ws` for ``n`` bodies (reusable across envs), carved
-    from two buffers."""
-    f = np.empty(17 * n)
+    from two buffers; the last, one entry per pair, only up to ``SMALL_BODIES``
+    (:func:`errors_env_small`)."""
+    pairs = n * (n - 1) // 2 if n <= _ALL_PAIRS else 0
+    f = np.empty(17 * n + pairs)
     i = np.empty(2 * n, np.int64)
     return (f[:4 * n].reshape((n, 4)), f[4 * n:7 * n].reshape((n, 3)), f[7 * n:8 * n], i[:n],
-            f[8 * n:9 * n], f[9 * n:13 * n].reshape((n, 4)), f[13 * n:].reshape((4, n)), i[n:])
+            f[8 * n:9 * n], f[9 * n:13 * n].reshape((n, 4)), f[13 * n:17 * n].reshape((4, n)),
+            i[n:], f[17 * n:])
 
 
 errors_workspace_jit = njit(cache=True, nogil=True)(errors_workspace)
@@ -443,7 +446,7 @@ def _points(p, R, offsets, z_buf, quat_buf, idx):
 @njit(cache=True, nogil=True, inline="always")
 def errors_env_ws(p, R, offsets, ws):
     """``(e_p, e_R)`` for one env (SPEC 7), scratch ``ws`` from :func:`errors_workspace`."""
-    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
     _points(p, R, offsets, z_buf, quat_buf, idx)
     # `angular` as a run-time value: literal True/False would compile every callee twice
     angular = quat_buf.shape[1] == 4
@@ -460,25 +463,30 @@ def _fold_ratio(x, a, b):
 
 
 @njit(cache=True, nogil=True)
-def _angle_all_pairs(x, n):
+def _angle_all_pairs(x, n, ratios):
     """Largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
     ``x``, any cloud: the pairs whose :func:`_fold_ratio` is within ``_EVAL`` of the largest are
     evaluated exactly (a relative ``_EVAL`` in the ratio moves the angle by far more than
-    rounding, so no other pair can hold the maximum)."""
+    rounding, so no other pair can hold the maximum). ``ratios``: scratch, one per pair."""
     best = 0.0
+    t = 0
     for a in range(n - 1):
         for b in range(a + 1, n):
             k = _fold_ratio(x, a, b)
+            ratios[t] = k
+            t += 1
             if k > best:
                 best = k
     thr = (1.0 - _EVAL) * best
     val = 0.0
+    t = 0
     for a in range(n - 1):
         for b in range(a + 1, n):
-            if _fold_ratio(x, a, b) >= thr:
+            if ratios[t] >= thr:
                 d = _dist(x, a, b, True)
                 if d > val:
                     val = d
+            t += 1
     return val
 
 
@@ -491,17 +499,20 @@ def errors_env_small(p, R, offsets, ws):
     """:func:`errors_env_ws` for at most ``SMALL_BODIES`` bodies, bit for bit (both return the
     largest :func:`_dist` over all pairs, SPEC 7), by checking every pair: far less code to compile
     than the pruned search, which only pays for more bodies."""
-    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
+    n = p.shape[0]
+    if pairs.shape[0] < n * (n - 1) // 2:  # a workspace for more bodies than SMALL_BODIES
+        pairs = np.empty(n * (n - 1) // 2)
     _points(p, R, offsets, z_buf, quat_buf, idx)
     euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
-    return _all_pairs(z_buf, idx, p.shape[0], not euclidean), _angle_all_pairs(quat_buf, p.shape[0])
+    return _all_pairs(z_buf, idx, n, not euclidean), _angle_all_pairs(quat_buf, n, pairs)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def errors_env_threads(p, R, offsets, ws, chunks):
     """:func:`errors_env_ws` with a spread attitude cloud's search split between ``chunks``
     threads (:func:`_spread_angle_threads`, inside a parallel kernel), bit for bit."""
-    quat_buf, z_buf, rad, idx, keys, q, qt, idx2 = ws
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
     _points(p, R, offsets, z_buf, quat_buf, idx)
     angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
     e_p = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
@@ -524,7 +535,7 @@ def errors_env(p, R, offsets, quat_buf, z_buf):
     n = p.shape[0]
     return errors_env_ws(p, R, offsets, (quat_buf, z_buf, np.empty(n), np.empty(n, np.int64),
                                          np.empty(n), np.empty((n, 4)), np.empty((4, n)),
-                                         np.empty(n, np.int64)))
+                                         np.empty(n, np.int64), np.empty(0)))
 
 
 def sync_errors(p, R, offsets) -> tuple:
