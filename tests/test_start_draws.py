@@ -8,7 +8,7 @@ import pytest
 
 from envs import make_config
 from envs.core.batch import seeded_rng
-from envs.core.start_draws import _bounded, bitgen_addresses, draw_starts
+from envs.core.start_draws import COMPILED_MIN_ENVS, _bounded, bitgen_addresses, draw_starts
 
 
 def numpy_draws(cfg, rng, pop):
@@ -44,16 +44,18 @@ CASES = [  # (scenario, overrides, lattice sites)
 
 @pytest.mark.parametrize("name, overrides, pop", CASES)
 @pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize("m", [1, COMPILED_MIN_ENVS, 5])
 def test_draws_are_numpys_own_and_leave_each_generator_where_numpy_would(name, overrides, pop,
-                                                                         shared):
+                                                                         shared, m):
+    """On both paths: numpy's calls below COMPILED_MIN_ENVS envs, the compiled kernel from it."""
     cfg = make_config(name, **overrides)
     sites = None if pop is None else np.zeros((pop, 3))
     for seed in range(5):
-        ours = [seeded_rng(seed)] * 4 if shared else [seeded_rng(seed + 10 * k) for k in range(4)]
-        theirs = [seeded_rng(seed)] * 4 if shared else [seeded_rng(seed + 10 * k)
-                                                        for k in range(4)]
+        ours = [seeded_rng(seed)] * m if shared else [seeded_rng(seed + 10 * k) for k in range(m)]
+        theirs = [seeded_rng(seed)] * m if shared else [seeded_rng(seed + 10 * k)
+                                                        for k in range(m)]
         chosen, unit, phase, ring, axis, angle = draw_starts(cfg, ours, sites)
-        for e in range(4):
+        for e in range(m):
             ref = numpy_draws(cfg, theirs[e], pop)
             got = dict(chosen=chosen[e], unit=unit[e], phase=phase[e],
                        ring=ring[e, :2 if cfg.planar else 3], axis=axis[e], angle=angle[e])

@@ -9,6 +9,7 @@ numpy's algorithms on the same bit generator state (numba's ``Generator.normal``
 draws, the integer and uniform draws written out). numba can only
 take generators one by one as arguments, at ~7 us each, so each env's generator reaches the kernel
 as the address of its C ``bitgen_t`` (numpy's documented ``BitGenerator.capsule``), ~0.4 us.
+A single env is drawn by numpy's calls themselves (:data:`COMPILED_MIN_ENVS`).
 """
 from __future__ import annotations
 
@@ -177,6 +178,30 @@ def _draw_kernel(bitgens, lattice, planar, pop, jitter, attitude, sites, unit, p
                 angle[e, i] = _uniform(a, 0.0, attitude)
 
 
+#: fewer envs than this are drawn by numpy's own calls (:func:`_numpy_draws`, the same numbers):
+#: as fast for one env, and a process that only ever resets one env at a time (a ParallelEnv)
+#: never compiles :func:`_draw_kernel` (~1.5 s on a first run)
+COMPILED_MIN_ENVS = 2
+
+
+def _numpy_draws(cfg, rng, pop, e, chosen, unit, phase, ring, axis, angle):
+    """Env ``e``'s numbers by numpy's Generator methods, in the order of the module docstring."""
+    n = cfg.n_agents
+    if cfg.init == "lattice":
+        chosen[e] = rng.choice(pop, size=n, replace=False)
+        unit[e] = rng.uniform(-1.0, 1.0, size=(n, 3))
+    else:
+        j = cfg.init_jitter
+        phase[e] = rng.uniform(0.0, 2.0 * math.pi)
+        for k in range(2 if cfg.planar else 3):
+            ring[e, k] = rng.uniform(-j, j, n)
+    if cfg.planar:
+        angle[e] = rng.uniform(-cfg.init_attitude, cfg.init_attitude, n)
+    else:
+        axis[e] = rng.normal(size=(n, 3))
+        angle[e] = rng.uniform(0.0, cfg.init_attitude, n)
+
+
 def draw_starts(cfg, rngs, sites):
     """Every env's numbers for one try of its start, env ``e`` from ``rngs[e]`` (a generator may
     appear several times: it is then drawn from env after env); ``sites``: the lattice's sites
@@ -191,6 +216,10 @@ def draw_starts(cfg, rngs, sites):
         raise ValueError(f"draw_starts: {len(sites)} lattice sites, expected fewer than 2**32 - 1")
     out = (np.zeros((m, n), np.int64), np.zeros((m, n, 3)), np.zeros(m), np.zeros((m, 3, n)),
            np.zeros((m, n, 3)), np.zeros((m, n)))
+    if m < COMPILED_MIN_ENVS:
+        for e, rng in enumerate(rngs):
+            _numpy_draws(cfg, rng, len(sites) if lattice else 0, e, *out)
+        return out
     addresses = bitgen_addresses(rngs)
     locks = list({id(g.bit_generator.lock): g.bit_generator.lock for g in rngs}.values())
     taken = 0
