@@ -106,6 +106,12 @@ _noticed = set()
 _notice_lock = threading.Lock()
 
 
+def noticed(key) -> bool:
+    """Whether a :func:`compile_notice` body has run under ``key`` in this process (callers then
+    skip the context manager: ~5 us a call, a seventh of a one-env ParallelEnv step)."""
+    return key in _noticed
+
+
 @contextmanager
 def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_slow=None):
     """Run the body; if this is the first body run under ``key`` in the process and it takes

@@ -23,13 +23,14 @@ bodies). A collision terminates the env; ``max_steps`` truncates it.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
 import numba
 from numba import njit, prange
 
-from . import compile_notice
+from . import compile_notice, noticed
 from .constraints import ActionModel
 from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
@@ -41,6 +42,7 @@ from .sensing import sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_1
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
+_NO_NOTICE = contextlib.nullcontext()
 
 
 # Layout of the packed constants (the kernel takes few arguments: each costs ~50 ns to unbox).
@@ -513,11 +515,13 @@ class BatchSim:
         """The first-run notice of this batch's kernel (compile times measured in
         benchmarks/README.md, with a margin for a busy machine), which also starts the compile
         helper (:mod:`envs.core.warm`)."""
+        key = (self._small, self.threads > 1 and self.num_envs > 1, self._split)
+        if noticed(key):
+            return _NO_NOTICE
         from .warm import start
 
         kind = "small" if self._small else "full"
-        return compile_notice((self._small, self.threads > 1 and self.num_envs > 1, self._split),
-                              seconds=15 if self._small else 25, on_slow=lambda: start(kind))
+        return compile_notice(key, seconds=15 if self._small else 25, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
         """One kernel call on ``state`` (:meth:`_state_arrays`), serial or over threads."""
