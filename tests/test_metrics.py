@@ -130,7 +130,7 @@ def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
         ref = errors_env(p, Rn, off, np.empty((n, 4)), np.empty((n, 3)))
         assert errors_env_small(p, Rn, off, errors_workspace(n)) == ref
     if len(R) > SMALL_BODIES:  # beyond its bodies, with a workspace that has no pair scratch
-        n = SMALL_BODIES + 8
+        n = min(len(R), SMALL_BODIES + 8)
         Rn = np.ascontiguousarray(R[:n])
         p = rng.normal(size=(n, 3))
         off = rng.normal(size=(n, 3))

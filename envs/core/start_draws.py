@@ -1,15 +1,20 @@
 """The random numbers of many envs' starts in one compiled call, numpy's own bit for bit (SPEC 1).
 
-Each env's generator is called as ``envs.core.initial`` documents (the lattice: its sites by
-``choice(sites, n, replace=False)``, then jitter ``uniform(-1, 1, (n, 3))``; the ring: a phase, then
-angle, radius and height jitter; then the attitudes' axes and angles), so an env's start and its
-generator's state afterwards are what those numpy calls give. Calling numpy once per draw costs
-~10 us an env, most of it in Python; here one compiled call draws every env's numbers with
-numpy's algorithms on the same bit generator state (numba's ``Generator.normal`` for the normal
-draws, the integer and uniform draws written out). numba can only
-take generators one by one as arguments, at ~7 us each, so each env's generator reaches the kernel
-as the address of its C ``bitgen_t`` (numpy's documented ``BitGenerator.capsule``), ~0.4 us.
-A single env is drawn by numpy's calls themselves (:data:`COMPILED_MIN_ENVS`).
+Env ``e``'s generator is called in this order: the lattice start takes its sites by
+``choice(n_sites, n, replace=False)``, then jitter ``uniform(-1, 1, (n, 3))``; the ring start a
+phase ``uniform(0, 2 pi)``, then angle, radius and (3D) height jitter, ``uniform(-j, j, n)``
+each; then the attitudes: 3D, axes ``normal(size=(n, 3))`` and angles ``uniform(0, a, n)``;
+planar, yaws ``uniform(-a, a, n)``. An env's start and its generator's state afterwards are
+what those numpy calls give (:func:`_numpy_draws` makes them; a test checks the kernel against
+them).
+
+Why not numpy's calls for every env: they cost ~16 us an env with the Python around them. Here
+one compiled call draws every env's numbers with numpy's algorithms on each generator's own
+bit generator state: numba's ``Generator.normal`` for the normal draws, the integer and uniform
+draws written out (numba's ``Generator.integers`` costs ~1 s of compile). numba takes a
+``Generator`` argument for ~7 us, so each generator reaches the kernel as the address of its C
+``bitgen_t`` (numpy's documented ``BitGenerator.capsule``), ~0.4 us. A single env is drawn by
+numpy's calls themselves (:data:`COMPILED_MIN_ENVS`).
 """
 from __future__ import annotations
 
@@ -185,7 +190,8 @@ COMPILED_MIN_ENVS = 2
 
 
 def _numpy_draws(cfg, rng, pop, e, chosen, unit, phase, ring, axis, angle):
-    """Env ``e``'s numbers by numpy's Generator methods, in the order of the module docstring."""
+    """Env ``e``'s numbers by numpy's Generator methods, in the order of the module docstring
+    (the reference the kernel is tested against)."""
     n = cfg.n_agents
     if cfg.init == "lattice":
         chosen[e] = rng.choice(pop, size=n, replace=False)
