@@ -91,3 +91,13 @@ def test_bounded_draw_is_numpys_integers(rng):
     np.testing.assert_array_equal(got, want)
     assert ours.bit_generator.state == theirs.bit_generator.state
     assert max(got) <= rng
+
+
+def test_fewer_sites_than_bodies_is_refused_before_any_draw():
+    cfg = make_config("crowd")
+    rng = seeded_rng(0)
+    before = rng.bit_generator.state
+    for m in (1, COMPILED_MIN_ENVS):
+        with pytest.raises(ValueError, match="lattice sites"):
+            draw_starts(cfg, [rng] * m, np.zeros((cfg.n_agents - 1, 3)))
+    assert rng.bit_generator.state == before

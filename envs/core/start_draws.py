@@ -218,8 +218,9 @@ def draw_starts(cfg, rngs, sites):
     m = len(rngs)
     n = cfg.n_agents
     lattice = cfg.init == "lattice"
-    if lattice and len(sites) >= 0xFFFFFFFF:  # beyond _bounded's 32-bit draws
-        raise ValueError(f"draw_starts: {len(sites)} lattice sites, expected fewer than 2**32 - 1")
+    if lattice and not n <= len(sites) < 0xFFFFFFFF:  # _choice's range, _bounded's 32 bits
+        raise ValueError(f"draw_starts: {len(sites)} lattice sites for {n} bodies, expected "
+                         f"between n_agents and 2**32 - 2")
     out = (np.zeros((m, n), np.int64), np.zeros((m, n, 3)), np.zeros(m), np.zeros((m, 3, n)),
            np.zeros((m, n, 3)), np.zeros((m, n)))
     if m < COMPILED_MIN_ENVS:
