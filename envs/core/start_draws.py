@@ -1,4 +1,7 @@
-"""The random numbers of many envs' starts in one compiled call, numpy's own bit for bit (SPEC 1).
+"""The random numbers of many envs' starts in one compiled call, numpy's own bit for bit.
+
+No SPEC formula lives here: the start distribution is this project's (``envs.core.initial``; a
+start's validity is SPEC 4's, checked there).
 
 Env ``e``'s generator is called in this order: the lattice start takes its sites by
 ``choice(n_sites, n, replace=False)``, then jitter ``uniform(-1, 1, (n, 3))``; the ring start a
