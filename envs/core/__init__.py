@@ -100,6 +100,25 @@ def _install_cache_locators() -> None:
 
 _install_cache_locators()
 
+
+def _leaf_options() -> dict:
+    from numba.core.cpu import CPUTargetOptions
+
+    opts = {"cache": True, "nogil": True}
+    if hasattr(CPUTargetOptions, "_nrt"):
+        opts["_nrt"] = False
+    return opts
+
+
+#: ``njit`` options of the leaf helpers that a step calls once per body or per pair. Numba counts
+#: the references to every array a compiled function receives: two atomic operations per array
+#: argument per call, unless LLVM inlines the call and prunes them. Profiled (perf, then gdb on
+#: the two refcount helpers), they were ~60% of a 10-body step: ~1,000 per env-step. These helpers
+#: neither allocate nor keep an array (they read and write their callers' buffers), so they are
+#: compiled without the runtime's reference counting: numba's ``_nrt`` option (private, but a
+#: target option since numba 0.54; without it, numba's default and the same results).
+LEAF = _leaf_options()
+
 # a cold compile of the step on the 2-core project machine (benchmarks/README.md)
 _COMPILE_SECONDS = 25
 _noticed = set()

@@ -39,7 +39,7 @@ from .metrics import (SMALL_BODIES, errors_env_small, errors_env_threads, errors
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
 from .sensing import sense_env_ws, sense_workspace_jit
-from .so3 import se3_step_1
+from .so3 import se3_step_scalars
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
 _NO_NOTICE = contextlib.nullcontext()
@@ -97,7 +97,7 @@ _unpack_jit = njit(cache=True, nogil=True)(_unpack)
 @njit(cache=True, nogil=True, inline="always")
 def _workspace(n, k_near, k_obs):
     """Scratch of :func:`_env_step`, reusable across envs (one per thread)."""
-    return (np.empty((3, 3)), np.empty(3), np.empty(6), np.empty(n), np.empty(n),
+    return (np.empty(6), np.empty(n), np.empty(n),
             sense_workspace_jit(n, k_near, k_obs), errors_workspace_jit(n))
 
 
@@ -105,9 +105,9 @@ def _workspace(n, k_near, k_obs):
 # inside the kernel instead of compiling each as its own library, which LLVM would optimize once
 # alone and again inside every caller: ~7% less CPU for a cold compile, same results.
 @njit(cache=True, nogil=True, inline="always")
-def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, Rt, pt, a):
+def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
     """Bodies ``i0 <= i < i1`` of env ``e``: decode the actions, integrate on SE(3), and keep
-    each body's effort and previous ``V_i``; ``Rt``, ``pt``, ``a`` are scratch."""
+    each body's effort and previous ``V_i``; ``a`` is scratch."""
     for i in range(i0, i1):
         # decode: twist = basis_i @ clip(a, -1, 1)  (SPEC 4)
         for c in range(6):
@@ -118,11 +118,14 @@ def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, Rt, pt, 
             for c in range(6):
                 acc += basis[i, k, c] * a[c]
             twist[e, i, k] = acc
-        se3_step_1(R[e, i], p[e, i], twist[e, i, :3], twist[e, i, 3:], dt, Rt, pt)
-        for k in range(3):  # element copies: an array assignment compiles a shape check
-            p[e, i, k] = pt[k]
-            for c in range(3):
-                R[e, i, k, c] = Rt[k, c]
+        # entries, not row views: a view per body costs two atomic reference counts
+        (p[e, i, 0], p[e, i, 1], p[e, i, 2], R[e, i, 0, 0], R[e, i, 0, 1], R[e, i, 0, 2],
+         R[e, i, 1, 0], R[e, i, 1, 1], R[e, i, 1, 2], R[e, i, 2, 0], R[e, i, 2, 1],
+         R[e, i, 2, 2]) = se3_step_scalars(
+            R[e, i, 0, 0], R[e, i, 0, 1], R[e, i, 0, 2], R[e, i, 1, 0], R[e, i, 1, 1],
+            R[e, i, 1, 2], R[e, i, 2, 0], R[e, i, 2, 1], R[e, i, 2, 2], p[e, i, 0], p[e, i, 1],
+            p[e, i, 2], twist[e, i, 0], twist[e, i, 1], twist[e, i, 2], twist[e, i, 3],
+            twist[e, i, 4], twist[e, i, 5], dt)
         s = 0.0
         for k in range(6):
             s += twist[e, i, k] * twist[e, i, k]
@@ -201,9 +204,9 @@ def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, 
     :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
     first-class functions and called indirectly."""
     n = p.shape[1]
-    Rt, pt, a, Vprev, effort, sws, ews = ws
+    a, Vprev, effort, sws, ews = ws
     if not sense_only:
-        _move(e, 0, n, p, R, actions, arrs[0], fc[_F_DT], twist, V, Vprev, effort, Rt, pt, a)
+        _move(e, 0, n, p, R, actions, arrs[0], fc[_F_DT], twist, V, Vprev, effort, a)
     grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
     # np.int64(0), not 0: a literal would compile the visitor once more, for Literal[int](0)
     _sense(e, np.int64(0), n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws)
@@ -220,13 +223,13 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
     depend on its own data only, and the errors are exact, so all are the serial ones bit for
     bit."""
     n = p.shape[1]
-    Rt, pt, a, Vprev, effort, sws, ews = ws
+    a, Vprev, effort, sws, ews = ws
     k_near = ic[_I_KNEAR]
     k_obs = ic[_I_KOBS]
     if not sense_only:
         for c in prange(chunks):
             _move(e, c * n // chunks, (c + 1) * n // chunks, p, R, actions, arrs[0], fc[_F_DT],
-                  twist, V, Vprev, effort, np.empty((3, 3)), np.empty(3), np.empty(6))
+                  twist, V, Vprev, effort, np.empty(6))
     grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
     for c in prange(chunks):
         _sense(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear, hit,

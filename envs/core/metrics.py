@@ -24,11 +24,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from . import LEAF
 from .neighbours import radix_argsort
 from .so3 import rotation_angle
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _quat(R, q):
     """Unit quaternion of rotation ``R`` (Shepperd's method; sign arbitrary). Written here because
     scipy's ``Rotation.from_matrix`` cannot be called from a numba kernel."""
@@ -62,7 +63,7 @@ def _quat(R, q):
         q[k] /= nrm
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _fold(x, a, b):
     """``(|q_a - s q_b|^2, |q_a + s q_b|^2)`` of quaternion rows ``a``, ``b``, with ``s`` the sign
     of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation)."""
@@ -80,7 +81,7 @@ def _fold(x, a, b):
     return dm, dp
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _dist(x, a, b, angular):
     """SPEC 7 distance of rows ``a``, ``b``: Euclidean, or the rotation angle of unit
     quaternions."""
@@ -109,7 +110,7 @@ _ALL_PAIRS = 32
 _COMPACT_DOT = math.cos(math.pi / 4 - 0.01)
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _key(x, a, b):
     """Squared Euclidean distance of rows ``a``, ``b``, summed as :func:`_dist` does."""
     s = 0.0
@@ -119,7 +120,7 @@ def _key(x, a, b):
     return s
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _all_pairs(x, idx, m, angular):
     """Diameter over the ``m`` points ``x[idx[:m]]`` by checking every pair.
 
@@ -243,7 +244,7 @@ def _count_near_orthogonal(x0, x1, x2, x3, y0, y1, y2, y3, T):
     return c
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _absdot(q, a, b):
     return abs(q[a, 0] * q[b, 0] + q[a, 1] * q[b, 1] + q[a, 2] * q[b, 2] + q[a, 3] * q[b, 3])
 
@@ -432,7 +433,7 @@ def _diameter_dense(x, angular):
     return D
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _points(p, R, offsets, z_buf, quat_buf, idx):
     """The errors' point sets (SPEC 7): ``z_i = p_i + offset_i`` and each ``R_i``'s unit
     quaternion; ``idx`` = 0, 1, ..."""
@@ -454,7 +455,7 @@ def errors_env_ws(p, R, offsets, ws):
             _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2))
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _fold_ratio(x, a, b):
     """``dm / dp`` of :func:`_fold`, the floating-point values :func:`_dist` takes the angle
     ``4 atan2(sqrt dm, sqrt dp)`` of, which increases with it."""
@@ -462,7 +463,7 @@ def _fold_ratio(x, a, b):
     return dm / dp  # dp = 2 + 2 |q_a . q_b| >= 2 for unit quaternions
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _angle_all_pairs(x, n, ratios):
     """Largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
     ``x``, any cloud: the pairs whose :func:`_fold_ratio` is within ``_EVAL`` of the largest are

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import LEAF
+
 # Below this many bodies checking all pairs beats building a grid (measured on the crowd
 # scenario's dense start: the grid costs 5-10% more per step at 16-40 bodies, break-even near 48).
 GRID_MIN_BODIES = 48
@@ -121,7 +123,7 @@ def build_grid(p, radius):
     return order, keys, rank, dims, ps
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _window_key(key, dims, w):
     """Smallest key of column ``w`` (0..8, ``(ox, oy)`` lexicographic) around cell ``key``."""
     ox = w // 3 - 1
@@ -129,7 +131,7 @@ def _window_key(key, dims, w):
     return key + (ox * dims[1] + oy) * dims[2] - 1
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def sweep_windows(keys, dims, a, lo, hi):
     """Advance the windows ``[lo[w], hi[w])`` to the cell of sorted position ``a``.
 
@@ -149,7 +151,7 @@ def sweep_windows(keys, dims, a, lo, hi):
         hi[w] = y
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def search_windows(keys, dims, a, lo, hi):
     """The windows of the cell of sorted position ``a`` by binary search (one-off queries)."""
     key = keys[a]
@@ -159,7 +161,7 @@ def search_windows(keys, dims, a, lo, hi):
         hi[w] = np.searchsorted(keys, k0 + 3)
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def load_cell(ps, order, lo, hi, nb, nid, npos):
     """Copy the bodies of the windows (positions into ``nb`` (3, n), indices into ``nid``, sorted
     positions into ``npos``), in window order; return their count. Done once per cell, it makes
@@ -176,7 +178,7 @@ def load_cell(ps, order, lo, hi, nb, nid, npos):
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def load_all(p, nb, nid, npos):
     """As :func:`load_cell` for every body, in index order (the all-pairs path)."""
     for j in range(p.shape[0]):
@@ -188,13 +190,11 @@ def load_all(p, nb, nid, npos):
     return p.shape[0]
 
 
-@njit(cache=True, nogil=True)
-def scan(nb, nid, npos, m, x, me, radius2, d2, buf_j, buf_d2):
-    """Write the loaded bodies within ``sqrt(radius2)`` of point ``x`` (3,), except the one loaded
-    as ``me``, into ``buf_j``/``buf_d2`` in load order; return their count. ``d2`` is scratch."""
-    x0 = x[0]
-    x1 = x[1]
-    x2 = x[2]
+@njit(**LEAF)
+def scan(nb, nid, npos, m, x0, x1, x2, me, radius2, d2, buf_j, buf_d2):
+    """Write the loaded bodies within ``sqrt(radius2)`` of point ``(x0, x1, x2)``, except the one
+    loaded as ``me``, into ``buf_j``/``buf_d2`` in load order; return their count. ``d2`` is
+    scratch."""
     for t in range(m):
         dx = nb[0, t] - x0
         dy = nb[1, t] - x1
@@ -217,7 +217,7 @@ def scan_workspace(n):
 scan_workspace_jit = njit(cache=True, nogil=True)(scan_workspace)
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def visit(a, first, p, grid, lo, hi, nb, nid, npos, m):
     """Body at search position ``a`` (visited for ``a = first, first + 1, ...``) and the count
     of loaded candidates: on the grid, the windows are searched for the cell of ``first``, sweep
@@ -245,7 +245,7 @@ def all_pairs_structure(p, radius, force_grid):
     return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def visit_all_pairs(a, first, p, grid, lo, hi, nb, nid, npos, m):
     """:func:`visit` on the all-pairs marker."""
     if a == first:
@@ -270,12 +270,12 @@ def candidates(p, i, radius2, grid, buf_j, buf_d2):
     nb, nid, npos, d2 = scan_workspace_jit(p.shape[0])
     if order.shape[0] == 0:
         m = load_all(p, nb, nid, npos)
-        return scan(nb, nid, npos, m, p[i], i, radius2, d2, buf_j, buf_d2)
+        return scan(nb, nid, npos, m, p[i, 0], p[i, 1], p[i, 2], i, radius2, d2, buf_j, buf_d2)
     lo = np.empty(9, np.int64)
     hi = np.empty(9, np.int64)
     search_windows(keys, dims, rank[i], lo, hi)
     m = load_cell(ps, order, lo, hi, nb, nid, npos)
-    return scan(nb, nid, npos, m, p[i], rank[i], radius2, d2, buf_j, buf_d2)
+    return scan(nb, nid, npos, m, p[i, 0], p[i, 1], p[i, 2], rank[i], radius2, d2, buf_j, buf_d2)
 
 
 @njit(cache=True, nogil=True)
@@ -300,7 +300,7 @@ def _all_lists(p, radius, force_grid, sweep):
     for a in range(n):
         if sweep and order.shape[0] > 0:  # as the step visits them
             i, m = visit(a, 0, p, grid, lo, hi, nb, nid, npos, m)
-            c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
+            c = scan(nb, nid, npos, m, p[i, 0], p[i, 1], p[i, 2], a, r2, d2, buf_j, buf_d2)
         else:
             i = a
             c = candidates(p, i, r2, grid, buf_j, buf_d2)
@@ -339,7 +339,7 @@ def closest_pair(p, radius):
     m = np.int64(0)  # (as in _all_lists)
     for a in range(n):
         i, m = visit(a, 0, p, grid, lo, hi, nb, nid, npos, m)
-        c = scan(nb, nid, npos, m, p[i], a, r2, d2, buf_j, buf_d2)
+        c = scan(nb, nid, npos, m, p[i, 0], p[i, 1], p[i, 2], a, r2, d2, buf_j, buf_d2)
         for q in range(c):
             j = buf_j[q]
             if j > i and (buf_d2[q] < bd or (buf_d2[q] == bd and (i < bi or (i == bi and j < bj)))):

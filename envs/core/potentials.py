@@ -12,10 +12,11 @@ import math
 import numpy as np
 from numba import njit, vectorize
 
+from . import LEAF
 from .so3 import phi
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def avoidance_1(d2, r2, R2):
     """``U(d) = min(0, (d^2 - R^2)/(d^2 - r^2))^2`` if ``d > r``, else ``inf`` (SPEC 4)."""
     if d2 >= R2:
@@ -26,7 +27,7 @@ def avoidance_1(d2, r2, R2):
     return q * q
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def avoidance_coef_1(d2, r2, R2):
     """``c`` with ``g(x) = grad U(x) / 4 = c x``: ``(R^2 - r^2)(d^2 - R^2)/(d^2 - r^2)^3`` on
     ``r < d < R``, else 0 (SPEC 4)."""

@@ -16,6 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
+from . import LEAF
 from .layout import NEARBY_FIELDS, NEIGHBOUR_FIELDS, OBSTACLE_FIELDS
 from .neighbours import scan, search_structure, visit
 from .potentials import avoidance_1
@@ -30,7 +31,7 @@ if (NBR_W, NEAR_W, OBS_W) != tuple(sum(size for _, size in f)
     raise ImportError("envs.core.sensing: field widths disagree with envs.core.layout")
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _insert(keys, idx, count, k, key, j):
     """Insert (key, j) into the ascending top-``k`` list; ties broken by smaller ``j``."""
     if count == k and (key > keys[k - 1] or (key == keys[k - 1] and j > idx[k - 1])):
@@ -46,15 +47,15 @@ def _insert(keys, idx, count, k, key, j):
     return count + 1 if count < k else k
 
 
-@njit(cache=True, nogil=True)
-def _count_below(x, t):
+@njit(**LEAF)
+def _count_below(x, m, t):
     c = 0
-    for q in range(x.shape[0]):
+    for q in range(m):
         c += x[q] < t
     return c
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
     """The ``k`` smallest ``(d^2, j)`` of the ``c`` candidates into ``top_d``/``top_j``,
     ascending (ties by smaller ``j``); returns how many (``min(c, k)``).
@@ -69,7 +70,7 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
     if c > k:
         f = (1.5 * k / c) ** (2.0 / 3.0)
         while f < 1.0:
-            if _count_below(buf_d2[:c], f * S2) >= k:
+            if _count_below(buf_d2, c, f * S2) >= k:
                 thr = f * S2
                 break
             f *= 1.5874  # twice the volume
@@ -153,14 +154,15 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     loaded = np.int64(0)  # (as in _k_nearest)
     for pos in range(pos0, pos1):
         i, loaded = visitor(pos, pos0, p, grid, lo, hi, nb, nid, npos, loaded)
-        c = scan(nb, nid, npos, loaded, p[i], pos, S2, d2w, buf_j, buf_d2)
-        Ri = R[i]
-        row = obs[i]
-        row[:] = 0.0
+        c = scan(nb, nid, npos, loaded, p[i, 0], p[i, 1], p[i, 2], pos, S2, d2w, buf_j, buf_d2)
+        # entries of R and obs, not row views: a view per body costs two atomic reference
+        # counts (envs.core.LEAF)
+        for q in range(obs.shape[1]):
+            obs[i, q] = 0.0
         # reference motion in the body frame
         for a in range(3):
-            row[a] = Ri[0, a] * v_c[0] + Ri[1, a] * v_c[1] + Ri[2, a] * v_c[2]
-            row[3 + a] = w_c[a]
+            obs[i, a] = R[i, 0, a] * v_c[0] + R[i, 1, a] * v_c[1] + R[i, 2, a] * v_c[2]
+            obs[i, 3 + a] = w_c[a]
         Vi = 0.0
         zi0 = p[i, 0] + offsets[i, 0]
         zi1 = p[i, 1] + offsets[i, 1]
@@ -176,14 +178,14 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             base = off_nbr + NBR_W * s
             tr = 0.0
             for a in range(3):
-                row[base + a] = Ri[0, a] * d0 + Ri[1, a] * d1 + Ri[2, a] * d2
+                obs[i, base + a] = R[i, 0, a] * d0 + R[i, 1, a] * d1 + R[i, 2, a] * d2
                 for b in range(3):
-                    m = Ri[0, a] * R[j, 0, b] + Ri[1, a] * R[j, 1, b] + Ri[2, a] * R[j, 2, b]
-                    row[base + 3 + 3 * a + b] = m
+                    m = R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b] + R[i, 2, a] * R[j, 2, b]
+                    obs[i, base + 3 + 3 * a + b] = m
                     if a == b:
                         tr += m
-            row[base + 12] = w
-            row[base + 13] = 1.0
+            obs[i, base + 12] = w
+            obs[i, base + 13] = 1.0
             Vi += 0.5 * w * (d0 * d0 + d1 * d1 + d2 * d2) + 0.5 * c_att * w * 0.5 * (3.0 - tr)
         # nearby bodies: avoidance (SPEC 4, 6), clearance, nearest-first slots
         ci = S - r
@@ -211,8 +213,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             d2 = p[j, 2] - p[i, 2]
             base = off_near + NEAR_W * s
             for a in range(3):
-                row[base + a] = Ri[0, a] * d0 + Ri[1, a] * d1 + Ri[2, a] * d2
-            row[base + 3] = 1.0
+                obs[i, base + a] = R[i, 0, a] * d0 + R[i, 1, a] * d1 + R[i, 2, a] * d2
+            obs[i, base + 3] = 1.0
         # obstacles: closest surface point pt_ik (SPEC 4)
         cnt = np.int64(0)
         for k in range(K):
@@ -239,8 +241,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             f = 1.0 - radii[k] / dist if dist > 0.0 else 0.0  # pt - p = (1 - mu)(o - p)
             base = off_obs + OBS_W * s
             for a in range(3):
-                row[base + a] = f * (Ri[0, a] * e0 + Ri[1, a] * e1 + Ri[2, a] * e2)
-            row[base + 3] = 1.0
+                obs[i, base + a] = f * (R[i, 0, a] * e0 + R[i, 1, a] * e1 + R[i, 2, a] * e2)
+            obs[i, base + 3] = 1.0
         V[i] = Vi
         clear[i] = ci
         hit[i] = hit_i

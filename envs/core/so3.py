@@ -11,12 +11,14 @@ import math
 import numpy as np
 from numba import njit
 
+from . import LEAF
+
 # Below this angle the Rodrigues / Jacobian coefficients are evaluated by their Taylor series:
 # the closed forms lose all digits to cancellation there.
 _SMALL = 1e-4
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def exp_coefficients(t):
     """(sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3), series near t = 0 (SPEC 1, 2)."""
     if t < _SMALL:
@@ -29,16 +31,28 @@ def exp_coefficients(t):
     return s / t, 0.5 * h * h, (t - s) / (t * t * t)
 
 
-@njit(cache=True, nogil=True)
+@njit(**LEAF)
 def se3_step_1(R, p, v, w, dt, R_out, p_out):
     """One exact zero-order-hold step of a body twist (SPEC 2).
 
     ``R_out = R exp(hat(w dt))``, ``p_out = p + R J(w dt) v dt``. ``R_out``/``p_out`` may not alias
     ``R``/``p``.
     """
-    ux = w[0] * dt
-    uy = w[1] * dt
-    uz = w[2] * dt
+    (p_out[0], p_out[1], p_out[2], R_out[0, 0], R_out[0, 1], R_out[0, 2], R_out[1, 0],
+     R_out[1, 1], R_out[1, 2], R_out[2, 0], R_out[2, 1], R_out[2, 2]) = se3_step_scalars(
+        R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2],
+        p[0], p[1], p[2], v[0], v[1], v[2], w[0], w[1], w[2], dt)
+
+
+@njit(**LEAF)
+def se3_step_scalars(R00, R01, R02, R10, R11, R12, R20, R21, R22, p0, p1, p2, v0, v1, v2,
+                     w0, w1, w2, dt):
+    """:func:`se3_step_1` on scalars (SPEC 2): ``(p_out, R_out)`` as 12 floats, ``R_out``
+    row-major. The step kernel calls this with its arrays' entries: passing a body's rows as array
+    views would cost reference counts per body."""
+    ux = w0 * dt
+    uy = w1 * dt
+    uz = w2 * dt
     t = math.sqrt(ux * ux + uy * uy + uz * uz)
     a, b, c = exp_coefficients(t)
     # hat(u), exp(hat(u)) = E and J(u) as scalars h_rs, E_rs, J_rs, term for term the loops
@@ -79,21 +93,21 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
     q = h20 * h02 + h21 * h12 + h22 * h22
     E22 = 1.0 + a * h22 + b * q
     J22 = 1.0 + b * h22 + c * q
-    d0 = (J00 * v[0] + J01 * v[1] + J02 * v[2]) * dt
-    d1 = (J10 * v[0] + J11 * v[1] + J12 * v[2]) * dt
-    d2 = (J20 * v[0] + J21 * v[1] + J22 * v[2]) * dt
-    p_out[0] = p[0] + R[0, 0] * d0 + R[0, 1] * d1 + R[0, 2] * d2
-    p_out[1] = p[1] + R[1, 0] * d0 + R[1, 1] * d1 + R[1, 2] * d2
-    p_out[2] = p[2] + R[2, 0] * d0 + R[2, 1] * d1 + R[2, 2] * d2
-    R_out[0, 0] = R[0, 0] * E00 + R[0, 1] * E10 + R[0, 2] * E20
-    R_out[0, 1] = R[0, 0] * E01 + R[0, 1] * E11 + R[0, 2] * E21
-    R_out[0, 2] = R[0, 0] * E02 + R[0, 1] * E12 + R[0, 2] * E22
-    R_out[1, 0] = R[1, 0] * E00 + R[1, 1] * E10 + R[1, 2] * E20
-    R_out[1, 1] = R[1, 0] * E01 + R[1, 1] * E11 + R[1, 2] * E21
-    R_out[1, 2] = R[1, 0] * E02 + R[1, 1] * E12 + R[1, 2] * E22
-    R_out[2, 0] = R[2, 0] * E00 + R[2, 1] * E10 + R[2, 2] * E20
-    R_out[2, 1] = R[2, 0] * E01 + R[2, 1] * E11 + R[2, 2] * E21
-    R_out[2, 2] = R[2, 0] * E02 + R[2, 1] * E12 + R[2, 2] * E22
+    d0 = (J00 * v0 + J01 * v1 + J02 * v2) * dt
+    d1 = (J10 * v0 + J11 * v1 + J12 * v2) * dt
+    d2 = (J20 * v0 + J21 * v1 + J22 * v2) * dt
+    return (p0 + R00 * d0 + R01 * d1 + R02 * d2,
+            p1 + R10 * d0 + R11 * d1 + R12 * d2,
+            p2 + R20 * d0 + R21 * d1 + R22 * d2,
+            R00 * E00 + R01 * E10 + R02 * E20,
+            R00 * E01 + R01 * E11 + R02 * E21,
+            R00 * E02 + R01 * E12 + R02 * E22,
+            R10 * E00 + R11 * E10 + R12 * E20,
+            R10 * E01 + R11 * E11 + R12 * E21,
+            R10 * E02 + R11 * E12 + R12 * E22,
+            R20 * E00 + R21 * E10 + R22 * E20,
+            R20 * E01 + R21 * E11 + R22 * E21,
+            R20 * E02 + R21 * E12 + R22 * E22)
 
 
 @njit(cache=True, nogil=True)

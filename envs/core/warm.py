@@ -88,7 +88,7 @@ def leaves(kind: str):
         lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
         lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, top_d, top_j),
         lambda: avoidance_1(0.5, 0.1, 1.0),
-        lambda: scan(nb, nid, npos, 0, p[0], 0, 1.0, d2w, buf_j, buf_d2),
+        lambda: scan(nb, nid, npos, 0, 0.0, 0.0, 0.0, 0, 1.0, d2w, buf_j, buf_d2),
         lambda: visitor(0, 0, p, structure(p, 1.0, False), lo, hi, nb, nid, npos, 0),
     ]
 
