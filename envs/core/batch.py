@@ -30,11 +30,11 @@ import numpy as np
 import numba
 from numba import njit, prange
 
-from . import compile_notice, noticed
+from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
 from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
-from .metrics import (SMALL_BODIES, errors_env_small, errors_env_threads, errors_env_ws,
+from .metrics import (SMALL_BODIES, errors_env_small_ws, errors_env_threads, errors_env_ws,
                       errors_workspace_jit)
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
@@ -56,7 +56,7 @@ _I_ARRAYS = 10  # then indptr (n + 1), nbr (nnz)
 
 
 def _pack(cfg, basis, csr, force_grid, k_near, metrics_every):
-    """Float and int constants of ``cfg`` for :func:`_env_step`, in the layout above."""
+    """Float and int constants of ``cfg`` for the kernels, in the layout above."""
     indptr, nbr, wts = csr
     fc = np.concatenate([
         [cfg.dt, cfg.collision_radius, cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att,
@@ -96,15 +96,16 @@ _unpack_jit = njit(cache=True, nogil=True)(_unpack)
 
 @njit(cache=True, nogil=True, inline="always")
 def _workspace(n, k_near, k_obs):
-    """Scratch of :func:`_env_step`, reusable across envs (one per thread)."""
+    """Scratch of :func:`_run_envs`, reusable across envs (one per thread)."""
     return (np.empty(6), np.empty(n), np.empty(n),
             sense_workspace_jit(n, k_near, k_obs), errors_workspace_jit(n))
 
 
-# inline="always" (here, in _workspace, sense_env_ws and errors_env_ws): numba types these bodies
-# inside the kernel instead of compiling each as its own library, which LLVM would optimize once
-# alone and again inside every caller: ~7% less CPU for a cold compile, same results.
-@njit(cache=True, nogil=True, inline="always")
+# The per-env stages (_move, _sense_*, _score) are LEAF functions, called once per env: an inline
+# function binds each array argument anew at every call, two atomic reference counts per array
+# (~190 per env-step before, ~1.4 us of a 10-body env's 4.5 us). inline="always" is kept where a
+# body runs once per kernel call (_workspace, _serial, _threaded) or inside a LEAF function.
+@njit(**LEAF)
 def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
     """Bodies ``i0 <= i < i1`` of env ``e``: decode the actions, integrate on SE(3), and keep
     each body's effort and previous ``V_i``; ``a`` is scratch."""
@@ -144,6 +145,20 @@ def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor,
                  grid, visitor, pos0, pos1, sws)
 
 
+# One sensing function per neighbour search, not the visitor as an argument: a compiled function
+# would then take a dispatcher in its signature.
+@njit(**LEAF)
+def _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+    """:func:`_sense` with the grid's visitor (or all pairs, on its marker)."""
+    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit, sws)
+
+
+@njit(**LEAF)
+def _sense_all_pairs(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+    """:func:`_sense` checking all pairs (the few-bodies kernels: the grid is not compiled)."""
+    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit_all_pairs, sws)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _errors_due(e, sense_only, ic, t):
     """Whether env ``e`` measures its errors now (every ``metrics_every`` steps, and at reset)."""
@@ -151,17 +166,11 @@ def _errors_due(e, sense_only, ic, t):
     return sense_only or every == 1 or (t[e] + 1) % every == 0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _score(e, sense_only, measure, p, R, ic, fc, offsets, V, hit, ep, eR, rew, t, ncoll,
-           terminated, truncated, Vprev, effort, errors, ews):
-    """Env ``e`` after its bodies moved and sensed: the errors when due (unless ``measure`` is
-    off: the caller measured them), then, unless ``sense_only``, rewards, step and collision
-    counts and episode flags."""
-    n = p.shape[1]
-    if measure and _errors_due(e, sense_only, ic, t):
-        ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
-    if sense_only:
-        return
+@njit(**LEAF)
+def _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort):
+    """Env ``e`` after its bodies moved and sensed (and its errors were measured): rewards, step
+    and collision counts and episode flags."""
+    n = V.shape[1]
     dt = fc[_F_DT]
     scale = fc[_F_SCALE]
     effort_w = fc[_F_EFFORT]
@@ -196,32 +205,41 @@ def _score(e, sense_only, measure, p, R, ic, fc, offsets, V, hit, ep, eR, rew, t
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew,
-              t, ncoll, terminated, truncated, ws, structure, visitor, errors):
-    """Env ``e``: one step, bookkeeping included, or (``sense_only``, after a reset) its
-    observations, ``V``, clearances, hits and errors only. ``structure``, ``visitor``, ``errors``:
-    the compiled neighbour search and errors, for any number of bodies or for few (:func:`_kernel`,
+def _run_envs(e0, e1, structure, sense, errors, sense_only, active, auto, p, R, actions, fc, ic,
+              arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws):
+    """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
+    step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
+    ``V``, clearances, hits and errors only. ``structure``, ``sense``, ``errors``: the compiled
+    neighbour search, sensing and errors, for any number of bodies or for few (:func:`_kernel`,
     :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
     first-class functions and called indirectly."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
-    if not sense_only:
-        _move(e, 0, n, p, R, actions, arrs[0], fc[_F_DT], twist, V, Vprev, effort, a)
-    grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
-    # np.int64(0), not 0: a literal would compile the visitor once more, for Literal[int](0)
-    _sense(e, np.int64(0), n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws)
-    _score(e, sense_only, True, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
-           truncated, Vprev, effort, errors, ews)
+    basis = arrs[0]
+    offsets = arrs[1]
+    dt = fc[_F_DT]
+    # np.int64(0), not 0: a literal would compile _move and sense once more, for Literal[int](0)
+    first = np.int64(0)
+    for e in range(e0, e1):
+        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+            if not sense_only:
+                _move(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
+            grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+            sense(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+            if _errors_due(e, sense_only, ic, t):
+                ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
+            if not sense_only:
+                _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
                     ep, eR, rew, t, ncoll, terminated, truncated, ws):
-    """:func:`_env_step` (full search and errors) with env ``e``'s bodies split into ``chunks``
-    runs moved, then sensed, by numba's threads, each run with its own scratch; then the errors
-    (a spread attitude cloud's search on the threads too) and the rewards. Each body's results
-    depend on its own data only, and the errors are exact, so all are the serial ones bit for
-    bit."""
+    """:func:`_run_envs` for env ``e`` (full search and errors) with its bodies split into
+    ``chunks`` runs moved, then sensed, by numba's threads, each run with its own scratch; then
+    the errors (a spread attitude cloud's search on the threads too) and the rewards. Each body's
+    results depend on its own data only, and the errors are exact, so all are the serial ones bit
+    for bit."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
     k_near = ic[_I_KNEAR]
@@ -232,50 +250,47 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
                   twist, V, Vprev, effort, np.empty(6))
     grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
     for c in prange(chunks):
-        _sense(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear, hit,
-               grid, visit, sense_workspace_jit(n, k_near, k_obs))
+        _sense_grid(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear,
+                    hit, grid, sense_workspace_jit(n, k_near, k_obs))
     if _errors_due(e, sense_only, ic, t):
         ep[e], eR[e] = errors_env_threads(p[e], R[e], arrs[1], ews, chunks)
-    _score(e, sense_only, False, p, R, ic, fc, arrs[1], V, hit, ep, eR, rew, t, ncoll, terminated,
-           truncated, Vprev, effort, errors_env_ws, ews)
+    if not sense_only:
+        _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 
 
 # The kernels: one pair (serial, threads) per choice of neighbour search and errors. The few-bodies
 # pair gives the same results bit for bit where it applies (SMALL_BODIES) and compiles in about
 # half the time, since it leaves out the cell grid and the pruned diameters.
 @njit(cache=True, nogil=True, inline="always")
-def _serial(structure, visitor, errors, sense_only, active, auto, p, R, actions, fc, ic, twist,
+def _serial(structure, sense, errors, sense_only, active, auto, p, R, actions, fc, ic, twist,
             obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     arrs = _unpack_jit(fc, ic, n)
     ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-    for e in range(p.shape[0]):
-        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
-            _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep,
-                      eR, rew, t, ncoll, terminated, truncated, ws, structure, visitor, errors)
+    _run_envs(0, p.shape[0], structure, sense, errors, sense_only, active, auto, p, R, actions, fc,
+              ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated,
+              ws)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _threaded(structure, visitor, errors, chunks, sense_only, active, auto, p, R, actions, fc, ic,
+def _threaded(structure, sense, errors, chunks, sense_only, active, auto, p, R, actions, fc, ic,
               twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     E = p.shape[0]
     arrs = _unpack_jit(fc, ic, n)
     for c in prange(chunks):
         ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-        for e in range(c * E // chunks, (c + 1) * E // chunks):
-            if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
-                _env_step(e, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
-                          ep, eR, rew, t, ncoll, terminated, truncated, ws, structure, visitor,
-                          errors)
+        _run_envs(c * E // chunks, (c + 1) * E // chunks, structure, sense, errors, sense_only,
+                  active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR,
+                  rew, t, ncoll, terminated, truncated, ws)
 
 
 @njit(cache=True, nogil=True)
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
             rew, t, ncoll, terminated, truncated):
-    """:func:`_env_step` for every env flagged in ``active`` (``auto``: every env not done)."""
-    _serial(search_structure, visit, errors_env_ws, sense_only, active, auto, p, R, actions, fc,
-            ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
+    """:func:`_run_envs` for every env flagged in ``active`` (``auto``: every env not done)."""
+    _serial(search_structure, _sense_grid, errors_env_ws, sense_only, active, auto, p, R, actions,
+            fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -284,7 +299,7 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
     """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
     threads, each with its own scratch: every env is computed by the same code on the same data
     as in the serial kernel, so results are bit-identical."""
-    _threaded(search_structure, visit, errors_env_ws, chunks, sense_only, active, auto, p, R,
+    _threaded(search_structure, _sense_grid, errors_env_ws, chunks, sense_only, active, auto, p, R,
               actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
               truncated)
 
@@ -293,7 +308,7 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
 def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
                   eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel` for at most ``SMALL_BODIES`` bodies and no forced grid: all pairs."""
-    _serial(all_pairs_structure, visit_all_pairs, errors_env_small, sense_only, active, auto, p,
+    _serial(all_pairs_structure, _sense_all_pairs, errors_env_small_ws, sense_only, active, auto, p,
             R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
             truncated)
 
@@ -302,9 +317,9 @@ def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V
 def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
                            clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel_parallel` for what :func:`_kernel_small` serves."""
-    _threaded(all_pairs_structure, visit_all_pairs, errors_env_small, chunks, sense_only, active,
-              auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
-              terminated, truncated)
+    _threaded(all_pairs_structure, _sense_all_pairs, errors_env_small_ws, chunks, sense_only,
+              active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t,
+              ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)

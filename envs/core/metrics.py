@@ -503,7 +503,16 @@ def errors_env_small(p, R, offsets, ws):
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
     n = p.shape[0]
     if pairs.shape[0] < n * (n - 1) // 2:  # a workspace for more bodies than SMALL_BODIES
-        pairs = np.empty(n * (n - 1) // 2)
+        ws = (quat_buf, z_buf, rad, idx, keys, q, qt, idx2, np.empty(n * (n - 1) // 2))
+    return errors_env_small_ws(p, R, offsets, ws)
+
+
+@njit(**LEAF)
+def errors_env_small_ws(p, R, offsets, ws):
+    """:func:`errors_env_small` with ``ws`` holding a slot per pair (``errors_workspace(n)`` for
+    ``n <= SMALL_BODIES``): allocates nothing (the few-bodies kernels call it once per env)."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
+    n = p.shape[0]
     _points(p, R, offsets, z_buf, quat_buf, idx)
     euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
     return _all_pairs(z_buf, idx, n, not euclidean), _angle_all_pairs(quat_buf, n, pairs)

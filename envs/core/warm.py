@@ -19,7 +19,7 @@ import threading
 import numpy as np
 
 from . import CACHE_DIR
-from .metrics import errors_env_small, errors_env_ws, errors_workspace_jit
+from .metrics import errors_env_small_ws, errors_env_ws, errors_workspace_jit
 from .neighbours import all_pairs_structure, scan, search_structure, visit, visit_all_pairs
 from .potentials import avoidance_1
 from .sensing import _insert, _k_nearest, sense_workspace_jit
@@ -80,7 +80,7 @@ def leaves(kind: str):
     (buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
      d2w) = sense_workspace_jit(n, k_near, k_obs)
     if kind == "small":
-        errors, structure, visitor = errors_env_small, all_pairs_structure, visit_all_pairs
+        errors, structure, visitor = errors_env_small_ws, all_pairs_structure, visit_all_pairs
     else:
         errors, structure, visitor = errors_env_ws, search_structure, visit
     return [
