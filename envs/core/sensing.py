@@ -56,39 +56,50 @@ def _count_below(x, m, t):
 
 
 @njit(**LEAF)
-def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, top_d, top_j):
+def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
     """The ``k`` smallest ``(d^2, j)`` of the ``c`` candidates into ``top_d``/``top_j``,
     ascending (ties by smaller ``j``); returns how many (``min(c, k)``).
 
     If at least ``k`` candidates lie within a radius, the ``k`` nearest are among them: the radius
-    starts where about ``1.5 k`` candidates are expected for a uniform density in the sensing
+    starts where about ``1.1 k`` candidates are expected for a uniform density in the sensing
     ball, and grows until it holds ``k``. The few inside are then ranked by counting, branch-free
-    (or inserted one by one when many)."""
+    (or inserted one by one when many). The radius only decides how many are ranked, never the
+    result. ``sel_j``, ``sel_d2``, ``rank``: scratch of ``c + 7`` entries."""
     if k == 0:
         return 0
     thr = math.inf
     if c > k:
-        f = (1.5 * k / c) ** (2.0 / 3.0)
+        f = (1.1 * k / c) ** (2.0 / 3.0)
         while f < 1.0:
             if _count_below(buf_d2, c, f * S2) >= k:
                 thr = f * S2
                 break
-            f *= 1.5874  # twice the volume
+            f *= 1.26  # 1.41 times the volume
     m = 0
     for q in range(c):
         sel_j[m] = buf_j[q]
         sel_d2[m] = buf_d2[q]
         m += buf_d2[q] < thr
     if m <= 32:
+        # rank[q] = how many (d^2, j) precede q's; the inner loop runs over q, padded to whole
+        # vectors of 8 with entries that precede none, so it has no scalar remainder (measured
+        # at 1,000 bodies: ~25 ns less a body than ranking q by q).
+        mp = (m + 7) // 8 * 8
+        for t in range(m, mp):
+            sel_d2[t] = math.inf
+            sel_j[t] = 1 << 62
+        for q in range(mp):
+            rank[q] = 0
+        for t in range(m):
+            dt = sel_d2[t]
+            jt = sel_j[t]
+            for q in range(mp):
+                rank[q] += (dt < sel_d2[q]) | ((dt == sel_d2[q]) & (jt < sel_j[q]))
         for q in range(m):
-            dq = sel_d2[q]
-            jq = sel_j[q]
-            rk = 0
-            for t in range(m):
-                rk += (sel_d2[t] < dq) | ((sel_d2[t] == dq) & (sel_j[t] < jq))
+            rk = rank[q]
             if rk < k:
-                top_d[rk] = dq
-                top_j[rk] = jq
+                top_d[rk] = sel_d2[q]
+                top_j[rk] = sel_j[q]
         return min(m, k)
     cnt = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for q in range(m):
@@ -104,16 +115,19 @@ def sense_workspace(n, k_near, k_obs):
     from one float and one int buffer (two allocations instead of fourteen)."""
     kn = max(k_near, 1)
     ko = max(k_obs, 1)
-    a = 2 * n + kn + ko
+    s = n + 8  # _k_nearest pads its selection to whole vectors of 8
+    a = n + s + kn + ko
     f = np.empty(a + 4 * n)
-    i = np.zeros(a + 18 + 2 * n, np.int64)
+    i = np.zeros(a + 18 + 2 * n + s, np.int64)
     return (i[:n], f[:n],  # buf_j, buf_d2: a body's candidates
-            i[n:2 * n], f[n:2 * n],  # sel_j, sel_d2: those inside the k-nearest radius
-            f[2 * n:2 * n + kn], i[2 * n:2 * n + kn],  # top_d, top_j: the k nearest
-            f[2 * n + kn:a], i[2 * n + kn:a],  # otop_d, otop_j: the nearest obstacles
+            i[n:n + s], f[n:n + s],  # sel_j, sel_d2: those inside the k-nearest radius
+            i[a + 18 + 2 * n:],  # rank: their ranks
+            f[n + s:n + s + kn], i[n + s:n + s + kn],  # top_d, top_j: the k nearest
+            f[n + s + kn:a], i[n + s + kn:a],  # otop_d, otop_j: the nearest obstacles
             i[a:a + 9], i[a + 9:a + 18],  # lo, hi: the 9 windows of the grid
-            f[a:a + 3 * n].reshape((3, n)), i[a + 18:a + 18 + n], i[a + 18 + n:],  # a cell's load
-            f[a + 3 * n:])  # scan's squared distances
+            f[a:a + 3 * n].reshape((3, n)), i[a + 18:a + 18 + n],  # a cell's load: nb, nid,
+            i[a + 18 + n:a + 18 + 2 * n],  # npos,
+            f[a + 3 * n:])  # and scan's squared distances
 
 
 sense_workspace_jit = njit(cache=True, nogil=True)(sense_workspace)
@@ -150,7 +164,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_nbr = 6
     off_near = off_nbr + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
-    buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos, d2w = ws
+    (buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
+     d2w) = ws
     loaded = np.int64(0)  # (as in _k_nearest)
     for pos in range(pos0, pos1):
         i, loaded = visitor(pos, pos0, p, grid, lo, hi, nb, nid, npos, loaded)
@@ -199,7 +214,7 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                 if d2q <= r2:
                     hit_i = True
             min_d2 = min(min_d2, d2q)
-        cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, top_d, top_j)
+        cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, rank, top_d, top_j)
         if collisions and c > 0:
             # bodies that may coincide (collisions off) are no obstacle to each other.
             # sqrt and "- r" are monotone: sqrt(min d^2) - r is the min of sqrt(d^2) - r

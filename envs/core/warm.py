@@ -77,7 +77,7 @@ def leaves(kind: str):
     R = np.tile(np.eye(3), (n, 1, 1))
     off = np.zeros((n, 3))
     ews = errors_workspace_jit(n)
-    (buf_j, buf_d2, sel_j, sel_d2, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
+    (buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
      d2w) = sense_workspace_jit(n, k_near, k_obs)
     if kind == "small":
         errors, structure, visitor = errors_env_small_ws, all_pairs_structure, visit_all_pairs
@@ -86,7 +86,7 @@ def leaves(kind: str):
     return [
         lambda: errors(p, R, off, ews),
         lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
-        lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, top_d, top_j),
+        lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, rank, top_d, top_j),
         lambda: avoidance_1(0.5, 0.1, 1.0),
         lambda: scan(nb, nid, npos, 0, 0.0, 0.0, 0.0, 0, 1.0, d2w, buf_j, buf_d2),
         lambda: visitor(0, 0, p, structure(p, 1.0, False), lo, hi, nb, nid, npos, 0),
