@@ -271,3 +271,42 @@ def test_every_core_kernel_releases_the_gil():
                     if isinstance(v, CPUDispatcher)]
     assert len(kernels) > 30
     assert [k for k, v in kernels if not v.targetoptions.get("nogil")] == []
+
+
+def _holds_array(ty):
+    from numba.core import types
+
+    if isinstance(ty, types.Array):
+        return True
+    return isinstance(ty, types.BaseTuple) and any(_holds_array(t) for t in ty.types)
+
+
+def test_helpers_compiled_without_reference_counts_return_no_array():
+    """envs.core.LEAF compiles the per-env, per-body and per-pair helpers without numba's
+    reference counting. Such a function must never hand an array back (its caller would release
+    a reference it never took), and the hot ones must keep the option (without it a 10-body step
+    spends ~60 % of its time counting references)."""
+    import importlib
+
+    from envs.core import LEAF
+
+    if LEAF.get("_nrt", True):
+        pytest.skip("this numba has no _nrt option: every helper counts references")
+    for scenario, n, threads in (("crowd", 10, 1), ("crowd", 80, 2), ("formation_obstacles", 6, 2)):
+        sim = BatchSim(make_config(scenario, n_agents=n), 2 if n < 64 else 1, threads=threads)
+        sim.reset(seeded_rng(0))
+        sim.step(np.zeros((sim.num_envs, n, 6)))
+    leaves = {}
+    for name in ("batch", "sensing", "neighbours", "metrics", "so3", "potentials"):
+        mod = importlib.import_module(f"envs.core.{name}")
+        for attr, obj in vars(mod).items():
+            if getattr(obj, "targetoptions", {}).get("_nrt") is False:
+                leaves[f"{name}.{attr}"] = obj
+    for must in ("batch._move", "batch._sense_grid", "batch._sense_all_pairs", "batch._score",
+                 "sensing._k_nearest", "neighbours.scan", "neighbours.visit",
+                 "so3.se3_step_scalars", "metrics.errors_env_small_ws", "metrics._fold_ratio"):
+        assert must in leaves, f"{must} counts references again"
+    for name, disp in leaves.items():
+        for sig, cres in disp.overloads.items():
+            assert not _holds_array(cres.signature.return_type), \
+                f"{name}{sig} returns an array without counting its reference"
