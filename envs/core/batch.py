@@ -205,14 +205,16 @@ def _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effor
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _run_envs(e0, e1, structure, sense, errors, sense_only, active, auto, p, R, actions, fc, ic,
-              arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws):
+def _run_envs(e0, e1, structure, per_env, sense, errors, sense_only, active, auto, p, R, actions,
+              fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+              truncated, ws):
     """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
     step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
     ``V``, clearances, hits and errors only. ``structure``, ``sense``, ``errors``: the compiled
     neighbour search, sensing and errors, for any number of bodies or for few (:func:`_kernel`,
     :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
-    first-class functions and called indirectly."""
+    first-class functions and called indirectly. ``per_env``: the search depends on the
+    positions (else the all-pairs marker serves every env, built once: ~0.1 us an env)."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
     basis = arrs[0]
@@ -220,11 +222,14 @@ def _run_envs(e0, e1, structure, sense, errors, sense_only, active, auto, p, R, 
     dt = fc[_F_DT]
     # np.int64(0), not 0: a literal would compile _move and sense once more, for Literal[int](0)
     first = np.int64(0)
+    # a run-time bool, not False: a literal would compile all_pairs_structure once more
+    grid = all_pairs_structure(p[0], fc[_F_S], ic[_I_GRID] != 0)
     for e in range(e0, e1):
         if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
             if not sense_only:
                 _move(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
-            grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+            if per_env:
+                grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
             sense(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
             if _errors_due(e, sense_only, ic, t):
                 ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
@@ -262,35 +267,36 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
 # pair gives the same results bit for bit where it applies (SMALL_BODIES) and compiles in about
 # half the time, since it leaves out the cell grid and the pruned diameters.
 @njit(cache=True, nogil=True, inline="always")
-def _serial(structure, sense, errors, sense_only, active, auto, p, R, actions, fc, ic, twist,
-            obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+def _serial(structure, per_env, sense, errors, sense_only, active, auto, p, R, actions, fc, ic,
+            twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     arrs = _unpack_jit(fc, ic, n)
     ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-    _run_envs(0, p.shape[0], structure, sense, errors, sense_only, active, auto, p, R, actions, fc,
-              ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated,
-              ws)
+    _run_envs(0, p.shape[0], structure, per_env, sense, errors, sense_only, active, auto, p, R,
+              actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+              truncated, ws)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _threaded(structure, sense, errors, chunks, sense_only, active, auto, p, R, actions, fc, ic,
-              twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+def _threaded(structure, per_env, sense, errors, chunks, sense_only, active, auto, p, R, actions,
+              fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     n = p.shape[1]
     E = p.shape[0]
     arrs = _unpack_jit(fc, ic, n)
     for c in prange(chunks):
         ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-        _run_envs(c * E // chunks, (c + 1) * E // chunks, structure, sense, errors, sense_only,
-                  active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR,
-                  rew, t, ncoll, terminated, truncated, ws)
+        _run_envs(c * E // chunks, (c + 1) * E // chunks, structure, per_env, sense, errors,
+                  sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear,
+                  hit, ep, eR, rew, t, ncoll, terminated, truncated, ws)
 
 
 @njit(cache=True, nogil=True)
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
             rew, t, ncoll, terminated, truncated):
     """:func:`_run_envs` for every env flagged in ``active`` (``auto``: every env not done)."""
-    _serial(search_structure, _sense_grid, errors_env_ws, sense_only, active, auto, p, R, actions,
-            fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
+    _serial(search_structure, True, _sense_grid, errors_env_ws, sense_only, active, auto, p, R,
+            actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+            truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -299,8 +305,8 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
     """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
     threads, each with its own scratch: every env is computed by the same code on the same data
     as in the serial kernel, so results are bit-identical."""
-    _threaded(search_structure, _sense_grid, errors_env_ws, chunks, sense_only, active, auto, p, R,
-              actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+    _threaded(search_structure, True, _sense_grid, errors_env_ws, chunks, sense_only, active, auto,
+              p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
               truncated)
 
 
@@ -308,18 +314,18 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
 def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
                   eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel` for at most ``SMALL_BODIES`` bodies and no forced grid: all pairs."""
-    _serial(all_pairs_structure, _sense_all_pairs, errors_env_small_ws, sense_only, active, auto, p,
-            R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-            truncated)
+    _serial(all_pairs_structure, False, _sense_all_pairs, errors_env_small_ws, sense_only, active,
+            auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
+            terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
                            clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel_parallel` for what :func:`_kernel_small` serves."""
-    _threaded(all_pairs_structure, _sense_all_pairs, errors_env_small_ws, chunks, sense_only,
-              active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t,
-              ncoll, terminated, truncated)
+    _threaded(all_pairs_structure, False, _sense_all_pairs, errors_env_small_ws, chunks,
+              sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
+              rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
