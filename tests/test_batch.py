@@ -274,11 +274,24 @@ def test_every_core_kernel_releases_the_gil():
 
 
 def _holds_array(ty):
-    from numba.core import types
+    """Whether a value of numba type ``ty`` holds a reference-counted object (an array...)."""
+    from numba.core.registry import cpu_target
 
-    if isinstance(ty, types.Array):
-        return True
-    return isinstance(ty, types.BaseTuple) and any(_holds_array(t) for t in ty.types)
+    return cpu_target.target_context.data_model_manager[ty].has_nrt_meminfo()
+
+
+def _callees(fn):
+    """The numba dispatchers of envs.core that ``fn``'s code names (nested code included)."""
+    from numba.core.registry import CPUDispatcher
+
+    names, stack = set(), [fn.__code__]
+    while stack:
+        code = stack.pop()
+        names.update(code.co_names)
+        stack.extend(c for c in code.co_consts if hasattr(c, "co_names"))
+    g = fn.__globals__
+    return {nm: g[nm] for nm in names if isinstance(g.get(nm), CPUDispatcher)
+            and g[nm].py_func.__module__.startswith("envs.core")}
 
 
 def test_helpers_compiled_without_reference_counts_return_no_array():
@@ -310,3 +323,15 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         for sig, cres in disp.overloads.items():
             assert not _holds_array(cres.signature.return_type), \
                 f"{name}{sig} returns an array without counting its reference"
+        # what it calls must be LEAF too, or inlined (checked through): a plain njit callee
+        # would inherit the option and its copy could serve callers that count references
+        seen, todo = set(), [disp]
+        while todo:
+            for nm, callee in _callees(todo.pop().py_func).items():
+                opts = callee.targetoptions
+                if opts.get("inline") == "always":
+                    if nm not in seen:
+                        seen.add(nm)
+                        todo.append(callee)
+                else:
+                    assert opts.get("_nrt") is False, f"{name} calls {nm}, which is not LEAF"

@@ -12,6 +12,7 @@ from envs.core.metrics import (
     errors_env,
     errors_env_parallel,
     errors_env_small,
+    errors_env_small_ws,
     errors_workspace,
     is_synchronized,
     sync_errors,
@@ -121,7 +122,8 @@ def test_attitude_diameter_is_exact(name, R):
 
 @pytest.mark.parametrize("name,R", list(attitude_clouds()), ids=[c[0] for c in attitude_clouds()])
 def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
-    """errors_env_small (the few-bodies kernel's) == errors_env on every cloud's first n rows."""
+    """errors_env_small (and errors_env_small_ws, which the few-bodies kernels call) ==
+    errors_env on every cloud's first n rows."""
     rng = np.random.default_rng(7)
     for n in sorted({m for m in (1, 2, 3, 7, SMALL_BODIES) if m <= len(R)}):
         Rn = np.ascontiguousarray(R[:n])
@@ -129,6 +131,7 @@ def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
         off = rng.normal(size=(n, 3))
         ref = errors_env(p, Rn, off, np.empty((n, 4)), np.empty((n, 3)))
         assert errors_env_small(p, Rn, off, errors_workspace(n)) == ref
+        assert errors_env_small_ws(p, Rn, off, errors_workspace(n)) == ref
     if len(R) > SMALL_BODIES:  # beyond its bodies, with a workspace that has no pair scratch
         n = min(len(R), SMALL_BODIES + 8)
         Rn = np.ascontiguousarray(R[:n])
@@ -137,6 +140,8 @@ def test_few_bodies_errors_are_the_pruned_ones_bit_for_bit(name, R):
         ref = errors_env(p, Rn, off, np.empty((n, 4)), np.empty((n, 3)))
         assert errors_workspace(n)[-1].size == 0
         assert errors_env_small(p, Rn, off, errors_workspace(n)) == ref
+        with pytest.raises(ValueError, match="no slot per pair"):  # no write past the end
+            errors_env_small_ws(p, Rn, off, errors_workspace(n))
 
 
 @pytest.mark.parametrize("name,R", [c for c in attitude_clouds() if len(c[1]) >= 100],

@@ -116,7 +116,10 @@ def _leaf_options() -> dict:
 #: the two refcount helpers), they were ~60% of a 10-body step: ~1,000 per env-step. These helpers
 #: neither allocate nor keep an array (they read and write their callers' buffers), so they are
 #: compiled without the runtime's reference counting: numba's ``_nrt`` option (private, but a
-#: target option since numba 0.54; without it, numba's default and the same results).
+#: target option since numba 0.54; without it, numba's default and the same results). Rules: a
+#: LEAF function returns no array and calls only LEAF or inline="always" functions (a plain
+#: ``njit`` function first compiled from one inherits the option, and that copy would then serve
+#: callers that count references); tests/test_batch.py checks both.
 LEAF = _leaf_options()
 
 # a cold compile of the step on the 2-core project machine (benchmarks/README.md)

@@ -104,7 +104,9 @@ def _workspace(n, k_near, k_obs):
 # The per-env stages (_move, _sense_*, _score) are LEAF functions, called once per env: an inline
 # function binds each array argument anew at every call, two atomic reference counts per array
 # (~190 per env-step before, ~1.4 us of a 10-body env's 4.5 us). inline="always" is kept where a
-# body runs once per kernel call (_workspace, _serial, _threaded) or inside a LEAF function.
+# body runs once per kernel call or thread (_workspace, _serial, _threaded, _run_envs), inside a
+# LEAF function (_sense, sense_env_ws), or for a large env (_env_step_split, errors_env_ws);
+# _errors_due and the errors' call in _run_envs are what the 14 counts left per env come from.
 @njit(**LEAF)
 def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
     """Bodies ``i0 <= i < i1`` of env ``e``: decode the actions, integrate on SE(3), and keep

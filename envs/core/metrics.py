@@ -513,6 +513,8 @@ def errors_env_small_ws(p, R, offsets, ws):
     ``n <= SMALL_BODIES``): allocates nothing (the few-bodies kernels call it once per env)."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
     n = p.shape[0]
+    if pairs.shape[0] < n * (n - 1) // 2:  # it would write past the end: refuse
+        raise ValueError("errors_env_small_ws: ws has no slot per pair; use errors_env_small")
     _points(p, R, offsets, z_buf, quat_buf, idx)
     euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
     return _all_pairs(z_buf, idx, n, not euclidean), _angle_all_pairs(quat_buf, n, pairs)

@@ -35,8 +35,8 @@ def exp_coefficients(t):
 def se3_step_1(R, p, v, w, dt, R_out, p_out):
     """One exact zero-order-hold step of a body twist (SPEC 2).
 
-    ``R_out = R exp(hat(w dt))``, ``p_out = p + R J(w dt) v dt``. ``R_out``/``p_out`` may not alias
-    ``R``/``p``.
+    ``R_out = R exp(hat(w dt))``, ``p_out = p + R J(w dt) v dt``; ``R_out``/``p_out`` may be
+    ``R``/``p`` (every entry is read before any is written).
     """
     (p_out[0], p_out[1], p_out[2], R_out[0, 0], R_out[0, 1], R_out[0, 2], R_out[1, 0],
      R_out[1, 1], R_out[1, 2], R_out[2, 0], R_out[2, 1], R_out[2, 2]) = se3_step_scalars(
