@@ -335,3 +335,23 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
                         todo.append(callee)
                 else:
                     assert opts.get("_nrt") is False, f"{name} calls {nm}, which is not LEAF"
+
+
+@pytest.mark.parametrize("scenario,n", [("sync", None), ("formation_obstacles", None),
+                                        ("gap_swap", None), ("crowd", 20), ("crowd", 120)])
+def test_every_observation_entry_is_written_each_step(scenario, n):
+    """Sensing writes each block's empty slots as zeros (not the whole row first): a buffer full
+    of NaN before a step gives the same observations as a zeroed one."""
+    cfg = make_config(scenario) if n is None else make_config(scenario, n_agents=n)
+    a, b = BatchSim(cfg, 2), BatchSim(cfg, 2)
+    for sim in (a, b):
+        sim.reset([seeded_rng(3), seeded_rng(4)])
+    g = np.random.default_rng(0)
+    for _ in range(5):
+        act = g.uniform(-1, 1, (2, a.n, 6))
+        a.obs[:] = np.nan
+        b.obs[:] = 0.0
+        a.step(act, active=np.ones(2, bool))
+        b.step(act, active=np.ones(2, bool))
+        assert np.isfinite(a.obs).all() and np.array_equal(a.obs, b.obs)
+    assert (a.obs == 0).any()  # some slots were empty, so the zeroing was exercised
