@@ -315,7 +315,8 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         for attr, obj in vars(mod).items():
             if getattr(obj, "targetoptions", {}).get("_nrt") is False:
                 leaves[f"{name}.{attr}"] = obj
-    for must in ("batch._move", "batch._sense_grid", "batch._sense_all_pairs", "batch._score",
+    for must in ("batch._move", "batch._graph_part", "batch._sense_grid", "batch._sense_grid_env",
+                 "batch._sense_all_pairs", "batch._score",
                  "sensing._k_nearest", "neighbours.scan", "neighbours.visit",
                  "so3.se3_step_scalars", "metrics.errors_env_small_ws", "metrics._fold_ratio"):
         assert must in leaves, f"{must} counts references again"

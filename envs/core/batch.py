@@ -38,7 +38,7 @@ from .metrics import (SMALL_BODIES, errors_env_small_ws, errors_env_threads, err
                       errors_workspace_jit)
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
-from .sensing import sense_env_ws, sense_workspace_jit
+from .sensing import graph_shares, sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_scalars
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
@@ -137,28 +137,49 @@ def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws):
+def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws,
+           graph_done):
     """:func:`~envs.core.sensing.sense_env_ws` of env ``e``'s search positions
     ``pos0 <= pos < pos1``."""
     basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
     sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
                  fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
                  ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
-                 grid, visitor, pos0, pos1, sws)
+                 grid, visitor, pos0, pos1, sws, graph_done)
+
+
+@njit(**LEAF)
+def _graph_part(e, i0, i1, p, R, fc, arrs, obs, V):
+    """:func:`~envs.core.sensing.graph_shares` of env ``e``'s bodies ``i0 <= i < i1``: the
+    first pass of :func:`_sense_grid`."""
+    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
+    graph_shares(p[e], R[e], offsets, indptr, nbr, wts, v_c, w_c, fc[_F_CATT], obs[e], V[e], i0,
+                 i1)
 
 
 # One sensing function per neighbour search, not the visitor as an argument: a compiled function
 # would then take a dispatcher in its signature.
 @njit(**LEAF)
 def _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
-    """:func:`_sense` with the grid's visitor (or all pairs, on its marker)."""
-    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit, sws)
+    """:func:`_sense` with the grid's visitor (or all pairs, on its marker), after
+    :func:`_graph_part` of every body (which :func:`_sense_grid_env` runs first)."""
+    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit, sws, True)
+
+
+@njit(**LEAF)
+def _sense_grid_env(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+    """Env ``e``'s sensing on the grid path, for one thread (``pos0, pos1`` = ``0, n``): the
+    graph pass in index order, then the search's pass in cell order."""
+    _graph_part(e, pos0, pos1, p, R, fc, arrs, obs, V)
+    _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
 
 
 @njit(**LEAF)
 def _sense_all_pairs(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
-    """:func:`_sense` checking all pairs (the few-bodies kernels: the grid is not compiled)."""
-    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit_all_pairs, sws)
+    """:func:`_sense` checking all pairs (the few-bodies kernels: the grid is not compiled), each
+    body's graph block written as it is visited (in index order already)."""
+    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit_all_pairs, sws,
+           False)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -255,6 +276,8 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
         for c in prange(chunks):
             _move(e, c * n // chunks, (c + 1) * n // chunks, p, R, actions, arrs[0], fc[_F_DT],
                   twist, V, Vprev, effort, np.empty(6))
+    for c in prange(chunks):
+        _graph_part(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, arrs, obs, V)
     grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
     for c in prange(chunks):
         _sense_grid(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear,
@@ -296,8 +319,8 @@ def _threaded(structure, per_env, sense, errors, chunks, sense_only, active, aut
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
             rew, t, ncoll, terminated, truncated):
     """:func:`_run_envs` for every env flagged in ``active`` (``auto``: every env not done)."""
-    _serial(search_structure, True, _sense_grid, errors_env_ws, sense_only, active, auto, p, R,
-            actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
+    _serial(search_structure, True, _sense_grid_env, errors_env_ws, sense_only, active, auto, p,
+            R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
             truncated)
 
 
@@ -307,9 +330,9 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
     """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
     threads, each with its own scratch: every env is computed by the same code on the same data
     as in the serial kernel, so results are bit-identical."""
-    _threaded(search_structure, True, _sense_grid, errors_env_ws, chunks, sense_only, active, auto,
-              p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-              truncated)
+    _threaded(search_structure, True, _sense_grid_env, errors_env_ws, chunks, sense_only, active,
+              auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
+              terminated, truncated)
 
 
 @njit(cache=True, nogil=True)

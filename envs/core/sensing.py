@@ -17,17 +17,18 @@ import numpy as np
 from numba import njit
 
 from . import LEAF
-from .layout import NEARBY_FIELDS, NEIGHBOUR_FIELDS, OBSTACLE_FIELDS
+from .layout import NEARBY_FIELDS, NEIGHBOUR_FIELDS, OBSTACLE_FIELDS, REFERENCE_FIELDS
 from .neighbours import scan, search_structure, visit
 from .potentials import avoidance_1
 
 # Field widths of layout.py's blocks, repeated here because numba kernels cannot read dataclasses;
 # checked against the published layout at import.
+OFF_NBR = 6  # the reference motion comes first
 NBR_W = 14
 NEAR_W = 4
 OBS_W = 4
-if (NBR_W, NEAR_W, OBS_W) != tuple(sum(size for _, size in f)
-                                   for f in (NEIGHBOUR_FIELDS, NEARBY_FIELDS, OBSTACLE_FIELDS)):
+if (OFF_NBR, NBR_W, NEAR_W, OBS_W) != (sum(size for _, size in REFERENCE_FIELDS),) + tuple(
+        sum(size for _, size in f) for f in (NEIGHBOUR_FIELDS, NEARBY_FIELDS, OBSTACLE_FIELDS)):
     raise ImportError("envs.core.sensing: field widths disagree with envs.core.layout")
 
 
@@ -133,25 +134,79 @@ def sense_workspace(n, k_near, k_obs):
 sense_workspace_jit = njit(cache=True, nogil=True)(sense_workspace)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def graph_share(i, p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs):
+    """Body ``i``'s observation row zeroed, then its reference motion and graph-neighbour block
+    written; returns its graph share of ``V_i``, the offset disagreement and relative attitude
+    terms of SPEC 6 (the avoidance terms are added after it, in :func:`sense_env_ws`)."""
+    # entries of R and obs, not row views: a view per body costs two atomic reference counts
+    # (envs.core.LEAF)
+    for q in range(obs.shape[1]):
+        obs[i, q] = 0.0
+    # reference motion in the body frame
+    for a in range(3):
+        obs[i, a] = R[i, 0, a] * v_c[0] + R[i, 1, a] * v_c[1] + R[i, 2, a] * v_c[2]
+        obs[i, 3 + a] = w_c[a]
+    Vi = 0.0
+    zi0 = p[i, 0] + offsets[i, 0]
+    zi1 = p[i, 1] + offsets[i, 1]
+    zi2 = p[i, 2] + offsets[i, 2]
+    for s in range(indptr[i + 1] - indptr[i]):
+        e = indptr[i] + s
+        j = nbr[e]
+        w = wts[e]
+        d0 = p[j, 0] + offsets[j, 0] - zi0
+        d1 = p[j, 1] + offsets[j, 1] - zi1
+        d2 = p[j, 2] + offsets[j, 2] - zi2
+        base = OFF_NBR + NBR_W * s
+        tr = 0.0
+        for a in range(3):
+            obs[i, base + a] = R[i, 0, a] * d0 + R[i, 1, a] * d1 + R[i, 2, a] * d2
+            for b in range(3):
+                m = R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b] + R[i, 2, a] * R[j, 2, b]
+                obs[i, base + 3 + 3 * a + b] = m
+                if a == b:
+                    tr += m
+        obs[i, base + 12] = w
+        obs[i, base + 13] = 1.0
+        Vi += 0.5 * w * (d0 * d0 + d1 * d1 + d2 * d2) + 0.5 * c_att * w * 0.5 * (3.0 - tr)
+    return Vi
+
+
+@njit(cache=True, nogil=True, inline="always")
+def graph_shares(p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs, V, i0, i1):
+    """:func:`graph_share` of bodies ``i0 <= i < i1`` into ``V``, in index order: the first pass
+    of the grid path (``graph_done``). Graph neighbours are close in index (a ring, a grid)
+    rather than in space, so this order reads their poses from cache: at 100,000 bodies,
+    visiting them in the search's cell order cost ~0.9 us a body more."""
+    for i in range(i0, i1):
+        V[i] = graph_share(i, p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs)
+
+
 @njit(cache=True, nogil=True)
 def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
               r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
               obs, V, clear, hit, force_grid):
-    """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses."""
+    """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses (in two
+    passes, as the grid path of the batch kernels does)."""
+    n = p.shape[0]
+    graph_shares(p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs, V, np.int64(0), n)
     sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
                  u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit,
-                 search_structure(p, S, force_grid), visit, np.int64(0), p.shape[0],
-                 sense_workspace_jit(p.shape[0], k_near, k_obs))
+                 search_structure(p, S, force_grid), visit, np.int64(0), n,
+                 sense_workspace_jit(n, k_near, k_obs), True)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
-                 obs, V, clear, hit, grid, visitor, pos0, pos1, ws):
+                 obs, V, clear, hit, grid, visitor, pos0, pos1, ws, graph_done):
     """:func:`sense_env` for the bodies at search positions ``pos0 <= pos < pos1``, with ``grid``
     from :func:`~envs.core.neighbours.search_structure` (radius ``S``), ``visitor``
     :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on the all-pairs marker) and
-    scratch ``ws`` from :func:`sense_workspace`.
+    scratch ``ws`` from :func:`sense_workspace`. ``graph_done``: :func:`graph_shares` has
+    written these bodies' graph blocks and shares (into ``obs`` and ``V``); else each body's are
+    written here, before its avoidance terms (the same sums in the same order, either way).
 
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
     each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
@@ -161,8 +216,7 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     r2 = r * r
     R2 = R_avoid * R_avoid
     S2 = S * S
-    off_nbr = 6
-    off_near = off_nbr + NBR_W * max_deg
+    off_near = OFF_NBR + NBR_W * max_deg
     off_obs = off_near + NEAR_W * k_near
     (buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
      d2w) = ws
@@ -170,38 +224,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     for pos in range(pos0, pos1):
         i, loaded = visitor(pos, pos0, p, grid, lo, hi, nb, nid, npos, loaded)
         c = scan(nb, nid, npos, loaded, p[i, 0], p[i, 1], p[i, 2], pos, S2, d2w, buf_j, buf_d2)
-        # entries of R and obs, not row views: a view per body costs two atomic reference
-        # counts (envs.core.LEAF)
-        for q in range(obs.shape[1]):
-            obs[i, q] = 0.0
-        # reference motion in the body frame
-        for a in range(3):
-            obs[i, a] = R[i, 0, a] * v_c[0] + R[i, 1, a] * v_c[1] + R[i, 2, a] * v_c[2]
-            obs[i, 3 + a] = w_c[a]
-        Vi = 0.0
-        zi0 = p[i, 0] + offsets[i, 0]
-        zi1 = p[i, 1] + offsets[i, 1]
-        zi2 = p[i, 2] + offsets[i, 2]
-        # graph neighbours: offset disagreement and relative attitude (SPEC 6)
-        for s in range(indptr[i + 1] - indptr[i]):
-            e = indptr[i] + s
-            j = nbr[e]
-            w = wts[e]
-            d0 = p[j, 0] + offsets[j, 0] - zi0
-            d1 = p[j, 1] + offsets[j, 1] - zi1
-            d2 = p[j, 2] + offsets[j, 2] - zi2
-            base = off_nbr + NBR_W * s
-            tr = 0.0
-            for a in range(3):
-                obs[i, base + a] = R[i, 0, a] * d0 + R[i, 1, a] * d1 + R[i, 2, a] * d2
-                for b in range(3):
-                    m = R[i, 0, a] * R[j, 0, b] + R[i, 1, a] * R[j, 1, b] + R[i, 2, a] * R[j, 2, b]
-                    obs[i, base + 3 + 3 * a + b] = m
-                    if a == b:
-                        tr += m
-            obs[i, base + 12] = w
-            obs[i, base + 13] = 1.0
-            Vi += 0.5 * w * (d0 * d0 + d1 * d1 + d2 * d2) + 0.5 * c_att * w * 0.5 * (3.0 - tr)
+        Vi = V[i] if graph_done else graph_share(i, p, R, offsets, indptr, nbr, wts, v_c, w_c,
+                                                 c_att, obs)
         # nearby bodies: avoidance (SPEC 4, 6), clearance, nearest-first slots
         ci = S - r
         hit_i = False
