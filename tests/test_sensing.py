@@ -9,7 +9,7 @@ import pytest
 from envs import ObservationLayout, make_config
 from envs.core.neighbours import GRID_MIN_BODIES
 from envs.core.potentials import closest_obstacle_points, obstacle_distances, potential_shares
-from envs.core.sensing import sense_env
+from envs.core.sensing import _k_nearest, sense_env
 from envs.core.so3 import random_rotations
 
 
@@ -151,6 +151,28 @@ def test_grid_and_all_pairs_give_the_same_outputs(n):
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2])
         assert np.array_equal(a[3], b[3])
         np.testing.assert_allclose(a[1], b[1], rtol=1e-13)
+
+
+@pytest.mark.parametrize("c", [1, 5, 9, 31, 45, 200])
+def test_k_nearest_is_the_first_k_of_a_sort_by_distance_then_index(c):
+    """``_k_nearest`` against numpy's lexsort of ``(d^2, j)``, on candidates with and without
+    equal distances, for k below, at and above their count (both of its ranking paths)."""
+    rng = np.random.default_rng(c)
+    S2 = 4.0
+    for trial in range(40):
+        k = int(rng.integers(0, c + 3))
+        if trial % 2:  # many equal distances: a few values, shuffled indices
+            d2 = rng.choice(rng.uniform(0, S2, 3), c)
+        else:
+            d2 = rng.uniform(0, S2, c) ** 3 / S2 ** 2  # dense near 0, as a crowd's neighbours
+        j = rng.permutation(10 * c)[:c].astype(np.int64)
+        sel_j, sel_d2, rank = np.empty(c + 8, np.int64), np.empty(c + 8), np.empty(c + 8, np.int64)
+        top_d, top_j = np.full(max(k, 1), np.nan), np.full(max(k, 1), -1, np.int64)
+        got = _k_nearest(j.copy(), d2.copy(), c, k, S2, sel_j, sel_d2, rank, top_d, top_j)
+        order = np.lexsort((j, d2))[:k]
+        assert got == min(c, k)
+        np.testing.assert_array_equal(top_j[:got], j[order])
+        np.testing.assert_array_equal(top_d[:got], d2[order])
 
 
 def test_nearby_ties_go_to_the_smaller_index():

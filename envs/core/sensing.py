@@ -63,9 +63,10 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
 
     If at least ``k`` candidates lie within a radius, the ``k`` nearest are among them: the radius
     starts where about ``1.1 k`` candidates are expected for a uniform density in the sensing
-    ball, and grows until it holds ``k``. The few inside are then ranked by counting, branch-free
-    (or inserted one by one when many). The radius only decides how many are ranked, never the
-    result. ``sel_j``, ``sel_d2``, ``rank``: scratch of ``c + 7`` entries."""
+    ball, and grows until it holds ``k``. The few inside are then ranked by counting, branch-free,
+    on ``d^2`` alone unless two are equal (or inserted one by one when many). The radius only
+    decides how many are ranked, never the result. ``sel_j``, ``sel_d2``, ``rank``: scratch of
+    ``c + 7`` entries."""
     if k == 0:
         return 0
     thr = math.inf
@@ -93,9 +94,22 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
             rank[q] = 0
         for t in range(m):
             dt = sel_d2[t]
-            jt = sel_j[t]
             for q in range(mp):
-                rank[q] += (dt < sel_d2[q]) | ((dt == sel_d2[q]) & (jt < sel_j[q]))
+                rank[q] += dt < sel_d2[q]
+        # without ties in d^2 these ranks are 0..m-1 and sum to m(m-1)/2; a tie gives its group
+        # one rank, so a smaller sum: rank again, ties by j (comparing d^2 alone first measured
+        # 8 ns a body less at 10 bodies, 29 at 1,000)
+        tot = 0
+        for q in range(m):
+            tot += rank[q]
+        if tot != m * (m - 1) // 2:
+            for q in range(mp):
+                rank[q] = 0
+            for t in range(m):
+                dt = sel_d2[t]
+                jt = sel_j[t]
+                for q in range(mp):
+                    rank[q] += (dt < sel_d2[q]) | ((dt == sel_d2[q]) & (jt < sel_j[q]))
         for q in range(m):
             rk = rank[q]
             if rk < k:
