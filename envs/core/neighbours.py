@@ -14,6 +14,8 @@ body of the cell.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -199,13 +201,16 @@ def scan(nb, nid, npos, m, x0, x1, x2, me, radius2, d2, buf_j, buf_d2):
         dx = nb[0, t] - x0
         dy = nb[1, t] - x1
         dz = nb[2, t] - x2
-        d2[t] = dx * dx + dy * dy + dz * dz
+        v = dx * dx + dy * dy + dz * dz
+        # "me" is dropped here, in the vectorized loop, not in the scalar one below: measured
+        # 80 ns a body less at 1,000 bodies (~218 loaded), the same at 10
+        d2[t] = v if npos[t] != me else math.inf
     count = 0
     for t in range(m):
         # branch-free compaction: in a dense crowd about one in five loaded bodies is kept
         buf_j[count] = nid[t]
         buf_d2[count] = d2[t]
-        count += (d2[t] < radius2) & (npos[t] != me)
+        count += d2[t] < radius2
     return count
 
 
