@@ -204,11 +204,15 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     """Fill ``obs`` (n, D), ``V`` (n,), ``clear`` (n,), ``hit`` (n,) for one env's poses (in two
     passes, as the grid path of the batch kernels does)."""
     n = p.shape[0]
-    graph_shares(p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs, V, np.int64(0), n)
+    # the graph shares pass between the two in float64 whatever V's type, so V is rounded once
+    Vw = np.empty(n)
+    graph_shares(p, R, offsets, indptr, nbr, wts, v_c, w_c, c_att, obs, Vw, np.int64(0), n)
     sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
-                 u_cap, collisions, k_near, k_obs, max_deg, obs, V, clear, hit,
+                 u_cap, collisions, k_near, k_obs, max_deg, obs, Vw, clear, hit,
                  search_structure(p, S, force_grid), visit, np.int64(0), n,
                  sense_workspace_jit(n, k_near, k_obs), True)
+    for i in range(n):
+        V[i] = Vw[i]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -219,7 +223,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     from :func:`~envs.core.neighbours.search_structure` (radius ``S``), ``visitor``
     :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on the all-pairs marker) and
     scratch ``ws`` from :func:`sense_workspace`. ``graph_done``: :func:`graph_shares` has
-    written these bodies' graph blocks and shares (into ``obs`` and ``V``); else each body's are
+    written these bodies' graph blocks and shares (into ``obs`` and ``V``, float64 so the share
+    passes unrounded); else each body's are
     written here, before its avoidance terms (the same sums in the same order, either way).
 
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
