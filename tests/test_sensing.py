@@ -175,6 +175,25 @@ def test_k_nearest_is_the_first_k_of_a_sort_by_distance_then_index(c):
         np.testing.assert_array_equal(top_d[:got], d2[order])
 
 
+def test_a_float32_V_is_the_float64_V_rounded_once():
+    """On the grid path the graph shares pass between sense_env's two passes: in float64, so a
+    float32 ``V`` buffer gets the float64 result rounded once."""
+    cfg = make_config("crowd", n_agents=GRID_MIN_BODIES + 12)
+    p, R = random_poses(cfg, np.random.default_rng(3), 1.2)
+    V64 = sense(cfg, p, R)[1]
+    n = cfg.n_agents
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    indptr, nbr, wts = cfg.graph.csr()
+    obs = np.zeros((n, layout.size), dtype=np.float32)
+    V32, clear, hit = np.zeros(n, np.float32), np.zeros(n), np.zeros(n, dtype=np.bool_)
+    sense_env(p, R, cfg.offsets, indptr, nbr, wts, np.ascontiguousarray(cfg.obstacle_centres),
+              np.ascontiguousarray(cfg.obstacle_radii), cfg.v_c, cfg.w_c, cfg.collision_radius,
+              cfg.avoidance_radius, cfg.sensing_radius, cfg.c_att, cfg.u_cap, cfg.collisions,
+              cfg.n_nearby, cfg.n_obstacle_slots, cfg.graph.max_degree, obs, V32, clear, hit,
+              False)
+    np.testing.assert_array_equal(V32, V64.astype(np.float32))
+
+
 def test_nearby_ties_go_to_the_smaller_index():
     """Six bodies at the same distance from body 0: with 3 slots, bodies 1, 2, 3 in that order."""
     cfg = make_config("crowd", n_agents=7, n_nearby=3, graph="complete")
