@@ -151,7 +151,7 @@ def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor,
 @njit(**LEAF)
 def _graph_part(e, i0, i1, p, R, fc, arrs, obs, V):
     """:func:`~envs.core.sensing.graph_shares` of env ``e``'s bodies ``i0 <= i < i1``: the
-    first pass of :func:`_sense_grid`."""
+    first pass of the grid path, before :func:`_sense_grid`."""
     basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
     graph_shares(p[e], R[e], offsets, indptr, nbr, wts, v_c, w_c, fc[_F_CATT], obs[e], V[e], i0,
                  i1)

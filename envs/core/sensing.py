@@ -224,8 +224,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on the all-pairs marker) and
     scratch ``ws`` from :func:`sense_workspace`. ``graph_done``: :func:`graph_shares` has
     written these bodies' graph blocks and shares (into ``obs`` and ``V``, float64 so the share
-    passes unrounded); else each body's are
-    written here, before its avoidance terms (the same sums in the same order, either way).
+    passes unrounded); else each body's are written here, before its avoidance terms (the same
+    sums in the same order, either way).
 
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
     each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
