@@ -214,3 +214,73 @@ def test_is_synchronized_is_strict():
     assert is_synchronized(0.09, 0.04, 0.1, 0.05)
     assert not is_synchronized(0.1, 0.04, 0.1, 0.05)
     assert not is_synchronized(0.09, 0.05, 0.1, 0.05)
+
+
+def test_float32_screen_flags_every_row_with_a_near_orthogonal_column():
+    """_screen8 (the spread search's float32 screen) sets bit r iff row a + r has a column in
+    [b0, b1) with |dot| <= T, up to float32 rounding (< 1e-6, far inside _SCREEN32 = 4e-6):
+    on partial tiles, and on the last block, whose rows past n - 1 repeat row n - 1."""
+    from envs.core.metrics import _SCREEN32, _screen8
+
+    rng = np.random.default_rng(11)
+    n = 600
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    # plant near-orthogonal pairs: row 40 + r against column 300 + 5 r, |dot| = 10^-(r + 3)
+    for r in range(8):
+        a, b = 40 + r, 300 + 5 * r
+        q[b] -= (q[b] @ q[a]) * q[a]
+        q[b] /= np.linalg.norm(q[b])
+        q[b] = q[b] + 10.0 ** -(r + 3) * q[a]
+        q[b] /= np.linalg.norm(q[b])
+    y = np.ascontiguousarray(q.T.astype(np.float32))
+    checked = 0
+    for a, b0, b1 in [(40, 290, 345), (40, 0, n), (36, 256, 512), (n - 3, 0, n), (592, 7, 19),
+                      *((int(rng.integers(0, n - 1)), int(rng.integers(0, n // 2)),
+                         int(rng.integers(n // 2, n + 1))) for _ in range(40))]:
+        rows = np.minimum(a + np.arange(8), n - 1)
+        dots = np.abs(q[rows] @ q[b0:b1].T).min(axis=1)
+        for T in (1e-7, 1e-5, 1e-3, 0.05):
+            bits = _screen8(y[0], y[1], y[2], y[3], a, n, b0, b1, np.float32(T))
+            for r in range(8):
+                if dots[r] <= T - 1e-6:
+                    assert bits >> r & 1, (a, b0, b1, r, T, dots[r])
+                    checked += 1
+                elif dots[r] > T + 1e-6:
+                    assert not bits >> r & 1, (a, b0, b1, r, T, dots[r])
+                    checked += 1
+    assert checked > 1000
+    assert _SCREEN32 >= 4 * 1e-6
+
+
+@pytest.mark.parametrize("n", [700, 2100])
+def test_spread_search_is_the_exhaustive_one_bit_for_bit(n):
+    """_spread_angle (float32 screen of 8-row blocks against 256-column tiles, then exact
+    rows) == _spread_angle_all (every pair in float64, no screen), on spread clouds with planted
+    near-orthogonal pairs, near-ties within _EVAL among them, across blocks, tiles and the last
+    partial block and tile; and on two threads' and three threads' blocks."""
+    from envs.core.metrics import _spread_angle, _spread_angle_all, errors_env, errors_env_parallel
+
+    rng = np.random.default_rng(n)
+    for trial in range(4):
+        q = rng.normal(size=(n, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        # the smallest pair's row: last of a block, the last block, first of a block, any
+        first = (8 * int(rng.integers(0, n // 8 - 1)) + 7, n - 2, 8 * int(rng.integers(0, n // 8)),
+                 int(rng.integers(0, n - 1)))[trial]
+        for k, eps in enumerate((3e-9, 3e-9 + 2e-11, 3e-9 + 5e-10, 1e-8)):
+            a = first if k == 0 else int(rng.integers(0, n - 1))
+            b = int(rng.integers(a + 1, n))
+            q[b] -= (q[b] @ q[a]) * q[a]
+            q[b] = q[b] / np.linalg.norm(q[b]) + eps * q[a]
+            q[b] /= np.linalg.norm(q[b])
+        q *= np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]
+        ref = _spread_angle_all(q)
+        assert ref > np.pi - 1e-7
+        got = _spread_angle(q, np.empty((4, n)), np.empty(n, np.int64), np.empty(n, np.int64))
+        assert got == ref
+        R = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+        p = np.zeros((n, 3))
+        full = errors_env(p, R, p, np.empty((n, 4)), np.empty((n, 3)))
+        for chunks in (2, 3):
+            assert errors_env_parallel(p, R, p, chunks) == full

@@ -10,8 +10,9 @@ checking every pair:
   pruning through the centroid (:func:`_pruned`), which leaves a handful of pairs for a compact
   cloud and degrades gracefully (to all pairs) for adversarial ones such as points on a sphere;
 - ``e_R`` of a *spread* cloud (typical under random actions: the largest angle is then close to
-  pi): the smallest ``|q_a . q_b|`` over all pairs by a vectorized screening count, then an exact
-  look at the few rows it flags (:func:`_spread_angle`); O(n^2) but ~0.3 ns a pair.
+  pi): the smallest ``|q_a . q_b|`` over all pairs by a vectorized float32 screen of blocks of
+  rows against tiles of columns, then an exact look at the few rows and tiles it flags
+  (:func:`_spread_angle`); O(n^2) but ~0.14 ns a pair.
 
 Bounds and screens keep margins (``_EVAL``, ``_PRUNE``) far above rounding, so no pair that could
 hold the maximum is skipped. The dense functions are the O(n^2) references the tests compare
@@ -234,14 +235,60 @@ def _pruned(x, angular, rad, idx, keys):
     return val if angular else math.sqrt(best)
 
 
-@njit(cache=True, nogil=True, fastmath=True)
-def _count_near_orthogonal(x0, x1, x2, x3, y0, y1, y2, y3, T):
-    """How many ``b`` have ``|x . y_b| <= T``. Screening only: fastmath's reordering moves each
-    dot product by ~1e-16, far inside the margin its caller leaves."""
-    c = 0
-    for b in range(y0.shape[0]):
-        c += abs(x0 * y0[b] + x1 * y1[b] + x2 * y2[b] + x3 * y3[b]) <= T
-    return c
+# The spread search screens pairs in float32: components rounded to float32, then four products
+# and three sums, move a dot product of unit quaternions by at most ~6 * 2^-24 = 3.6e-7 (and
+# fastmath's reordering by no more); the screen's margin is ten times that.
+_SCREEN32 = 4e-6
+# Columns per screened tile: a tile flagged by the screen is checked exactly, row by row.
+_TILE = 256
+
+
+@njit(fastmath=True, **LEAF)
+def _screen8(y0, y1, y2, y3, a, n, b0, b1, T):
+    """Bit ``r`` (0..7) set when some ``b0 <= b < b1`` has ``|y_(a+r) . y_b| <= T`` in float32
+    (columns ``y0..y3`` of the transposed quaternions; rows past ``n - 1`` are row ``n - 1``).
+    Screening only: fastmath reorders the float32 sums, inside the caller's margin. Eight rows
+    share each column's loads (four measured 25 % slower at 100,000 bodies)."""
+    r0 = min(a + 0, n - 1)
+    r1 = min(a + 1, n - 1)
+    r2 = min(a + 2, n - 1)
+    r3 = min(a + 3, n - 1)
+    r4 = min(a + 4, n - 1)
+    r5 = min(a + 5, n - 1)
+    r6 = min(a + 6, n - 1)
+    r7 = min(a + 7, n - 1)
+    x00, x01, x02, x03 = y0[r0], y1[r0], y2[r0], y3[r0]
+    x10, x11, x12, x13 = y0[r1], y1[r1], y2[r1], y3[r1]
+    x20, x21, x22, x23 = y0[r2], y1[r2], y2[r2], y3[r2]
+    x30, x31, x32, x33 = y0[r3], y1[r3], y2[r3], y3[r3]
+    x40, x41, x42, x43 = y0[r4], y1[r4], y2[r4], y3[r4]
+    x50, x51, x52, x53 = y0[r5], y1[r5], y2[r5], y3[r5]
+    x60, x61, x62, x63 = y0[r6], y1[r6], y2[r6], y3[r6]
+    x70, x71, x72, x73 = y0[r7], y1[r7], y2[r7], y3[r7]
+    # float32 counts (exact up to 2^24): int64 ones would halve the vector width
+    c0 = c1 = c2 = c3 = c4 = c5 = c6 = c7 = np.float32(0.0)
+    # slices, looped from 0: an index from b0 could be negative for numba, whose wraparound
+    # then turns the loads into gathers (measured: 3x slower)
+    v0 = y0[b0:b1]
+    v1 = y1[b0:b1]
+    v2 = y2[b0:b1]
+    v3 = y3[b0:b1]
+    for b in range(v0.shape[0]):
+        u0 = v0[b]
+        u1 = v1[b]
+        u2 = v2[b]
+        u3 = v3[b]
+        c0 += np.float32(abs(x00 * u0 + x01 * u1 + x02 * u2 + x03 * u3) <= T)
+        c1 += np.float32(abs(x10 * u0 + x11 * u1 + x12 * u2 + x13 * u3) <= T)
+        c2 += np.float32(abs(x20 * u0 + x21 * u1 + x22 * u2 + x23 * u3) <= T)
+        c3 += np.float32(abs(x30 * u0 + x31 * u1 + x32 * u2 + x33 * u3) <= T)
+        c4 += np.float32(abs(x40 * u0 + x41 * u1 + x42 * u2 + x43 * u3) <= T)
+        c5 += np.float32(abs(x50 * u0 + x51 * u1 + x52 * u2 + x53 * u3) <= T)
+        c6 += np.float32(abs(x60 * u0 + x61 * u1 + x62 * u2 + x63 * u3) <= T)
+        c7 += np.float32(abs(x70 * u0 + x71 * u1 + x72 * u2 + x73 * u3) <= T)
+    return (np.int64(c0 > 0) | (np.int64(c1 > 0) << 1) | (np.int64(c2 > 0) << 2)
+            | (np.int64(c3 > 0) << 3) | (np.int64(c4 > 0) << 4) | (np.int64(c5 > 0) << 5)
+            | (np.int64(c6 > 0) << 6) | (np.int64(c7 > 0) << 7))
 
 
 @njit(**LEAF)
@@ -256,10 +303,10 @@ def _spread_angle(q, qt, cand_a, cand_b):
     The angle is ``2 acos(|q_a . q_b|)``, decreasing in ``|q_a . q_b|``: find the smallest
     ``|dot|`` ``s*`` over all pairs, then evaluate :func:`_dist` on every pair with
     ``|dot| <= s* + _EVAL`` (only used when some angle exceeds ``pi/2 - 0.02``, where ``acos`` is
-    well conditioned, so no pair outside that set can have a larger angle). Row ``a`` is first
-    screened by a vectorized count of ``b > a`` with ``|dot| <= s + 2 _EVAL`` (``s`` the smallest
-    so far); only rows with a hit (a handful) are scanned exactly. ``qt`` (4, n), ``cand_a``,
-    ``cand_b`` (n,) are scratch."""
+    well conditioned, so no pair outside that set can have a larger angle). Blocks of rows are
+    first screened in float32 against tiles of columns for ``|dot| <= s + 2 _EVAL + _SCREEN32``
+    (``s`` the smallest so far); only the rows and tiles with a hit (a handful) are scanned
+    exactly. ``qt`` (4, n), ``cand_a``, ``cand_b`` (n,) are scratch."""
     _transpose(q, qt)
     # np.int64: literal 0 and 1 would compile _spread_rows again beside the threaded caller's
     best, nc = _spread_rows(q, qt, np.int64(0), np.int64(1), cand_a, cand_b)
@@ -270,34 +317,51 @@ def _spread_angle(q, qt, cand_a, cand_b):
 
 @njit(cache=True, nogil=True)
 def _transpose(q, qt):
+    """``q`` (n, 4) into the first ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n)."""
+    t = qt.view(np.float32)
     for a in range(q.shape[0]):
         for k in range(4):
-            qt[k, a] = q[a, k]
+            t[k, a] = q[a, k]
 
 
 @njit(cache=True, nogil=True)
-def _spread_rows(q, qt, a0, step, cand_a, cand_b):
-    """:func:`_spread_angle`'s scan of rows ``a0, a0 + step, ...``: ``(s, nc)``, the smallest
-    ``|dot|`` met and the count of candidate pairs written to ``cand_a``/``cand_b`` (``-1`` when
-    they overflow). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is among them, so
-    runs over disjoint rows, merged, give the candidates of one run over all rows."""
+def _spread_rows(q, qt, k0, step, cand_a, cand_b):
+    """:func:`_spread_angle`'s scan of the blocks of 8 rows ``k0, k0 + step, ...``: ``(s, nc)``,
+    the smallest ``|dot|`` met and the count of candidate pairs written to ``cand_a``/``cand_b``
+    (``-1`` when they overflow). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is
+    among them, so runs over disjoint blocks, merged, give the candidates of one run over all
+    rows. Each block is screened in float32 against tiles of ``_TILE`` columns
+    (:func:`_screen8`, ``qt`` from :func:`_transpose`), and a row is checked exactly, in
+    float64, over each tile that flags it."""
     n = q.shape[0]
+    t = qt.view(np.float32)
+    y0 = t[0]
+    y1 = t[1]
+    y2 = t[2]
+    y3 = t[3]
     best = math.inf
     nc = 0
-    for a in range(a0, n - 1, step):
-        if _count_near_orthogonal(qt[0, a], qt[1, a], qt[2, a], qt[3, a], qt[0, a + 1:],
-                                  qt[1, a + 1:], qt[2, a + 1:], qt[3, a + 1:],
-                                  best + 2.0 * _EVAL) == 0:
-            continue
-        for b in range(a + 1, n):
-            s = _absdot(q, a, b)
-            if s <= best + _EVAL:
-                best = min(best, s)
-                if nc == cand_a.shape[0]:
-                    return best, -1
-                cand_a[nc] = a
-                cand_b[nc] = b
-                nc += 1
+    for a in range(8 * k0, n - 1, 8 * step):
+        for b0 in range(a + 1, n, _TILE):
+            b1 = min(b0 + _TILE, n)
+            # float32(inf) is inf: until a pair is met every tile is checked
+            hits = _screen8(y0, y1, y2, y3, a, n, b0, b1,
+                            np.float32(best + 2.0 * _EVAL + _SCREEN32))
+            if hits == 0:
+                continue
+            for r in range(8):
+                ar = a + r
+                if (hits >> r) & 1 == 0 or ar >= n - 1:
+                    continue
+                for b in range(max(b0, ar + 1), b1):
+                    s = _absdot(q, ar, b)
+                    if s <= best + _EVAL:
+                        best = min(best, s)
+                        if nc == cand_a.shape[0]:
+                            return best, -1
+                        cand_a[nc] = ar
+                        cand_b[nc] = b
+                        nc += 1
     return best, nc
 
 
