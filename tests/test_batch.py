@@ -318,8 +318,14 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
     for must in ("batch._move", "batch._graph_part", "batch._sense_grid", "batch._sense_grid_env",
                  "batch._sense_all_pairs", "batch._score",
                  "sensing._k_nearest", "neighbours.scan", "neighbours.visit",
-                 "so3.se3_step_scalars", "metrics.errors_env_small_ws", "metrics._fold_ratio"):
+                 "so3.se3_step_scalars", "metrics.errors_env_small_ws"):
         assert must in leaves, f"{must} counts references again"
+    # the per-pair helpers are inlined by numba into their callers: LLVM (numba 0.68) inlined
+    # none of these calls between compiled functions, so each cost a call per pair or candidate
+    from envs.core import metrics, potentials
+    for fn in (metrics._fold, metrics._fold_ratio, metrics._key, metrics._absdot,
+               potentials.avoidance_1):
+        assert fn.targetoptions.get("inline") == "always", f"{fn.__name__} is a call again"
     for name, disp in leaves.items():
         for sig, cres in disp.overloads.items():
             assert not _holds_array(cres.signature.return_type), \

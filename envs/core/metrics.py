@@ -64,7 +64,7 @@ def _quat(R, q):
         q[k] /= nrm
 
 
-@njit(**LEAF)
+@njit(cache=True, nogil=True, inline="always")
 def _fold(x, a, b):
     """``(|q_a - s q_b|^2, |q_a + s q_b|^2)`` of quaternion rows ``a``, ``b``, with ``s`` the sign
     of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation)."""
@@ -111,7 +111,7 @@ _ALL_PAIRS = 32
 _COMPACT_DOT = math.cos(math.pi / 4 - 0.01)
 
 
-@njit(**LEAF)
+@njit(cache=True, nogil=True, inline="always")
 def _key(x, a, b):
     """Squared Euclidean distance of rows ``a``, ``b``, summed as :func:`_dist` does."""
     s = 0.0
@@ -291,7 +291,7 @@ def _screen8(y0, y1, y2, y3, a, n, b0, b1, T):
             | (np.int64(c6 > 0) << 6) | (np.int64(c7 > 0) << 7))
 
 
-@njit(**LEAF)
+@njit(cache=True, nogil=True, inline="always")
 def _absdot(q, a, b):
     return abs(q[a, 0] * q[b, 0] + q[a, 1] * q[b, 1] + q[a, 2] * q[b, 2] + q[a, 3] * q[b, 3])
 
@@ -519,7 +519,7 @@ def errors_env_ws(p, R, offsets, ws):
             _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2))
 
 
-@njit(**LEAF)
+@njit(cache=True, nogil=True, inline="always")
 def _fold_ratio(x, a, b):
     """``dm / dp`` of :func:`_fold`, the floating-point values :func:`_dist` takes the angle
     ``4 atan2(sqrt dm, sqrt dp)`` of, which increases with it."""

@@ -16,7 +16,7 @@ from . import LEAF
 from .so3 import phi
 
 
-@njit(**LEAF)
+@njit(cache=True, nogil=True, inline="always")
 def avoidance_1(d2, r2, R2):
     """``U(d) = min(0, (d^2 - R^2)/(d^2 - r^2))^2`` if ``d > r``, else ``inf`` (SPEC 4)."""
     if d2 >= R2:

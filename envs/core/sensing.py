@@ -253,10 +253,11 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
             d2q = buf_d2[q]
             # U = 0 beyond R, and adding 0.0 to V_i (never -0.0) changes no bit: skip the call
             if collisions and d2q < R2:
-                Vi += 0.25 * min(avoidance_1(d2q, r2, R2), u_cap)
+                u = avoidance_1(d2q, r2, R2)
+                Vi += 0.25 * (u_cap if u_cap < u else u)  # min(u, u_cap), inline (below)
                 if d2q <= r2:
                     hit_i = True
-            min_d2 = min(min_d2, d2q)
+            min_d2 = d2q if d2q < min_d2 else min_d2
         cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, rank, top_d, top_j)
         if collisions and c > 0:
             # bodies that may coincide (collisions off) are no obstacle to each other.
@@ -285,7 +286,8 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                 hit_i = True
                 Vi += 0.5 * u_cap
             else:
-                Vi += 0.5 * min(avoidance_1(ds * ds, r2, R2), u_cap)
+                u = avoidance_1(ds * ds, r2, R2)
+                Vi += 0.5 * (u_cap if u_cap < u else u)
             if ds - r < ci:
                 ci = ds - r
             if k_obs > 0 and ds < S:
