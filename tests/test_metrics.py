@@ -253,14 +253,22 @@ def test_float32_screen_flags_every_row_with_a_near_orthogonal_column():
     assert _SCREEN32 >= 4 * 1e-6
 
 
-@pytest.mark.parametrize("n", [700, 2100])
+@pytest.mark.parametrize("n", [700, 2100, 12_001])
 def test_spread_search_is_the_exhaustive_one_bit_for_bit(n):
-    """_spread_angle (float32 screen of 8-row blocks against 256-column tiles, then exact
-    rows) == _spread_angle_all (every pair in float64, no screen), on spread clouds with planted
+    """_spread_angle (float32 screen of 8-row blocks against tiles of columns, then exact rows;
+    from _ORDER_MIN attitudes in a k-d tree's order, with (block, tile) pairs skipped by their
+    caps) == _spread_angle_all (every pair in float64, no screen), on spread clouds with planted
     near-orthogonal pairs, near-ties within _EVAL among them, across blocks, tiles and the last
     partial block and tile; and on two threads' and three threads' blocks."""
-    from envs.core.metrics import _spread_angle, _spread_angle_all, errors_env, errors_env_parallel
+    from envs.core.metrics import (
+        _ORDER_MIN,
+        _spread_angle,
+        _spread_angle_all,
+        errors_env,
+        errors_env_parallel,
+    )
 
+    assert (n >= _ORDER_MIN) == (n > 10_000)  # the largest case takes the ordered path
     rng = np.random.default_rng(n)
     for trial in range(4):
         q = rng.normal(size=(n, 4))
@@ -284,3 +292,56 @@ def test_spread_search_is_the_exhaustive_one_bit_for_bit(n):
         full = errors_env(p, R, p, np.empty((n, 4)), np.empty((n, 3)))
         for chunks in (2, 3):
             assert errors_env_parallel(p, R, p, chunks) == full
+
+
+def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
+    """_order: perm is a permutation, the float32 columns are q[perm], and every attitude lies
+    within the cap (unit centre, chord radius) of its run of 8 and of its tile, which is what the
+    search's skip bound assumes; below _ORDER_MIN the order is the index order and no tile is
+    ever skipped (infinite radii)."""
+    from envs.core.metrics import _ORDER_MIN, _caps, _order, _tile
+
+    rng = np.random.default_rng(5)
+    for n in (1000, _ORDER_MIN + 13):
+        q = rng.normal(size=(n, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        qt = np.empty((4, n))
+        perm, bc, br, tc, tr = _order(q, qt)
+        assert np.array_equal(np.sort(perm), np.arange(n))
+        cols = qt.view(np.float32)[:, :n]
+        assert np.array_equal(cols, q[perm].T.astype(np.float32))
+        x = q[perm]
+        for size, cen, rad in ((8, bc, br), (_tile(n), tc, tr)):
+            assert np.allclose(np.linalg.norm(cen, axis=1), 1.0, atol=1e-15)
+            g = np.arange(n) // size
+            assert np.all(np.linalg.norm(x - cen[g], axis=1) <= rad[g])
+        if n < _ORDER_MIN:
+            assert np.array_equal(perm, np.arange(n)) and np.all(np.isinf(tr))
+        else:
+            # compact (else nothing is skipped): caps half as wide as the index order's
+            _, unordered = _caps(np.ascontiguousarray(q), _tile(n))
+            assert np.all(np.isfinite(tr)) and np.median(tr) < 0.5 * np.median(unordered)
+
+
+def test_cap_bound_is_below_every_dot_product_of_its_block_and_tile():
+    """_cap_bound (the spread search's skip test) <= min |x . y| over the block's and the tile's
+    attitudes, on sampled (block, tile) pairs of a k-d ordered cloud; and it is not vacuous:
+    it rules out some pairs."""
+    from envs.core.metrics import _ORDER_MIN, _cap_bound, _order, _tile
+
+    rng = np.random.default_rng(9)
+    n = max(_ORDER_MIN + 100, 40_000)  # caps small enough to rule pairs out
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    perm, bc, br, tc, tr = _order(q, np.empty((4, n)))
+    x = q[perm]
+    tile = _tile(n)
+    useful = 0
+    for _ in range(3000):
+        kb = int(rng.integers(0, len(bc)))
+        g = int(rng.integers(0, len(tc)))
+        low = _cap_bound(bc, br, kb, tc, tr, g)
+        true = np.abs(x[8 * kb:8 * kb + 8] @ x[g * tile:(g + 1) * tile].T).min()
+        assert low <= true + 1e-12, (kb, g, low, true)
+        useful += low > 1e-3
+    assert useful > 300

@@ -12,7 +12,9 @@ checking every pair:
 - ``e_R`` of a *spread* cloud (typical under random actions: the largest angle is then close to
   pi): the smallest ``|q_a . q_b|`` over all pairs by a vectorized float32 screen of blocks of
   rows against tiles of columns, then an exact look at the few rows and tiles it flags
-  (:func:`_spread_angle`); O(n^2) but ~0.14 ns a pair.
+  (:func:`_spread_angle`): ~0.14 ns a pair; from ``_ORDER_MIN`` attitudes in a k-d tree's order,
+  where a block and a tile whose caps keep every product away from the smallest are skipped
+  (37 % of them screened at 100,000 uniform attitudes). Still O(n^2).
 
 Bounds and screens keep margins (``_EVAL``, ``_PRUNE``) far above rounding, so no pair that could
 hold the maximum is skipped. The dense functions are the O(n^2) references the tests compare
@@ -241,6 +243,12 @@ def _pruned(x, angular, rad, idx, keys):
 _SCREEN32 = 4e-6
 # Columns per screened tile: a tile flagged by the screen is checked exactly, row by row.
 _TILE = 256
+_TILE_ORDERED = 128  # smaller tiles have smaller caps
+# From this many attitudes the search visits them in a k-d tree's order and skips the (block,
+# tile) pairs whose caps bound every |dot| above the threshold. Measured: at 10,000 uniform
+# attitudes about as fast as the index order (caps keep 80 % of the pairs), 1.7-1.9x faster on
+# rotations within 2-3 rad of one; at 20,000, 2-2.3x; at 100,000, 37 % of the pairs kept (uniform).
+_ORDER_MIN = 8192
 
 
 @njit(fastmath=True, **LEAF)
@@ -307,46 +315,179 @@ def _spread_angle(q, qt, cand_a, cand_b):
     first screened in float32 against tiles of columns for ``|dot| <= s + 2 _EVAL + _SCREEN32``
     (``s`` the smallest so far); only the rows and tiles with a hit (a handful) are scanned
     exactly. ``qt`` (4, n), ``cand_a``, ``cand_b`` (n,) are scratch."""
-    _transpose(q, qt)
+    order = _order(q, qt)
     # np.int64: literal 0 and 1 would compile _spread_rows again beside the threaded caller's
-    best, nc = _spread_rows(q, qt, np.int64(0), np.int64(1), cand_a, cand_b)
+    best, nc = _spread_rows(q, qt, order, np.int64(0), np.int64(1), cand_a, cand_b)
     if nc < 0:
         return _spread_angle_all(q)  # many near-ties (clustered attitudes)
     return _spread_value(q, best, cand_a, cand_b, nc)
 
 
 @njit(cache=True, nogil=True)
-def _transpose(q, qt):
-    """``q`` (n, 4) into the first ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n)."""
-    t = qt.view(np.float32)
-    for a in range(q.shape[0]):
+def _caps(x, size):
+    """Centre (the normalized mean) and chord radius, rounded up, of each run of ``size``
+    consecutive rows of ``x`` (unit quaternions): every row of run ``g`` is within ``rad[g]`` of
+    ``cen[g]``, a unit vector."""
+    n = x.shape[0]
+    m = (n + size - 1) // size
+    cen = np.empty((m, 4))
+    rad = np.empty(m)
+    for g in range(m):
+        s0 = g * size
+        s1 = min(s0 + size, n)
+        c = np.zeros(4)
+        for t in range(s0, s1):
+            for k in range(4):
+                c[k] += x[t, k]
+        nrm = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
         for k in range(4):
-            t[k, a] = q[a, k]
+            cen[g, k] = c[k] / nrm if nrm > 0.0 else x[s0, k]
+        r = 0.0
+        for t in range(s0, s1):
+            d = 0.0
+            for k in range(4):
+                u = x[t, k] - cen[g, k]
+                d += u * u
+            r = max(r, d)
+        rad[g] = math.sqrt(r) * (1.0 + 1e-12) + 1e-12  # above any rounding of the chord
+    return cen, rad
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cap_bound(bc, br, kb, tc, tr, g):
+    """A lower bound on ``|x . y|`` for every ``x`` within ``br[kb]`` of the unit ``bc[kb]`` and
+    ``y`` within ``tr[g]`` of the unit ``tc[g]``: ``|c_b . c_t| - r_b - r_t - r_b r_t``."""
+    d = abs(bc[kb, 0] * tc[g, 0] + bc[kb, 1] * tc[g, 1] + bc[kb, 2] * tc[g, 2]
+            + bc[kb, 3] * tc[g, 3])
+    return d - br[kb] - tr[g] - br[kb] * tr[g]
 
 
 @njit(cache=True, nogil=True)
-def _spread_rows(q, qt, k0, step, cand_a, cand_b):
-    """:func:`_spread_angle`'s scan of the blocks of 8 rows ``k0, k0 + step, ...``: ``(s, nc)``,
-    the smallest ``|dot|`` met and the count of candidate pairs written to ``cand_a``/``cand_b``
-    (``-1`` when they overflow). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is
-    among them, so runs over disjoint blocks, merged, give the candidates of one run over all
-    rows. Each block is screened in float32 against tiles of ``_TILE`` columns
-    (:func:`_screen8`, ``qt`` from :func:`_transpose`), and a row is checked exactly, in
-    float64, over each tile that flags it."""
+def _tile(n):
+    """Columns per tile of the spread search over ``n`` attitudes."""
+    return _TILE_ORDERED if n >= _ORDER_MIN else _TILE
+
+
+@njit(cache=True, nogil=True)
+def _select(perm, x, dim, lo, hi, kth):
+    """Reorder rows ``lo:hi`` of ``x`` (and of ``perm`` with them) so that row ``kth`` holds the
+    ``kth`` smallest component ``dim``, none larger before it and none smaller after (Hoare's
+    selection; rows move rather than indices, so the scans read memory in order)."""
+    while hi - lo > 1:
+        piv = x[(lo + hi) // 2, dim]
+        i = lo
+        j = hi - 1
+        while i <= j:
+            while x[i, dim] < piv:
+                i += 1
+            while x[j, dim] > piv:
+                j -= 1
+            if i <= j:
+                t = perm[i]
+                perm[i] = perm[j]
+                perm[j] = t
+                for k in range(4):
+                    u = x[i, k]
+                    x[i, k] = x[j, k]
+                    x[j, k] = u
+                i += 1
+                j -= 1
+        if kth <= j:
+            hi = j + 1
+        elif kth >= i:
+            lo = i
+        else:
+            return
+
+
+@njit(cache=True, nogil=True)
+def _order(q, qt):
+    """The spread search's order of the attitudes and the caps of its runs: ``(perm, block
+    centres, block radii, tile centres, tile radii)`` (:func:`_caps` of the runs of 8 and of
+    :func:`_tile`), and ``q[perm]`` transposed into the first ``n`` columns of ``qt`` (4, n)
+    viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the order is a k-d tree's (each
+    range split at the median of its widest component, at a multiple of a tile while the range
+    is longer than two tiles, else of 8), so that the runs are compact; below it, the index
+    order with infinite tile radii (no tile is skipped)."""
     n = q.shape[0]
+    perm = np.arange(n)
+    x = q.copy()
+    tile = _tile(n)
+    stack = np.empty((64, 2), np.int64)  # depth <= log2(n) + 1 <= 64
+    stack[0, 0] = 0
+    stack[0, 1] = n
+    top = 1 if n >= _ORDER_MIN else 0
+    while top > 0:
+        top -= 1
+        lo = stack[top, 0]
+        hi = stack[top, 1]
+        m = hi - lo
+        unit = tile if m > 2 * tile else 8
+        left = (m // 2 + unit // 2) // unit * unit
+        if m <= 8 or left <= 0 or left >= m:
+            continue
+        wide = -1.0
+        dim = 0
+        for k in range(4):
+            mn = math.inf
+            mx = -math.inf
+            for t in range(lo, hi, max(1, m // 512)):  # a sample: only compactness depends on it
+                v = x[t, k]
+                mn = min(mn, v)
+                mx = max(mx, v)
+            if mx - mn > wide:
+                wide = mx - mn
+                dim = k
+        _select(perm, x, dim, lo, hi, lo + left)
+        stack[top, 0] = lo
+        stack[top, 1] = lo + left
+        stack[top + 1, 0] = lo + left
+        stack[top + 1, 1] = hi
+        top += 2
+    t = qt.view(np.float32)
+    for pos in range(n):
+        for k in range(4):
+            t[k, pos] = x[pos, k]
+    bc, br = _caps(x, 8)
+    tc, tr = _caps(x, tile)
+    if n < _ORDER_MIN:
+        tr[:] = math.inf  # in index order no cap is compact: screen every tile
+    return perm, bc, br, tc, tr
+
+
+@njit(cache=True, nogil=True)
+def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
+    """:func:`_spread_angle`'s scan of the blocks of 8 rows ``k0, k0 + step, ...`` of ``order``
+    (:func:`_order`): ``(s, nc)``, the smallest ``|dot|`` met and the count of candidate pairs
+    written to ``cand_a``/``cand_b`` (``-1`` when they overflow). Every pair with
+    ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is among them, so runs over disjoint blocks,
+    merged, give the candidates of one run over all rows.
+
+    A block meets the tiles of columns (:func:`_tile`) from its own on. A (block, tile) is skipped
+    when their caps bound every ``|dot|`` in it above the threshold (:func:`_cap_bound`); else it is
+    screened in float32 (:func:`_screen8`), and a row is checked exactly, in float64, over each
+    tile that flags it."""
+    n = q.shape[0]
+    perm, bc, br, tc, tr = order
     t = qt.view(np.float32)
     y0 = t[0]
     y1 = t[1]
     y2 = t[2]
     y3 = t[3]
+    m = tc.shape[0]
+    tile = _tile(n)
     best = math.inf
     nc = 0
-    for a in range(8 * k0, n - 1, 8 * step):
-        for b0 in range(a + 1, n, _TILE):
-            b1 = min(b0 + _TILE, n)
+    for kb in range(k0, (n - 1 + 7) // 8, step):
+        a = 8 * kb
+        for g in range(a // tile, m):
+            T = best + 2.0 * _EVAL + _SCREEN32
+            if _cap_bound(bc, br, kb, tc, tr, g) > T:
+                continue
+            b0 = g * tile
+            b1 = min(b0 + tile, n)
             # float32(inf) is inf: until a pair is met every tile is checked
-            hits = _screen8(y0, y1, y2, y3, a, n, b0, b1,
-                            np.float32(best + 2.0 * _EVAL + _SCREEN32))
+            hits = _screen8(y0, y1, y2, y3, a, n, b0, b1, np.float32(T))
             if hits == 0:
                 continue
             for r in range(8):
@@ -354,13 +495,13 @@ def _spread_rows(q, qt, k0, step, cand_a, cand_b):
                 if (hits >> r) & 1 == 0 or ar >= n - 1:
                     continue
                 for b in range(max(b0, ar + 1), b1):
-                    s = _absdot(q, ar, b)
+                    s = _absdot(q, perm[ar], perm[b])
                     if s <= best + _EVAL:
                         best = min(best, s)
                         if nc == cand_a.shape[0]:
                             return best, -1
-                        cand_a[nc] = ar
-                        cand_b[nc] = b
+                        cand_a[nc] = perm[ar]
+                        cand_b[nc] = perm[b]
                         nc += 1
     return best, nc
 
@@ -380,14 +521,14 @@ def _spread_angle_threads(q, qt, chunks):
     """:func:`_spread_angle` with the rows dealt out to ``chunks`` of numba's threads (inside a
     parallel kernel), bit for bit: the same candidate set, so the same largest angle."""
     n = q.shape[0]
-    _transpose(q, qt)
+    order = _order(q, qt)
     cand_a = np.empty((chunks, n), np.int64)
     cand_b = np.empty((chunks, n), np.int64)
     bests = np.empty(chunks)
     counts = np.empty(chunks, np.int64)
     for c in prange(chunks):
         # np.int64: the prange index is typed uint64, which would compile _spread_rows again
-        b, k = _spread_rows(q, qt, np.int64(c), chunks, cand_a[c], cand_b[c])
+        b, k = _spread_rows(q, qt, order, np.int64(c), chunks, cand_a[c], cand_b[c])
         bests[c] = b
         counts[c] = k
     best = math.inf
