@@ -427,7 +427,7 @@ def _order(q, qt):
         if m <= 8 or left <= 0 or left >= m:
             continue
         wide = -1.0
-        dim = 0
+        dim = np.int64(0)
         for k in range(4):
             mn = math.inf
             mx = -math.inf
@@ -448,7 +448,8 @@ def _order(q, qt):
     for pos in range(n):
         for k in range(4):
             t[k, pos] = x[pos, k]
-    bc, br = _caps(x, 8)
+    # np.int64: literals would compile _caps and _select once more (Literal[int])
+    bc, br = _caps(x, np.int64(8))
     tc, tr = _caps(x, tile)
     if n < _ORDER_MIN:
         tr[:] = math.inf  # in index order no cap is compact: screen every tile
