@@ -308,6 +308,11 @@ def main(argv=None) -> None:
             best[th] = t
             print(f"  BatchSim.step, {th} thread(s): {t * 1e3:8.2f} ms/step "
                   f"{E * 10 / t / 1e6:8.2f} M agent-steps/s")
+        # for the record, not the target: e_p/e_R (SPEC 7) every 10th step only; rewards and
+        # episode ends do not depend on them
+        t = time_core(10, E, k, repeats, threads=threads, metrics_every=10) * E
+        print(f"  BatchSim.step, {threads} thread(s), e_p/e_R every 10th step: {t * 1e3:8.2f} "
+              f"ms/step {E * 10 / t / 1e6:8.2f} M agent-steps/s")
         vm = None
         why = None if args.no_peers else vmas_available()
         if args.no_peers or why:
