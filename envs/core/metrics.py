@@ -728,17 +728,33 @@ def errors_env_small_ws(p, R, offsets, ws):
 
 @njit(cache=True, nogil=True, inline="always")
 def errors_env_threads(p, R, offsets, ws, chunks):
-    """:func:`errors_env_ws` with a spread attitude cloud's search split between ``chunks``
-    threads (:func:`_spread_angle_threads`, inside a parallel kernel), bit for bit."""
+    """:func:`errors_env_ws` on numba's threads (inside a parallel kernel), bit for bit: ``e_p``
+    on one thread while another finds the attitudes' quaternions and, for a compact cloud,
+    their diameter (each with its own scratch: ``qt``'s rows and ``idx2`` serve the second);
+    a spread cloud's search is then split between ``chunks`` threads
+    (:func:`_spread_angle_threads`)."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
-    _points(p, R, offsets, z_buf, quat_buf, idx)
+    n = p.shape[0]
     angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
-    e_p = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
-    if p.shape[0] < 2:
-        return e_p, 0.0
-    if _align(quat_buf, q):  # as _diameter_ws goes on after its own _align
-        return e_p, _pruned(q, angular, rad, idx, keys)
-    return e_p, _spread_angle_threads(q, qt, chunks)
+    out = np.zeros(2)
+    compact = np.ones(1, np.bool_)
+    for c in prange(2):
+        if c == 0:
+            for i in range(n):
+                for k in range(3):
+                    z_buf[i, k] = p[i, k] + offsets[i, k]
+            out[0] = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
+        else:
+            for i in range(n):
+                _quat(R[i], quat_buf[i])
+            if n >= 2:
+                # as _diameter_ws goes on after its own _align
+                compact[0] = _align(quat_buf, q)
+                if compact[0]:
+                    out[1] = _pruned(q, angular, qt[0], idx2, qt[1])
+    if n >= 2 and not compact[0]:
+        out[1] = _spread_angle_threads(q, qt, chunks)
+    return out[0], out[1]
 
 
 @njit(cache=True, nogil=True, parallel=True)
