@@ -294,6 +294,52 @@ def test_spread_search_is_the_exhaustive_one_bit_for_bit(n):
             assert errors_env_parallel(p, R, p, chunks) == full
 
 
+def tie_heavy_clouds(rng, n):
+    """Attitude clouds with many pairs near the smallest ``|dot|``: along a great circle (met in
+    the order, the running minimum would fall at almost every tile), two clusters a half-turn
+    apart (many products within the float32 margin), and two points repeated (every cross pair
+    ties exactly)."""
+    th = rng.uniform(0, 2 * np.pi, n)
+    circle = np.stack([np.cos(th), np.sin(th), 1e-3 * rng.normal(size=n),
+                       1e-3 * rng.normal(size=n)], axis=1)
+    centres = np.linalg.qr(rng.normal(size=(4, 2)))[0].T  # two orthonormal quaternions
+    clusters = centres[rng.integers(0, 2, n)] + 0.05 * rng.normal(size=(n, 4))
+    ties = centres[rng.integers(0, 2, n)]
+    for name, q in (("great circle", circle), ("two clusters", clusters), ("exact ties", ties)):
+        yield name, q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_spread_search_on_tie_heavy_clouds_is_the_exhaustive_one_bit_for_bit():
+    """On clouds with many near-ties, in the k-d order (n >= _ORDER_MIN): _spread_angle ==
+    _spread_angle_all; with a candidate buffer of 4 the rows' search drops the candidates the
+    running minimum left behind (_prune_candidates) and keeps the exact answer, and gives up (-1,
+    the caller then checks every pair) only when the ties alone fill the buffer."""
+    from envs.core.metrics import (
+        _ORDER_MIN,
+        _order,
+        _spread_angle,
+        _spread_angle_all,
+        _spread_rows,
+        _spread_value,
+    )
+
+    rng = np.random.default_rng(21)
+    n = _ORDER_MIN + 808
+    for name, q in tie_heavy_clouds(rng, n):
+        ref = _spread_angle_all(q)
+        assert ref > np.pi - 0.1, name
+        scratch = np.empty((4, n)), np.empty(n, np.int64), np.empty(n, np.int64)
+        assert _spread_angle(q, *scratch) == ref, name
+        qt = np.empty((4, n))
+        ca, cb = np.empty(4, np.int64), np.empty(4, np.int64)
+        best, nc = _spread_rows(q, qt, _order(q, qt), np.int64(0), np.int64(1), ca, cb)
+        if name == "exact ties":
+            assert nc == -1
+        else:
+            assert 0 < nc <= 2, (name, nc)
+            assert _spread_value(q, best, ca, cb, np.int64(nc)) == ref, name
+
+
 def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
     """_order: perm is a permutation, the float32 columns are q[perm], and every attitude lies
     within the cap (unit centre, chord radius) of its run of 8 and of its tile, which is what the
@@ -306,8 +352,9 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
         q = rng.normal(size=(n, 4))
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         qt = np.empty((4, n))
-        perm, bc, br, tc, tr = _order(q, qt)
+        perm, xt, bc, br, tc, tr = _order(q, qt)
         assert np.array_equal(np.sort(perm), np.arange(n))
+        assert np.array_equal(xt, q[perm].T)
         cols = qt.view(np.float32)[:, :n]
         assert np.array_equal(cols, q[perm].T.astype(np.float32))
         x = q[perm]
@@ -333,7 +380,7 @@ def test_cap_bound_is_below_every_dot_product_of_its_block_and_tile():
     n = max(_ORDER_MIN + 100, 40_000)  # caps small enough to rule pairs out
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    perm, bc, br, tc, tr = _order(q, np.empty((4, n)))
+    perm, _, bc, br, tc, tr = _order(q, np.empty((4, n)))
     x = q[perm]
     tile = _tile(n)
     useful = 0

@@ -14,7 +14,10 @@ checking every pair:
   rows against tiles of columns, then an exact look at the few rows and tiles it flags
   (:func:`_spread_angle`): ~0.14 ns a pair; from ``_ORDER_MIN`` attitudes in a k-d tree's order,
   where a block and a tile whose caps keep every product away from the smallest are skipped
-  (37 % of them screened at 100,000 uniform attitudes). Still O(n^2).
+  (37 % of them screened at 100,000 uniform attitudes). Still O(n^2). Clouds with many near-ties
+  (a great circle, two clusters a half-turn apart) are kept near that cost by a seeded running
+  minimum, a float64 second screen and pruned candidates; only exact ties beyond half of the
+  candidate buffer fall back to every pair.
 
 Bounds and screens keep margins (``_EVAL``, ``_PRUNE``) far above rounding, so no pair that could
 hold the maximum is skipped. The dense functions are the O(n^2) references the tests compare
@@ -251,7 +254,11 @@ _TILE_ORDERED = 128  # smaller tiles have smaller caps
 _ORDER_MIN = 8192
 
 
-@njit(fastmath=True, **LEAF)
+# fastmath without nnan/ninf: the threshold starts at inf and a NaN attitude must not be poison
+_SCREEN_FLAGS = {"reassoc", "nsz", "contract", "arcp", "afn"}
+
+
+@njit(fastmath=_SCREEN_FLAGS, **LEAF)
 def _screen8(y0, y1, y2, y3, a, n, b0, b1, T):
     """Bit ``r`` (0..7) set when some ``b0 <= b < b1`` has ``|y_(a+r) . y_b| <= T`` in float32
     (columns ``y0..y3`` of the transposed quaternions; rows past ``n - 1`` are row ``n - 1``).
@@ -297,6 +304,21 @@ def _screen8(y0, y1, y2, y3, a, n, b0, b1, T):
     return (np.int64(c0 > 0) | (np.int64(c1 > 0) << 1) | (np.int64(c2 > 0) << 2)
             | (np.int64(c3 > 0) << 3) | (np.int64(c4 > 0) << 4) | (np.int64(c5 > 0) << 5)
             | (np.int64(c6 > 0) << 6) | (np.int64(c7 > 0) << 7))
+
+
+@njit(fastmath=_SCREEN_FLAGS, **LEAF)
+def _count_near(xt, x0, x1, x2, x3, b0, b1, T):
+    """How many ``b0 <= b < b1`` have ``|x . xt[:, b]| <= T``, in float64 (the second screen, of
+    a row of a tile the float32 one flagged: fastmath reorders each sum by ~1e-16, far inside
+    the caller's margin)."""
+    v0 = xt[0, b0:b1]
+    v1 = xt[1, b0:b1]
+    v2 = xt[2, b0:b1]
+    v3 = xt[3, b0:b1]
+    c = 0
+    for b in range(v0.shape[0]):
+        c += abs(x0 * v0[b] + x1 * v1[b] + x2 * v2[b] + x3 * v3[b]) <= T
+    return c
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -372,9 +394,13 @@ def _tile(n):
 def _select(perm, x, dim, lo, hi, kth):
     """Reorder rows ``lo:hi`` of ``x`` (and of ``perm`` with them) so that row ``kth`` holds the
     ``kth`` smallest component ``dim``, none larger before it and none smaller after (Hoare's
-    selection; rows move rather than indices, so the scans read memory in order)."""
+    selection; rows move rather than indices, so the scans read memory in order). The pivot's
+    position comes from a fixed pseudo-random sequence, so that no order of the input makes
+    every pass drop one row (a middle pivot measured quadratic on a crafted order)."""
+    state = np.uint64(lo * 2654435761 + hi + 1)
     while hi - lo > 1:
-        piv = x[(lo + hi) // 2, dim]
+        state = state * np.uint64(6364136223846793005) + np.uint64(1442695040888963407)
+        piv = x[lo + np.int64((state >> np.uint64(33)) % np.uint64(hi - lo)), dim]
         i = lo
         j = hi - 1
         while i <= j:
@@ -402,13 +428,13 @@ def _select(perm, x, dim, lo, hi, kth):
 
 @njit(cache=True, nogil=True)
 def _order(q, qt):
-    """The spread search's order of the attitudes and the caps of its runs: ``(perm, block
-    centres, block radii, tile centres, tile radii)`` (:func:`_caps` of the runs of 8 and of
-    :func:`_tile`), and ``q[perm]`` transposed into the first ``n`` columns of ``qt`` (4, n)
-    viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the order is a k-d tree's (each
-    range split at the median of its widest component, at a multiple of a tile while the range
-    is longer than two tiles, else of 8), so that the runs are compact; below it, the index
-    order with infinite tile radii (no tile is skipped)."""
+    """The spread search's order of the attitudes and the caps of its runs: ``(perm, xt, block
+    centres, block radii, tile centres, tile radii)`` (``xt`` = ``q[perm]`` transposed, (4, n);
+    :func:`_caps` of the runs of 8 and of :func:`_tile`), and ``xt`` in float32 into the first
+    ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the
+    order is a k-d tree's (each range split at the median of its widest component, at a multiple
+    of a tile while the range is longer than two tiles, else of 8), so that the runs are
+    compact; below it, the index order with infinite tile radii (no tile is skipped)."""
     n = q.shape[0]
     perm = np.arange(n)
     x = q.copy()
@@ -445,31 +471,34 @@ def _order(q, qt):
         stack[top + 1, 1] = hi
         top += 2
     t = qt.view(np.float32)
+    xt = np.empty((4, n))
     for pos in range(n):
         for k in range(4):
             t[k, pos] = x[pos, k]
+            xt[k, pos] = x[pos, k]
     # np.int64: literals would compile _caps and _select once more (Literal[int])
     bc, br = _caps(x, np.int64(8))
     tc, tr = _caps(x, tile)
     if n < _ORDER_MIN:
         tr[:] = math.inf  # in index order no cap is compact: screen every tile
-    return perm, bc, br, tc, tr
+    return perm, xt, bc, br, tc, tr
 
 
 @njit(cache=True, nogil=True)
 def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
     """:func:`_spread_angle`'s scan of the blocks of 8 rows ``k0, k0 + step, ...`` of ``order``
     (:func:`_order`): ``(s, nc)``, the smallest ``|dot|`` met and the count of candidate pairs
-    written to ``cand_a``/``cand_b`` (``-1`` when they overflow). Every pair with
-    ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is among them, so runs over disjoint blocks,
-    merged, give the candidates of one run over all rows.
+    written to ``cand_a``/``cand_b`` (``-1`` when, after :func:`_prune_candidates`, they still
+    fill more than half of it). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is
+    among them, so runs over disjoint blocks, merged, give the candidates of one run over all
+    rows. The running minimum starts at :func:`_seed`'s bound.
 
     A block meets the tiles of columns (:func:`_tile`) from its own on. A (block, tile) is skipped
     when their caps bound every ``|dot|`` in it above the threshold (:func:`_cap_bound`); else it is
-    screened in float32 (:func:`_screen8`), and a row is checked exactly, in float64, over each
-    tile that flags it."""
+    screened in float32 (:func:`_screen8`), a row it flags is screened again over the tile in
+    float64 (:func:`_count_near`), and checked pair by pair only if that finds one."""
     n = q.shape[0]
-    perm, bc, br, tc, tr = order
+    perm, xt, bc, br, tc, tr = order
     t = qt.view(np.float32)
     y0 = t[0]
     y1 = t[1]
@@ -477,8 +506,8 @@ def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
     y3 = t[3]
     m = tc.shape[0]
     tile = _tile(n)
-    best = math.inf
-    nc = 0
+    best = _seed(xt)
+    nc = np.int64(0)  # a literal 0 would compile _prune_candidates twice (Literal[int])
     for kb in range(k0, (n - 1 + 7) // 8, step):
         a = 8 * kb
         for g in range(a // tile, m):
@@ -487,7 +516,6 @@ def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
                 continue
             b0 = g * tile
             b1 = min(b0 + tile, n)
-            # float32(inf) is inf: until a pair is met every tile is checked
             hits = _screen8(y0, y1, y2, y3, a, n, b0, b1, np.float32(T))
             if hits == 0:
                 continue
@@ -495,16 +523,56 @@ def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
                 ar = a + r
                 if (hits >> r) & 1 == 0 or ar >= n - 1:
                     continue
-                for b in range(max(b0, ar + 1), b1):
-                    s = _absdot(q, perm[ar], perm[b])
+                lo = max(b0, ar + 1)
+                # many products can sit within the float32 margin (two clusters a half-turn
+                # apart): screen the row again in float64 with the old margin first
+                if _count_near(xt, xt[0, ar], xt[1, ar], xt[2, ar], xt[3, ar], lo, b1,
+                               best + 2.0 * _EVAL) == 0:
+                    continue
+                for b in range(lo, b1):
+                    s = _absdot(xt.T, ar, b)
                     if s <= best + _EVAL:
                         best = min(best, s)
                         if nc == cand_a.shape[0]:
-                            return best, -1
+                            nc = _prune_candidates(q, best, cand_a, cand_b, nc)
+                            if 2 * nc > cand_a.shape[0]:
+                                return best, -1
                         cand_a[nc] = perm[ar]
                         cand_b[nc] = perm[b]
                         nc += 1
     return best, nc
+
+
+@njit(cache=True, nogil=True)
+def _seed(xt):
+    """An upper bound on the smallest ``|dot|``: the smallest over the pairs of 8 rows spread
+    over the order with every other row (a few ``n`` products), so that the running minimum
+    starts near its end and few pairs are recorded on the way (along a great circle, met in
+    order, it would fall at almost every tile)."""
+    n = xt.shape[1]
+    best = math.inf
+    if n < 2:
+        return best
+    for k in range(8):
+        a = k * (n - 1) // 8
+        for b in range(n):
+            if b != a:
+                best = min(best, abs(xt[0, a] * xt[0, b] + xt[1, a] * xt[1, b]
+                                     + xt[2, a] * xt[2, b] + xt[3, a] * xt[3, b]))
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _prune_candidates(q, best, cand_a, cand_b, nc):
+    """Drop the first ``nc`` candidates that the running minimum ``best`` has left behind
+    (``|dot| > best + _EVAL``: the minimum only falls, so none can return); the new count."""
+    m = 0
+    for c in range(nc):
+        if _absdot(q, cand_a[c], cand_b[c]) <= best + _EVAL:
+            cand_a[m] = cand_a[c]
+            cand_b[m] = cand_b[c]
+            m += 1
+    return m
 
 
 @njit(cache=True, nogil=True)
