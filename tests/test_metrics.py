@@ -317,6 +317,7 @@ def test_spread_search_on_tie_heavy_clouds_is_the_exhaustive_one_bit_for_bit():
     from envs.core.metrics import (
         _ORDER_MIN,
         _order,
+        _seed,
         _spread_angle,
         _spread_angle_all,
         _spread_rows,
@@ -332,7 +333,9 @@ def test_spread_search_on_tie_heavy_clouds_is_the_exhaustive_one_bit_for_bit():
         assert _spread_angle(q, *scratch) == ref, name
         qt = np.empty((4, n))
         ca, cb = np.empty(4, np.int64), np.empty(4, np.int64)
-        best, nc = _spread_rows(q, qt, _order(q, qt), np.int64(0), np.int64(1), ca, cb)
+        order = _order(q, qt)
+        best, nc = _spread_rows(q, qt, order, _seed(order[1], qt), np.int64(0), np.int64(1), ca,
+                                cb)
         if name == "exact ties":
             assert nc == -1
         else:
@@ -344,8 +347,12 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
     """_order: perm is a permutation, the float32 columns are q[perm], and every attitude lies
     within the cap (unit centre, chord radius) of its run of 8 and of its tile, which is what the
     search's skip bound assumes; below _ORDER_MIN the order is the index order and no tile is
-    ever skipped (infinite radii)."""
-    from envs.core.metrics import _ORDER_MIN, _caps, _order, _tile
+    ever skipped (infinite radii). The threads' build (_order_threads) gives the same arrays."""
+    from numba import njit
+
+    from envs.core.metrics import _ORDER_MIN, _caps, _order, _order_threads, _tile
+
+    _order_on_threads = njit(parallel=True)(lambda q, qt, c: _order_threads(q, qt, c))
 
     rng = np.random.default_rng(5)
     for n in (1000, _ORDER_MIN + 13):
@@ -355,6 +362,11 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
         perm, xt, bc, br, tc, tr = _order(q, qt)
         assert np.array_equal(np.sort(perm), np.arange(n))
         assert np.array_equal(xt, q[perm].T)
+        for chunks in (2, 3):  # the threads' build: the same order and caps, bit for bit
+            qt2 = np.empty((4, n))
+            assert all(np.array_equal(u, v) for u, v in
+                       zip(_order_on_threads(q, qt2, chunks), (perm, xt, bc, br, tc, tr)))
+            assert np.array_equal(qt2.view(np.float32)[:, :n], qt.view(np.float32)[:, :n])
         cols = qt.view(np.float32)[:, :n]
         assert np.array_equal(cols, q[perm].T.astype(np.float32))
         x = q[perm]

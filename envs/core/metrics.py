@@ -12,9 +12,10 @@ checking every pair:
 - ``e_R`` of a *spread* cloud (typical under random actions: the largest angle is then close to
   pi): the smallest ``|q_a . q_b|`` over all pairs by a vectorized float32 screen of blocks of
   rows against tiles of columns, then an exact look at the few rows and tiles it flags
-  (:func:`_spread_angle`): ~0.14 ns a pair; from ``_ORDER_MIN`` attitudes in a k-d tree's order,
-  where a block and a tile whose caps keep every product away from the smallest are skipped
-  (37 % of them screened at 100,000 uniform attitudes). Still O(n^2). Clouds with many near-ties
+  (:func:`_spread_angle`): ~0.14 ns a pair; from ``_ORDER_MIN`` attitudes in a k-d tree's order
+  (built on the threads of a parallel kernel, :func:`_order_threads`), where a block and a tile
+  whose caps keep every product away from the smallest are skipped (37 % of them screened at
+  100,000 uniform attitudes). Still O(n^2). Clouds with many near-ties
   (a great circle, two clusters a half-turn apart) are kept near that cost by a seeded running
   minimum, a float64 second screen and pruned candidates; only exact ties beyond half of the
   candidate buffer fall back to every pair.
@@ -339,31 +340,40 @@ def _spread_angle(q, qt, cand_a, cand_b):
     exactly. ``qt`` (4, n), ``cand_a``, ``cand_b`` (n,) are scratch."""
     order = _order(q, qt)
     # np.int64: literal 0 and 1 would compile _spread_rows again beside the threaded caller's
-    best, nc = _spread_rows(q, qt, order, np.int64(0), np.int64(1), cand_a, cand_b)
+    best, nc = _spread_rows(q, qt, order, _seed(order[1], qt), np.int64(0), np.int64(1), cand_a,
+                            cand_b)
     if nc < 0:
         return _spread_angle_all(q)  # many near-ties (clustered attitudes)
     return _spread_value(q, best, cand_a, cand_b, nc)
 
 
-@njit(cache=True, nogil=True)
-def _caps(x, size):
-    """Centre (the normalized mean) and chord radius, rounded up, of each run of ``size``
-    consecutive rows of ``x`` (unit quaternions): every row of run ``g`` is within ``rad[g]`` of
-    ``cen[g]``, a unit vector."""
+@njit(**LEAF)
+def _caps_into(x, size, cen, rad, g0, g1):
+    """Centre (the normalized mean) and chord radius, rounded up, of runs ``g0 <= g < g1`` of
+    ``size`` consecutive rows of ``x`` (unit quaternions) into ``cen[g]``, ``rad[g]``: every row
+    of run ``g`` is within ``rad[g]`` of ``cen[g]``, a unit vector."""
     n = x.shape[0]
-    m = (n + size - 1) // size
-    cen = np.empty((m, 4))
-    rad = np.empty(m)
-    for g in range(m):
+    for g in range(g0, g1):
         s0 = g * size
         s1 = min(s0 + size, n)
-        c = np.zeros(4)
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        c3 = 0.0
         for t in range(s0, s1):
+            c0 += x[t, 0]
+            c1 += x[t, 1]
+            c2 += x[t, 2]
+            c3 += x[t, 3]
+        nrm = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3)
+        if nrm > 0.0:
+            cen[g, 0] = c0 / nrm
+            cen[g, 1] = c1 / nrm
+            cen[g, 2] = c2 / nrm
+            cen[g, 3] = c3 / nrm
+        else:
             for k in range(4):
-                c[k] += x[t, k]
-        nrm = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
-        for k in range(4):
-            cen[g, k] = c[k] / nrm if nrm > 0.0 else x[s0, k]
+                cen[g, k] = x[s0, k]
         r = 0.0
         for t in range(s0, s1):
             d = 0.0
@@ -372,6 +382,15 @@ def _caps(x, size):
                 d += u * u
             r = max(r, d)
         rad[g] = math.sqrt(r) * (1.0 + 1e-12) + 1e-12  # above any rounding of the chord
+
+
+@njit(cache=True, nogil=True)
+def _caps(x, size):
+    """:func:`_caps_into` of every run of ``size`` rows: ``(centres, radii)``."""
+    m = (x.shape[0] + size - 1) // size
+    cen = np.empty((m, 4))
+    rad = np.empty(m)
+    _caps_into(x, size, cen, rad, np.int64(0), m)
     return cen, rad
 
 
@@ -427,56 +446,83 @@ def _select(perm, x, dim, lo, hi, kth):
 
 
 @njit(cache=True, nogil=True)
+def _kd_split(perm, x, tile, lo, hi):
+    """One split of the k-d order (:func:`_order`): rows ``lo:hi`` of ``x`` (and ``perm``)
+    reordered about the median of their widest component, at a multiple of ``tile`` while the
+    range is longer than two tiles, else of 8; the split's position, or -1 for a range that is
+    not split."""
+    m = hi - lo
+    unit = tile if m > 2 * tile else 8
+    left = (m // 2 + unit // 2) // unit * unit
+    if m <= 8 or left <= 0 or left >= m:
+        return np.int64(-1)
+    wide = -1.0
+    dim = np.int64(0)
+    for k in range(4):
+        mn = math.inf
+        mx = -math.inf
+        for t in range(lo, hi, max(1, m // 512)):  # a sample: only compactness depends on it
+            v = x[t, k]
+            mn = min(mn, v)
+            mx = max(mx, v)
+        if mx - mn > wide:
+            wide = mx - mn
+            dim = k
+    _select(perm, x, dim, lo, hi, lo + left)
+    return lo + left
+
+
+@njit(cache=True, nogil=True)
+def _kd_build(perm, x, tile, lo, hi):
+    """Every split of the k-d order within rows ``lo:hi`` (:func:`_kd_split`, depth first).
+    A split reads and moves only its own range's rows, so ranges can be built in any order, or
+    at once on different threads, with the same result."""
+    stack = np.empty((64, 2), np.int64)  # depth <= log2(n) + 1 <= 64
+    stack[0, 0] = lo
+    stack[0, 1] = hi
+    top = 1
+    while top > 0:
+        top -= 1
+        a = stack[top, 0]
+        b = stack[top, 1]
+        mid = _kd_split(perm, x, tile, a, b)
+        if mid < 0:
+            continue
+        stack[top, 0] = a
+        stack[top, 1] = mid
+        stack[top + 1, 0] = mid
+        stack[top + 1, 1] = b
+        top += 2
+
+
+@njit(**LEAF)
+def _order_rows(x, qt, xt, p0, p1):
+    """Rows ``p0 <= pos < p1`` of the ordered ``x`` transposed into ``xt`` and, in float32, into
+    the first columns of ``qt`` viewed as float32."""
+    t = qt.view(np.float32)
+    for pos in range(p0, p1):
+        for k in range(4):
+            t[k, pos] = x[pos, k]
+            xt[k, pos] = x[pos, k]
+
+
+@njit(cache=True, nogil=True)
 def _order(q, qt):
     """The spread search's order of the attitudes and the caps of its runs: ``(perm, xt, block
     centres, block radii, tile centres, tile radii)`` (``xt`` = ``q[perm]`` transposed, (4, n);
     :func:`_caps` of the runs of 8 and of :func:`_tile`), and ``xt`` in float32 into the first
     ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the
-    order is a k-d tree's (each range split at the median of its widest component, at a multiple
-    of a tile while the range is longer than two tiles, else of 8), so that the runs are
-    compact; below it, the index order with infinite tile radii (no tile is skipped)."""
+    order is a k-d tree's (:func:`_kd_build`), so that the runs are compact; below it, the index
+    order with infinite tile radii (no tile is skipped)."""
     n = q.shape[0]
     perm = np.arange(n)
     x = q.copy()
     tile = _tile(n)
-    stack = np.empty((64, 2), np.int64)  # depth <= log2(n) + 1 <= 64
-    stack[0, 0] = 0
-    stack[0, 1] = n
-    top = 1 if n >= _ORDER_MIN else 0
-    while top > 0:
-        top -= 1
-        lo = stack[top, 0]
-        hi = stack[top, 1]
-        m = hi - lo
-        unit = tile if m > 2 * tile else 8
-        left = (m // 2 + unit // 2) // unit * unit
-        if m <= 8 or left <= 0 or left >= m:
-            continue
-        wide = -1.0
-        dim = np.int64(0)
-        for k in range(4):
-            mn = math.inf
-            mx = -math.inf
-            for t in range(lo, hi, max(1, m // 512)):  # a sample: only compactness depends on it
-                v = x[t, k]
-                mn = min(mn, v)
-                mx = max(mx, v)
-            if mx - mn > wide:
-                wide = mx - mn
-                dim = k
-        _select(perm, x, dim, lo, hi, lo + left)
-        stack[top, 0] = lo
-        stack[top, 1] = lo + left
-        stack[top + 1, 0] = lo + left
-        stack[top + 1, 1] = hi
-        top += 2
-    t = qt.view(np.float32)
+    if n >= _ORDER_MIN:
+        # np.int64: literals would compile _kd_build, _caps and _select once more (Literal[int])
+        _kd_build(perm, x, tile, np.int64(0), n)
     xt = np.empty((4, n))
-    for pos in range(n):
-        for k in range(4):
-            t[k, pos] = x[pos, k]
-            xt[k, pos] = x[pos, k]
-    # np.int64: literals would compile _caps and _select once more (Literal[int])
+    _order_rows(x, qt, xt, np.int64(0), n)
     bc, br = _caps(x, np.int64(8))
     tc, tr = _caps(x, tile)
     if n < _ORDER_MIN:
@@ -484,14 +530,70 @@ def _order(q, qt):
     return perm, xt, bc, br, tc, tr
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _order_threads(q, qt, chunks):
+    """:func:`_order` on ``chunks`` of numba's threads (inside a parallel kernel), bit for bit:
+    the k-d order's first splits are made here until there are ``chunks`` ranges (or none left
+    to split), each range is then built by a thread; the transposes and caps are dealt out by
+    rows and runs. Below ``_ORDER_MIN`` attitudes, :func:`_order` (serial: a few microseconds of
+    work, less than the threads' start measured at 1,000)."""
+    n = q.shape[0]
+    if n < _ORDER_MIN:
+        return _order(q, qt)
+    perm = np.arange(n)
+    x = q.copy()
+    tile = _tile(n)
+    ranges = np.empty((2 * chunks, 2), np.int64)
+    ranges[0, 0] = 0
+    ranges[0, 1] = n
+    nr = 1
+    grew = True
+    while nr < chunks and grew:
+        grew = False
+        nxt = np.empty((2 * nr, 2), np.int64)
+        m = 0
+        for r in range(nr):
+            mid = _kd_split(perm, x, tile, ranges[r, 0], ranges[r, 1])
+            if mid < 0:
+                nxt[m, 0] = ranges[r, 0]
+                nxt[m, 1] = ranges[r, 1]
+                m += 1
+            else:
+                nxt[m, 0] = ranges[r, 0]
+                nxt[m, 1] = mid
+                nxt[m + 1, 0] = mid
+                nxt[m + 1, 1] = ranges[r, 1]
+                m += 2
+                grew = True
+        for r in range(m):
+            ranges[r, 0] = nxt[r, 0]
+            ranges[r, 1] = nxt[r, 1]
+        nr = m
+    for r in prange(nr):
+        _kd_build(perm, x, tile, ranges[r, 0], ranges[r, 1])
+    xt = np.empty((4, n))
+    nb = (n + 7) // 8
+    nt = (n + tile - 1) // tile
+    bc = np.empty((nb, 4))
+    br = np.empty(nb)
+    tc = np.empty((nt, 4))
+    tr = np.empty(nt)
+    for c in prange(chunks):
+        ci = np.int64(c)  # (the prange index is typed uint64)
+        _order_rows(x, qt, xt, ci * n // chunks, (ci + 1) * n // chunks)
+        _caps_into(x, np.int64(8), bc, br, ci * nb // chunks, (ci + 1) * nb // chunks)
+        _caps_into(x, tile, tc, tr, ci * nt // chunks, (ci + 1) * nt // chunks)
+    return perm, xt, bc, br, tc, tr
+
+
 @njit(cache=True, nogil=True)
-def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
+def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
     """:func:`_spread_angle`'s scan of the blocks of 8 rows ``k0, k0 + step, ...`` of ``order``
     (:func:`_order`): ``(s, nc)``, the smallest ``|dot|`` met and the count of candidate pairs
     written to ``cand_a``/``cand_b`` (``-1`` when, after :func:`_prune_candidates`, they still
     fill more than half of it). Every pair with ``|dot| <= s* + _EVAL`` for any ``s* <= s`` is
     among them, so runs over disjoint blocks, merged, give the candidates of one run over all
-    rows. The running minimum starts at :func:`_seed`'s bound.
+    rows. The running minimum starts at ``best`` (:func:`_seed`'s bound).
 
     A block meets the tiles of columns (:func:`_tile`) from its own on. A (block, tile) is skipped
     when their caps bound every ``|dot|`` in it above the threshold (:func:`_cap_bound`); else it is
@@ -506,7 +608,6 @@ def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
     y3 = t[3]
     m = tc.shape[0]
     tile = _tile(n)
-    best = _seed(xt)
     nc = np.int64(0)  # a literal 0 would compile _prune_candidates twice (Literal[int])
     for kb in range(k0, (n - 1 + 7) // 8, step):
         a = 8 * kb
@@ -543,22 +644,59 @@ def _spread_rows(q, qt, order, k0, step, cand_a, cand_b):
     return best, nc
 
 
+@njit(fastmath=_SCREEN_FLAGS, **LEAF)
+def _dots32(y0, y1, y2, y3, a, n, out):
+    """``|y_a . y_b|`` in float32 for every ``b < n`` into ``out`` (``inf`` at ``b = a``)."""
+    x0 = y0[a]
+    x1 = y1[a]
+    x2 = y2[a]
+    x3 = y3[a]
+    v0 = y0[:n]
+    v1 = y1[:n]
+    v2 = y2[:n]
+    v3 = y3[:n]
+    for b in range(n):
+        out[b] = abs(x0 * v0[b] + x1 * v1[b] + x2 * v2[b] + x3 * v3[b])
+    out[a] = np.float32(math.inf)
+
+
+@njit(**LEAF)
+def _argmin_bits(bits, n):
+    """Index of the smallest of ``bits[:n]``, the int32 views of non-negative float32s (their
+    order as integers is their order as numbers, and integer minima vectorize where float ones,
+    without fast-math's no-NaN flag, do not)."""
+    m = bits[0]
+    for b in range(n):
+        v = bits[b]
+        m = v if v < m else m
+    for b in range(n):
+        if bits[b] == m:
+            return b
+    return 0
+
+
 @njit(cache=True, nogil=True)
-def _seed(xt):
-    """An upper bound on the smallest ``|dot|``: the smallest over the pairs of 8 rows spread
-    over the order with every other row (a few ``n`` products), so that the running minimum
-    starts near its end and few pairs are recorded on the way (along a great circle, met in
-    order, it would fall at almost every tile)."""
+def _seed(xt, qt):
+    """An upper bound on the smallest ``|dot|`` over all pairs: the exact ``|dot|`` of each of 8
+    rows spread over the order with the row that is nearest orthogonal to it in float32, the
+    smallest of the 8 (so that the running minimum starts near its end and few pairs are
+    recorded on the way: along a great circle, met in order, it would fall at almost every
+    tile). Reads the float32 columns of ``qt`` (:func:`_order`) and uses the free second half of
+    its row 0 as scratch."""
     n = xt.shape[1]
     best = math.inf
     if n < 2:
         return best
+    t = qt.view(np.float32)
+    scratch = t[0, n:2 * n]
+    bits = scratch.view(np.int32)
     for k in range(8):
         a = k * (n - 1) // 8
-        for b in range(n):
-            if b != a:
-                best = min(best, abs(xt[0, a] * xt[0, b] + xt[1, a] * xt[1, b]
-                                     + xt[2, a] * xt[2, b] + xt[3, a] * xt[3, b]))
+        _dots32(t[0], t[1], t[2], t[3], a, n, scratch)
+        b = _argmin_bits(bits, n)
+        if b != a:
+            best = min(best, abs(xt[0, a] * xt[0, b] + xt[1, a] * xt[1, b]
+                                 + xt[2, a] * xt[2, b] + xt[3, a] * xt[3, b]))
     return best
 
 
@@ -590,14 +728,15 @@ def _spread_angle_threads(q, qt, chunks):
     """:func:`_spread_angle` with the rows dealt out to ``chunks`` of numba's threads (inside a
     parallel kernel), bit for bit: the same candidate set, so the same largest angle."""
     n = q.shape[0]
-    order = _order(q, qt)
+    order = _order_threads(q, qt, chunks)
+    best0 = _seed(order[1], qt)
     cand_a = np.empty((chunks, n), np.int64)
     cand_b = np.empty((chunks, n), np.int64)
     bests = np.empty(chunks)
     counts = np.empty(chunks, np.int64)
     for c in prange(chunks):
         # np.int64: the prange index is typed uint64, which would compile _spread_rows again
-        b, k = _spread_rows(q, qt, order, np.int64(c), chunks, cand_a[c], cand_b[c])
+        b, k = _spread_rows(q, qt, order, best0, np.int64(c), chunks, cand_a[c], cand_b[c])
         bests[c] = b
         counts[c] = k
     best = math.inf
