@@ -310,7 +310,8 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         sim.reset(seeded_rng(0))
         sim.step(np.zeros((sim.num_envs, n, 6)))
     leaves = {}
-    for name in ("batch", "sensing", "neighbours", "metrics", "so3", "potentials"):
+    for name in ("batch", "sensing", "neighbours", "metrics", "spread_search", "pair_distance",
+                 "so3", "potentials"):
         mod = importlib.import_module(f"envs.core.{name}")
         for attr, obj in vars(mod).items():
             if getattr(obj, "targetoptions", {}).get("_nrt") is False:
@@ -322,8 +323,8 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         assert must in leaves, f"{must} counts references again"
     # the per-pair helpers are inlined by numba into their callers: LLVM (numba 0.68) inlined
     # none of these calls between compiled functions, so each cost a call per pair or candidate
-    from envs.core import metrics, potentials
-    for fn in (metrics._fold, metrics._fold_ratio, metrics._key, metrics._absdot,
+    from envs.core import metrics, pair_distance, potentials, spread_search
+    for fn in (pair_distance._fold, metrics._fold_ratio, metrics._key, spread_search._absdot,
                potentials.avoidance_1):
         assert fn.targetoptions.get("inline") == "always", f"{fn.__name__} is a call again"
     for name, disp in leaves.items():
