@@ -62,16 +62,22 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
     ascending (ties by smaller ``j``); returns how many (``min(c, k)``).
 
     If at least ``k`` candidates lie within a radius, the ``k`` nearest are among them: the radius
-    starts where about ``1.1 k`` candidates are expected for a uniform density in the sensing
-    ball, and grows until it holds ``k``. The few inside are then ranked by counting, branch-free,
-    on ``d^2`` alone unless two are equal (or inserted one by one when many). The radius only
-    decides how many are ranked, never the result. ``sel_j``, ``sel_d2``, ``rank``: scratch of
-    ``c + 7`` entries."""
+    starts where about ``1.1 k`` candidates (within a factor 1.2) are expected for a uniform
+    density in the sensing ball, and grows until it holds ``k``. The few inside are then ranked
+    by counting, branch-free, on ``d^2`` alone unless two are equal (or inserted one by one when
+    many). The radius only decides how many are ranked, never the result. ``sel_j``,
+    ``sel_d2``, ``rank``: scratch of ``c + 7`` entries."""
     if k == 0:
         return 0
     thr = math.inf
     if c > k:
-        f = (1.1 * k / c) ** (2.0 / 3.0)
+        # f near (1.1 k / c)^(2/3), within 1.12x: a ladder of powers of 1.26, not pow (~12 ns
+        # a body at 1,000 bodies), as f does not change the result
+        x = 1.1 * k / c
+        x2 = 1.41 * x * x
+        f = 1.0
+        while f * f * f > x2:
+            f *= 0.7937
         while f < 1.0:
             if _count_below(buf_d2, c, f * S2) >= k:
                 thr = f * S2
@@ -248,20 +254,31 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
         # nearby bodies: avoidance (SPEC 4, 6), clearance, nearest-first slots
         ci = S - r
         hit_i = False
-        min_d2 = math.inf
-        for q in range(c):
-            d2q = buf_d2[q]
-            # U = 0 beyond R, and adding 0.0 to V_i (never -0.0) changes no bit: skip the call
-            if collisions and d2q < R2:
+        if collisions:
+            # U = 0 beyond R, and adding 0.0 to V_i (never -0.0) changes no bit: only the
+            # candidates inside R are summed, in their order, listed first without a branch
+            # (about one in eight is inside: a branch per candidate mispredicts)
+            nr = 0
+            for q in range(c):
+                rank[nr] = q
+                nr += buf_d2[q] < R2
+            for t in range(nr):
+                d2q = buf_d2[rank[t]]
                 u = avoidance_1(d2q, r2, R2)
                 Vi += 0.25 * (u_cap if u_cap < u else u)  # min(u, u_cap), inline (below)
                 if d2q <= r2:
                     hit_i = True
-            min_d2 = d2q if d2q < min_d2 else min_d2
         cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, rank, top_d, top_j)
         if collisions and c > 0:
-            # bodies that may coincide (collisions off) are no obstacle to each other.
-            # sqrt and "- r" are monotone: sqrt(min d^2) - r is the min of sqrt(d^2) - r
+            # bodies that may coincide (collisions off) are no obstacle to each other. The
+            # nearest's d^2 is the smallest (top_d[0]). sqrt and "- r" are monotone:
+            # sqrt(min d^2) - r is the min of sqrt(d^2) - r
+            if cnt > 0:
+                min_d2 = top_d[0]
+            else:  # no nearby slots (k_near = 0): a pass
+                min_d2 = math.inf
+                for q in range(c):
+                    min_d2 = buf_d2[q] if buf_d2[q] < min_d2 else min_d2
             dq = math.sqrt(min_d2) - r
             if dq < ci:
                 ci = dq
