@@ -38,7 +38,7 @@ from .metrics import (SMALL_BODIES, errors_env_small_ws, errors_env_threads, err
                       errors_workspace_jit)
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
-from .sensing import graph_shares, sense_env_ws, sense_workspace_jit
+from .sensing import graph_share, graph_shares, sense_env_ws, sense_workspace_jit
 from .so3 import se3_step_scalars
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
@@ -157,6 +157,53 @@ def _graph_part(e, i0, i1, p, R, fc, arrs, obs, V):
                  i1)
 
 
+@njit(**LEAF)
+def _graph_part_of(e, pos0, pos1, rank, p, R, fc, arrs, obs, V):
+    """:func:`_graph_part` of the bodies at search positions ``pos0 <= pos < pos1`` (``rank``:
+    a body's position; empty: positions are indices), in index order, so that the thread that
+    senses a body writes its graph block too: a row written by one thread and then by another
+    moves between the cores' caches (measured: ~1.5x the sensing cost a body on 2 threads at
+    1,000 bodies)."""
+    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
+    if rank.shape[0] == 0:
+        graph_shares(p[e], R[e], offsets, indptr, nbr, wts, v_c, w_c, fc[_F_CATT], obs[e], V[e],
+                     pos0, pos1)
+        return
+    Pe = p[e]
+    Re = R[e]
+    oe = obs[e]
+    Ve = V[e]
+    for i in range(rank.shape[0]):
+        if pos0 <= rank[i] < pos1:
+            Ve[i] = graph_share(i, Pe, Re, offsets, indptr, nbr, wts, v_c, w_c, fc[_F_CATT], oe)
+
+
+@njit(**LEAF)
+def _sense_grid_own(e, pos0, pos1, p, R, fc, ic, arrs, obs, Vo, clo, hio, grid, sws):
+    """:func:`_sense_grid` of env ``e`` writing ``V``, clearances and hits into one thread's own
+    rows ``Vo``, ``clo``, ``hio`` (n,), after :func:`_graph_part_of` into ``Vo``."""
+    basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
+    sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
+                 fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
+                 ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], Vo, clo, hio,
+                 grid, visit, pos0, pos1, sws, True)
+
+
+@njit(**LEAF)
+def _gather_own(e, i0, i1, rank, bounds, Vs, cls, hs, V, clear, hit):
+    """Bodies ``i0 <= i < i1`` of env ``e``: ``V``, clearance and hit from the rows of the
+    thread that sensed them (thread ``c`` senses the positions ``bounds[c] <= pos <
+    bounds[c + 1]``; ``rank``: a body's position, empty: positions are indices)."""
+    for i in range(i0, i1):
+        pos = rank[i] if rank.shape[0] > 0 else i
+        c = 0
+        while pos >= bounds[c + 1]:
+            c += 1
+        V[e, i] = Vs[c, i]
+        clear[e, i] = cls[c, i]
+        hit[e, i] = hs[c, i]
+
+
 # One sensing function per neighbour search, not the visitor as an argument: a compiled function
 # would then take a dispatcher in its signature.
 @njit(**LEAF)
@@ -264,10 +311,10 @@ def _run_envs(e0, e1, structure, per_env, sense, errors, sense_only, active, aut
 def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
                     ep, eR, rew, t, ncoll, terminated, truncated, ws):
     """:func:`_run_envs` for env ``e`` (full search and errors) with its bodies split into
-    ``chunks`` runs moved, then sensed, by numba's threads, each run with its own scratch; then
-    the errors (a spread attitude cloud's search on the threads too) and the rewards. Each body's
-    results depend on its own data only, and the errors are exact, so all are the serial ones bit
-    for bit."""
+    ``chunks`` runs of indices moved, then runs of search positions sensed (graph blocks first),
+    by numba's threads, each run with its own scratch; then the errors (a spread attitude cloud's
+    search on the threads too) and the rewards. Each body's results depend on its own data only,
+    and the errors are exact, so all are the serial ones bit for bit."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
     k_near = ic[_I_KNEAR]
@@ -276,12 +323,25 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
         for c in prange(chunks):
             _move(e, c * n // chunks, (c + 1) * n // chunks, p, R, actions, arrs[0], fc[_F_DT],
                   twist, V, Vprev, effort, np.empty(6))
-    for c in prange(chunks):
-        _graph_part(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, arrs, obs, V)
     grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+    # each thread senses a run of positions, graph blocks included, and writes V, clearances and
+    # hits into its own rows, gathered after: bodies of a run are spread over the index range,
+    # and writes of two threads to one cache line (8 bodies' V) cost ~0.3x the sensing
+    # (measured at 1,000 bodies on 2 threads), as did a row written by two threads
+    bounds = np.empty(chunks + 1, np.int64)
+    for c in range(chunks + 1):
+        bounds[c] = c * n // chunks
+    Vs = np.empty((chunks, 1, n))
+    cls = np.empty((chunks, n))
+    hs = np.empty((chunks, n), np.bool_)
     for c in prange(chunks):
-        _sense_grid(e, c * n // chunks, (c + 1) * n // chunks, p, R, fc, ic, arrs, obs, V, clear,
-                    hit, grid, sense_workspace_jit(n, k_near, k_obs))
+        _graph_part_of(np.int64(0), bounds[c], bounds[c + 1], grid[2], p[e:e + 1], R[e:e + 1],
+                       fc, arrs, obs[e:e + 1], Vs[c])
+        _sense_grid_own(e, bounds[c], bounds[c + 1], p, R, fc, ic, arrs, obs, Vs[c, 0], cls[c],
+                        hs[c], grid, sense_workspace_jit(n, k_near, k_obs))
+    for c in prange(chunks):
+        _gather_own(e, bounds[c], bounds[c + 1], grid[2], bounds, Vs[:, 0], cls, hs, V, clear,
+                    hit)
     if _errors_due(e, sense_only, ic, t):
         ep[e], eR[e] = errors_env_threads(p[e], R[e], arrs[1], ews, chunks)
     if not sense_only:
