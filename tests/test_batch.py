@@ -151,6 +151,38 @@ def test_a_lone_large_env_split_between_threads_is_bit_identical(scenario, overr
             assert np.array_equal(u, v)
 
 
+def test_a_split_env_measuring_every_third_step_is_bit_identical_to_one_thread():
+    """A split env whose errors are due every third step only (its threads then sense even
+    runs; the first and the last shorter ones when the errors are due) steps as on one thread."""
+    cfg = make_config("crowd", n_agents=120)
+    a = _run(BatchSim(cfg, 1, threads=1, metrics_every=3), [5], 9)
+    b = _run(BatchSim(cfg, 1, threads=2, metrics_every=3), [5], 9)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            assert np.array_equal(u, v)
+
+
+@pytest.mark.parametrize("n, chunks, w_first, w_last", [
+    (1000, 2, 0.025, 0.055), (64, 2, 0.0, 0.0), (7, 3, 0.0, 0.0), (5, 4, 0.5, 0.5),
+    (100_000, 3, 0.025, 0.055), (3, 1, 0.025, 0.055)])
+def test_split_runs_cover_the_bodies_in_order_and_balance_the_threads(n, chunks, w_first, w_last):
+    """_runs: runs from 0 to n, in order, none negative; run sizes plus each thread's extra
+    work (n w_first on the first, n w_last on the last) within one body of an even share."""
+    from envs.core.batch import _runs
+
+    b = _runs(n, chunks, w_first, w_last)
+    assert b[0] == 0 and b[-1] == n and len(b) == chunks + 1
+    sizes = np.diff(b)
+    assert (sizes >= 0).all()
+    if chunks == 1:
+        return
+    work = sizes + np.r_[n * w_first, np.zeros(chunks - 2), n * w_last]
+    share = n * (1 + w_first + w_last) / chunks
+    if share > n * max(w_first, w_last):  # no run had to be empty
+        assert np.abs(work - share).max() <= 1.0
+
+
 def test_a_batch_on_threads_uses_one_kernel_for_steps_and_single_env_resets(monkeypatch):
     """Auto-resetting one env of a threaded batch goes through the threaded kernel (one chunk),
     so a vector env compiles one kernel, not two."""

@@ -34,11 +34,12 @@ from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
 from .initial import lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
-from .metrics import (SMALL_BODIES, errors_env_small_ws, errors_env_threads, errors_env_ws,
-                      errors_workspace_jit)
+from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
+                      errors_positions, errors_workspace_jit)
 from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure, visit,
                          visit_all_pairs)
 from .sensing import graph_share, graph_shares, sense_env_ws, sense_workspace_jit
+from .spread_search import _spread_angle_threads
 from .so3 import se3_step_scalars
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
@@ -189,6 +190,30 @@ def _sense_grid_own(e, pos0, pos1, p, R, fc, ic, arrs, obs, Vo, clo, hio, grid, 
                  grid, visit, pos0, pos1, sws, True)
 
 
+# A split env's errors, per body, against its sensing (at 1,000 bodies, compact attitudes: e_p
+# 14 us, the attitudes' part of e_R 33 us, sensing 590 us on one thread): what the first and the
+# last thread's runs are shortened by. They only balance the threads; results do not depend on
+# them.
+_W_POS = 0.025
+_W_ATT = 0.055
+
+
+@njit(cache=True, nogil=True)
+def _runs(n, chunks, w_first, w_last):
+    """Bounds ``b`` (chunks + 1,) of ``chunks`` runs of ``n`` bodies, ``b[0] = 0``,
+    ``b[chunks] = n``: even shares of ``n (1 + w_first + w_last)`` units, less ``n w_first`` for
+    the first run and ``n w_last`` for the last (extra work of those threads, per body)."""
+    b = np.empty(chunks + 1, np.int64)
+    b[0] = 0
+    share = n * (1.0 + w_first + w_last) / chunks
+    acc = 0.0
+    for c in range(chunks):
+        acc += share - (n * w_first if c == 0 else 0.0) - (n * w_last if c == chunks - 1 else 0.0)
+        b[c + 1] = min(n, max(b[c], int(acc + 0.5)))
+    b[chunks] = n
+    return b
+
+
 @njit(**LEAF)
 def _gather_own(e, i0, i1, rank, bounds, Vs, cls, hs, V, clear, hit):
     """Bodies ``i0 <= i < i1`` of env ``e``: ``V``, clearance and hit from the rows of the
@@ -324,26 +349,35 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
             _move(e, c * n // chunks, (c + 1) * n // chunks, p, R, actions, arrs[0], fc[_F_DT],
                   twist, V, Vprev, effort, np.empty(6))
     grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+    due = _errors_due(e, sense_only, ic, t)
     # each thread senses a run of positions, graph blocks included, and writes V, clearances and
     # hits into its own rows, gathered after: bodies of a run are spread over the index range,
     # and writes of two threads to one cache line (8 bodies' V) cost ~0.3x the sensing
-    # (measured at 1,000 bodies on 2 threads), as did a row written by two threads
-    bounds = np.empty(chunks + 1, np.int64)
-    for c in range(chunks + 1):
-        bounds[c] = c * n // chunks
+    # (measured at 1,000 bodies on 2 threads), as did a row written by two threads. The first
+    # thread then finds e_p, the last the attitudes' part of e_R, each with a shorter run
+    bounds = _runs(n, chunks, _W_POS if due else 0.0, _W_ATT if due else 0.0)
     Vs = np.empty((chunks, 1, n))
     cls = np.empty((chunks, n))
     hs = np.empty((chunks, n), np.bool_)
+    out = np.zeros(2)
+    compact = np.ones(1, np.bool_)
     for c in prange(chunks):
         _graph_part_of(np.int64(0), bounds[c], bounds[c + 1], grid[2], p[e:e + 1], R[e:e + 1],
                        fc, arrs, obs[e:e + 1], Vs[c])
         _sense_grid_own(e, bounds[c], bounds[c + 1], p, R, fc, ic, arrs, obs, Vs[c, 0], cls[c],
                         hs[c], grid, sense_workspace_jit(n, k_near, k_obs))
+        if due and c == 0:
+            out[0] = errors_positions(p[e], arrs[1], ews)
+        if due and c == chunks - 1:
+            out[1], compact[0] = errors_attitudes(R[e], ews)
     for c in prange(chunks):
         _gather_own(e, bounds[c], bounds[c + 1], grid[2], bounds, Vs[:, 0], cls, hs, V, clear,
                     hit)
-    if _errors_due(e, sense_only, ic, t):
-        ep[e], eR[e] = errors_env_threads(p[e], R[e], arrs[1], ews, chunks)
+    if due:
+        if not compact[0]:  # a spread cloud: its search on the threads
+            out[1] = _spread_angle_threads(ews[5], ews[6], chunks)
+        ep[e] = out[0]
+        eR[e] = out[1]
     if not sense_only:
         _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 

@@ -333,33 +333,51 @@ def errors_env_small_ws(p, R, offsets, ws):
     return _all_pairs(z_buf, idx, n, not euclidean), _angle_all_pairs(quat_buf, n, pairs)
 
 
+@njit(cache=True, nogil=True)
+def errors_positions(p, offsets, ws):
+    """``e_p`` of :func:`errors_env_ws` (SPEC 7), with its share of ``ws``: one part of a split
+    env's errors, which another thread's :func:`errors_attitudes` may run beside."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
+    for i in range(p.shape[0]):
+        for k in range(3):
+            z_buf[i, k] = p[i, k] + offsets[i, k]
+    angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
+    return _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
+
+
+@njit(cache=True, nogil=True)
+def errors_attitudes(R, ws):
+    """The other part: the attitudes' quaternions, sign-aligned into ``ws``'s ``q``, and
+    ``(e_R, True)`` for a compact cloud, else ``(0.0, False)`` (then :func:`_spread_angle_threads`
+    of ``q`` gives ``e_R``). Its scratch (``qt``'s rows and ``idx2``) is not the other part's."""
+    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
+    n = R.shape[0]
+    for i in range(n):
+        _quat(R[i], quat_buf[i])
+    if n < 2:
+        return 0.0, True
+    angular = quat_buf.shape[1] == 4
+    # as _diameter_ws goes on after its own _align
+    if _align(quat_buf, q):
+        return _pruned(q, angular, qt[0], idx2, qt[1]), True
+    return 0.0, False
+
+
 @njit(cache=True, nogil=True, inline="always")
 def errors_env_threads(p, R, offsets, ws, chunks):
-    """:func:`errors_env_ws` on numba's threads (inside a parallel kernel), bit for bit: ``e_p``
-    on one thread while another finds the attitudes' quaternions and, for a compact cloud,
-    their diameter (each with its own scratch: ``qt``'s rows and ``idx2`` serve the second);
-    a spread cloud's search is then split between ``chunks`` threads
-    (:func:`_spread_angle_threads`)."""
-    quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
-    n = p.shape[0]
-    angular = quat_buf.shape[1] == 4  # (as in errors_env_ws)
+    """:func:`errors_env_ws` on numba's threads (inside a parallel kernel), bit for bit:
+    :func:`errors_positions` on one thread while another runs :func:`errors_attitudes`; a spread
+    cloud's search is then split between ``chunks`` threads (:func:`_spread_angle_threads`)."""
+    q = ws[5]
+    qt = ws[6]
     out = np.zeros(2)
     compact = np.ones(1, np.bool_)
     for c in prange(2):
         if c == 0:
-            for i in range(n):
-                for k in range(3):
-                    z_buf[i, k] = p[i, k] + offsets[i, k]
-            out[0] = _diameter_ws(z_buf, not angular, rad, idx, keys, q, qt, idx2)
+            out[0] = errors_positions(p, offsets, ws)
         else:
-            for i in range(n):
-                _quat(R[i], quat_buf[i])
-            if n >= 2:
-                # as _diameter_ws goes on after its own _align
-                compact[0] = _align(quat_buf, q)
-                if compact[0]:
-                    out[1] = _pruned(q, angular, qt[0], idx2, qt[1])
-    if n >= 2 and not compact[0]:
+            out[1], compact[0] = errors_attitudes(R, ws)
+    if not compact[0]:
         out[1] = _spread_angle_threads(q, qt, chunks)
     return out[0], out[1]
 
