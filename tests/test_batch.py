@@ -163,6 +163,26 @@ def test_a_split_env_measuring_every_third_step_is_bit_identical_to_one_thread()
             assert np.array_equal(u, v)
 
 
+def test_a_split_env_in_three_runs_steps_as_on_one_thread():
+    """The split kernel with 3 runs (more than this machine's threads: numba deals them out)
+    steps an env as the serial kernel does, bit for bit, on its own copy of the state."""
+    from envs.core.batch import _kernel, _kernel_bodies
+
+    cfg = make_config("crowd", n_agents=150)
+    sim = BatchSim(cfg, 1, threads=1)
+    sim.reset(seeded_rng(4))
+    g = np.random.default_rng(1)
+    one = [x.copy() for x in sim._state_arrays()]
+    three = [x.copy() for x in sim._state_arrays()]
+    on = np.ones(1, np.bool_)
+    for _ in range(30):  # the attitudes leave the compact cloud at step 24 (spread search)
+        a = g.uniform(-1, 1, (1, cfg.n_agents, 6))
+        _kernel(False, on, False, one[0], one[1], a, sim._fc, sim._ic, *one[2:])
+        _kernel_bodies(3, False, on, False, three[0], three[1], a, sim._fc, sim._ic, *three[2:])
+        for u, v in zip(one, three):
+            assert np.array_equal(u, v)
+
+
 @pytest.mark.parametrize("n, chunks, w_first, w_last", [
     (1000, 2, 0.025, 0.055), (64, 2, 0.0, 0.0), (7, 3, 0.0, 0.0), (5, 4, 0.5, 0.5),
     (100_000, 3, 0.025, 0.055), (3, 1, 0.025, 0.055)])
