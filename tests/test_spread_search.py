@@ -135,7 +135,8 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
     """_order: perm is a permutation, the float32 columns are q[perm], and every attitude lies
     within the cap (unit centre, chord radius) of its run of 8 and of its tile, which is what the
     search's skip bound assumes; below _ORDER_MIN the order is the index order and no tile is
-    ever skipped (infinite radii). The threads' build (_order_threads) gives the same arrays."""
+    ever skipped (infinite radii, blocks' and tiles'). The threads' build (_order_threads) gives
+    the same arrays."""
     _order_on_threads = njit(parallel=True)(lambda q, qt, c: _order_threads(q, qt, c))
 
     rng = np.random.default_rng(5)
@@ -160,6 +161,7 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
             assert np.all(np.linalg.norm(x - cen[g], axis=1) <= rad[g])
         if n < _ORDER_MIN:
             assert np.array_equal(perm, np.arange(n)) and np.all(np.isinf(tr))
+            assert np.all(np.isinf(br))
         else:
             # compact (else nothing is skipped): caps half as wide as the index order's
             _, unordered = _caps(np.ascontiguousarray(q), _tile(n))

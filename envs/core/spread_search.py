@@ -296,20 +296,28 @@ def _order(q, qt):
     :func:`_caps` of the runs of 8 and of :func:`_tile`), and ``xt`` in float32 into the first
     ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the
     order is a k-d tree's (:func:`_kd_build`), so that the runs are compact; below it, the index
-    order with infinite tile radii (no tile is skipped)."""
+    order with caps of infinite radius (no tile is skipped) about ``(1, 0, 0, 0)``."""
     n = q.shape[0]
     perm = np.arange(n)
-    x = q.copy()
     tile = _tile(n)
-    if n >= _ORDER_MIN:
-        # np.int64: literals would compile _kd_build, _caps and _select once more (Literal[int])
-        _kd_build(perm, x, tile, np.int64(0), n)
     xt = np.empty((4, n))
+    if n < _ORDER_MIN:
+        # in index order no cap is compact: every tile is screened, so none is computed (they
+        # took 12 of the 14 us of this function at 1,000 attitudes)
+        _order_rows(q, qt, xt, np.int64(0), n)
+        nb = (n + 7) // 8
+        nt = (n + tile - 1) // tile
+        bc = np.zeros((nb, 4))
+        tc = np.zeros((nt, 4))
+        bc[:, 0] = 1.0
+        tc[:, 0] = 1.0
+        return perm, xt, bc, np.full(nb, math.inf), tc, np.full(nt, math.inf)
+    x = q.copy()
+    # np.int64: literals would compile _kd_build, _caps and _select once more (Literal[int])
+    _kd_build(perm, x, tile, np.int64(0), n)
     _order_rows(x, qt, xt, np.int64(0), n)
     bc, br = _caps(x, np.int64(8))
     tc, tr = _caps(x, tile)
-    if n < _ORDER_MIN:
-        tr[:] = math.inf  # in index order no cap is compact: screen every tile
     return perm, xt, bc, br, tc, tr
 
 
@@ -398,8 +406,10 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
             T = best + 2.0 * _EVAL + _SCREEN32
             if _cap_bound(bc, br, kb, tc, tr, g) > T:
                 continue
-            b0 = g * tile
-            b1 = min(b0 + tile, n)
+            # the block's own tile from the block on: the pairs before it are another block's
+            # (a fifth of the pairs screened at 1,000 attitudes)
+            b0 = max(g * tile, a)
+            b1 = min(g * tile + tile, n)
             hits = _screen8(y0, y1, y2, y3, a, n, b0, b1, np.float32(T))
             if hits == 0:
                 continue
