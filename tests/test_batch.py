@@ -183,6 +183,35 @@ def test_a_split_env_in_three_runs_steps_as_on_one_thread():
             assert np.array_equal(u, v)
 
 
+def test_a_split_env_without_a_grid_steps_as_on_one_thread():
+    """A split env whose bodies are spread too far for the cell grid (one body 3e6 away: more
+    than 2^20 cells an axis) checks all pairs, its threads' runs are runs of indices, and it
+    steps as on one thread, bit for bit."""
+    from envs.core.neighbours import build_grid
+    from envs.core.so3 import random_rotations
+
+    n = 80
+    cfg = make_config("crowd", n_agents=n)
+    P = np.stack([np.arange(n) * 0.7, np.zeros(n), np.zeros(n)], axis=1)
+    P[5, 0] = 3e6
+    R = random_rotations(np.random.default_rng(3), n)
+    assert build_grid(P, cfg.sensing_radius)[0].shape == (0,)
+    out = []
+    for threads in (1, 2):
+        sim = BatchSim(cfg, 1, threads=threads)
+        assert sim._split == (threads == 2)
+        sim.reset(positions=P, rotations=R)
+        g = np.random.default_rng(0)
+        states = []
+        for _ in range(5):
+            sim.step(g.uniform(-1, 1, (1, n, 6)), active=np.ones(1, np.bool_))
+            states.append([x.copy() for x in sim._state_arrays()])
+        out.append(states)
+    for x, y in zip(*out):
+        for u, v in zip(x, y):
+            assert np.array_equal(u, v)
+
+
 @pytest.mark.parametrize("n, chunks, w_first, w_last", [
     (1000, 2, 0.025, 0.055), (64, 2, 0.0, 0.0), (7, 3, 0.0, 0.0), (5, 4, 0.5, 0.5),
     (100_000, 3, 0.025, 0.055), (3, 1, 0.025, 0.055)])
