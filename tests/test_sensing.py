@@ -112,6 +112,9 @@ CASES = [
     ("unicycle", {"n_agents": 12, "collisions": True, "offsets": "circle"}, 1.0),  # planar
     ("sync", {"v_c": (0.3, -0.2, 0.5), "w_c": (0.1, 0.0, -0.4)}, 1.0),  # directed graph, no U
     ("nonholonomic", {"n_nearby": 0}, 1.0),  # no nearby slots
+    # no nearby slots, collisions on: the clearance's own pass over the candidates
+    ("crowd", {"n_agents": 20, "n_nearby": 0}, 1.0),
+    ("crowd", {"n_agents": GRID_MIN_BODIES + 32, "n_nearby": 0}, 1.6),
 ]
 
 

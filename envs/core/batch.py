@@ -356,7 +356,7 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
     # (measured at 1,000 bodies on 2 threads), as did a row written by two threads. The first
     # thread then finds e_p, the last the attitudes' part of e_R, each with a shorter run
     bounds = _runs(n, chunks, _W_POS if due else 0.0, _W_ATT if due else 0.0)
-    Vs = np.empty((chunks, 1, n))
+    Vs = np.empty((chunks, 1, n))  # Vs[c] is a one-env V for _graph_part_of
     cls = np.empty((chunks, n))
     hs = np.empty((chunks, n), np.bool_)
     out = np.zeros(2)
