@@ -112,9 +112,6 @@ CASES = [
     ("unicycle", {"n_agents": 12, "collisions": True, "offsets": "circle"}, 1.0),  # planar
     ("sync", {"v_c": (0.3, -0.2, 0.5), "w_c": (0.1, 0.0, -0.4)}, 1.0),  # directed graph, no U
     ("nonholonomic", {"n_nearby": 0}, 1.0),  # no nearby slots
-    # no nearby slots, collisions on: the clearance's own pass over the candidates
-    ("crowd", {"n_agents": 20, "n_nearby": 0}, 1.0),
-    ("crowd", {"n_agents": GRID_MIN_BODIES + 32, "n_nearby": 0}, 1.6),
 ]
 
 
@@ -125,6 +122,17 @@ def test_observations_V_clearance_and_hits_match_their_definitions(scenario, ove
     rng = np.random.default_rng(len(CASES) + cfg.n_agents)
     for _ in range(3):
         p, R = random_poses(cfg, rng, box)
+        assert_matches(cfg, p, R)
+
+
+@pytest.mark.parametrize("n", [20, GRID_MIN_BODIES + 32])
+def test_without_nearby_slots_the_clearance_still_sees_the_nearest_body(n):
+    """No nearby slots, collisions on (all pairs and grid): the clearance comes from its own
+    pass over the candidates, and matches its definition as every other output does."""
+    cfg = make_config("crowd", n_agents=n, n_nearby=0)
+    rng = np.random.default_rng(n)
+    for _ in range(3):
+        p, R = random_poses(cfg, rng, 1.0 if n < GRID_MIN_BODIES else 1.6)
         assert_matches(cfg, p, R)
 
 
