@@ -89,25 +89,26 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
         sel_d2[m] = buf_d2[q]
         m += buf_d2[q] < thr
     if m <= 32:
-        # rank[q] = how many (d^2, j) precede q's; the inner loop runs over q, padded to whole
-        # vectors of 8 with entries that precede none, so it has no scalar remainder (measured
-        # at 1,000 bodies: ~25 ns less a body than ranking q by q).
+        # q's rank = how many (d^2, j) precede it, counted over the entries padded to whole
+        # vectors of 8 with ones that precede none, and q written to its slot at once. Without
+        # ties in d^2 the ranks are 0..m-1 and sum to m(m-1)/2; a tie gives its group one rank,
+        # so a smaller sum: then rank again, ties by j, into ``rank`` and write the slots anew
+        # (one reduction per q, not a row of counts updated per entry: measured 120 -> 75 ns a
+        # call at 9 candidates, 230 -> 150 at 45)
         mp = (m + 7) // 8 * 8
         for t in range(m, mp):
             sel_d2[t] = math.inf
             sel_j[t] = 1 << 62
-        for q in range(mp):
-            rank[q] = 0
-        for t in range(m):
-            dt = sel_d2[t]
-            for q in range(mp):
-                rank[q] += dt < sel_d2[q]
-        # without ties in d^2 these ranks are 0..m-1 and sum to m(m-1)/2; a tie gives its group
-        # one rank, so a smaller sum: rank again, ties by j (comparing d^2 alone first measured
-        # 8 ns a body less at 10 bodies, 29 at 1,000)
         tot = 0
         for q in range(m):
-            tot += rank[q]
+            dq = sel_d2[q]
+            rk = 0
+            for t in range(mp):
+                rk += sel_d2[t] < dq
+            tot += rk
+            if rk < k:
+                top_d[rk] = dq
+                top_j[rk] = sel_j[q]
         if tot != m * (m - 1) // 2:
             for q in range(mp):
                 rank[q] = 0
@@ -116,11 +117,11 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
                 jt = sel_j[t]
                 for q in range(mp):
                     rank[q] += (dt < sel_d2[q]) | ((dt == sel_d2[q]) & (jt < sel_j[q]))
-        for q in range(m):
-            rk = rank[q]
-            if rk < k:
-                top_d[rk] = sel_d2[q]
-                top_j[rk] = sel_j[q]
+            for q in range(m):
+                rk = rank[q]
+                if rk < k:
+                    top_d[rk] = sel_d2[q]
+                    top_j[rk] = sel_j[q]
         return min(m, k)
     cnt = np.int64(0)  # not 0: a literal passed on compiles the callee again, as Literal[int](0)
     for q in range(m):
