@@ -10,6 +10,7 @@ from envs.core.metrics import errors_env, errors_env_parallel
 from envs.core.spread_search import (
     _ORDER_MIN,
     _SCREEN32,
+    _SUB,
     _cap_bound,
     _caps,
     _order,
@@ -133,9 +134,10 @@ def test_spread_search_on_tie_heavy_clouds_is_the_exhaustive_one_bit_for_bit():
 
 def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
     """_order: perm is a permutation, the float32 columns are q[perm], and every attitude lies
-    within the cap (unit centre, chord radius) of its run of 8 and of its tile, which is what the
-    search's skip bound assumes; below _ORDER_MIN the order is the index order and no tile is
-    ever skipped (infinite radii, blocks' and tiles'). The threads' build (_order_threads) gives
+    within the cap (unit centre, chord radius) of its run of 8, of its tile and (in the k-d
+    order) of its run of _SUB, which is what the search's skip bound assumes; below _ORDER_MIN
+    the order is the index order and no tile is ever skipped (infinite radii, blocks' and
+    tiles'; no sub-tile caps). The threads' build (_order_threads) gives
     the same arrays."""
     _order_on_threads = njit(parallel=True)(lambda q, qt, c: _order_threads(q, qt, c))
 
@@ -144,24 +146,26 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
         q = rng.normal(size=(n, 4))
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         qt = np.empty((4, n))
-        perm, xt, bc, br, tc, tr = _order(q, qt)
+        perm, xt, bc, br, tc, tr, sc, sr = _order(q, qt)
         assert np.array_equal(np.sort(perm), np.arange(n))
         assert np.array_equal(xt, q[perm].T)
         for chunks in (2, 3):  # the threads' build: the same order and caps, bit for bit
             qt2 = np.empty((4, n))
             assert all(np.array_equal(u, v) for u, v in
-                       zip(_order_on_threads(q, qt2, chunks), (perm, xt, bc, br, tc, tr)))
+                       zip(_order_on_threads(q, qt2, chunks),
+                           (perm, xt, bc, br, tc, tr, sc, sr)))
             assert np.array_equal(qt2.view(np.float32)[:, :n], qt.view(np.float32)[:, :n])
         cols = qt.view(np.float32)[:, :n]
         assert np.array_equal(cols, q[perm].T.astype(np.float32))
         x = q[perm]
-        for size, cen, rad in ((8, bc, br), (_tile(n), tc, tr)):
+        runs = ((8, bc, br), (_tile(n), tc, tr)) + (((_SUB, sc, sr),) if n >= _ORDER_MIN else ())
+        for size, cen, rad in runs:
             assert np.allclose(np.linalg.norm(cen, axis=1), 1.0, atol=1e-15)
             g = np.arange(n) // size
             assert np.all(np.linalg.norm(x - cen[g], axis=1) <= rad[g])
         if n < _ORDER_MIN:
             assert np.array_equal(perm, np.arange(n)) and np.all(np.isinf(tr))
-            assert np.all(np.isinf(br))
+            assert np.all(np.isinf(br)) and sr.shape == (0,)  # no sub-tile is skipped
         else:
             # compact (else nothing is skipped): caps half as wide as the index order's
             _, unordered = _caps(np.ascontiguousarray(q), _tile(n))
@@ -170,21 +174,21 @@ def test_spread_search_order_is_a_permutation_whose_caps_hold_their_runs():
 
 def test_cap_bound_is_below_every_dot_product_of_its_block_and_tile():
     """_cap_bound (the spread search's skip test) <= min |x . y| over the block's and the tile's
-    attitudes, on sampled (block, tile) pairs of a k-d ordered cloud; and it is not vacuous:
-    it rules out some pairs."""
+    (or the sub-tile's) attitudes, on sampled pairs of a k-d ordered cloud; and it is not
+    vacuous: it rules out some pairs."""
     rng = np.random.default_rng(9)
     n = max(_ORDER_MIN + 100, 40_000)  # caps small enough to rule pairs out
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    perm, _, bc, br, tc, tr = _order(q, np.empty((4, n)))
+    perm, _, bc, br, tc, tr, sc, sr = _order(q, np.empty((4, n)))
     x = q[perm]
-    tile = _tile(n)
-    useful = 0
-    for _ in range(3000):
-        kb = int(rng.integers(0, len(bc)))
-        g = int(rng.integers(0, len(tc)))
-        low = _cap_bound(bc, br, kb, tc, tr, g)
-        true = np.abs(x[8 * kb:8 * kb + 8] @ x[g * tile:(g + 1) * tile].T).min()
-        assert low <= true + 1e-12, (kb, g, low, true)
-        useful += low > 1e-3
-    assert useful > 300
+    for size, cen, rad in ((_tile(n), tc, tr), (_SUB, sc, sr)):
+        useful = 0
+        for _ in range(3000):
+            kb = int(rng.integers(0, len(bc)))
+            g = int(rng.integers(0, len(cen)))
+            low = _cap_bound(bc, br, kb, cen, rad, g)
+            true = np.abs(x[8 * kb:8 * kb + 8] @ x[g * size:(g + 1) * size].T).min()
+            assert low <= true + 1e-12, (size, kb, g, low, true)
+            useful += low > 1e-3
+        assert useful > 300

@@ -31,6 +31,10 @@ _SCREEN32 = 4e-6
 # Columns per screened tile: a tile flagged by the screen is checked exactly, row by row.
 _TILE = 256
 _TILE_ORDERED = 128  # smaller tiles have smaller caps
+# In the k-d order a tile that a block cannot skip is screened only over its runs of _SUB
+# columns that the block cannot skip either (caps of their own; at 10,000 attitudes after random
+# steps, 29M pairs screened -> 17M)
+_SUB = 32
 # From this many attitudes the search visits them in a k-d tree's order and skips the (block,
 # tile) pairs whose caps bound every |dot| above the threshold. Measured: at 10,000 uniform
 # attitudes about as fast as the index order (caps keep 80 % of the pairs), 1.7-1.9x faster on
@@ -292,8 +296,9 @@ def _order_rows(x, qt, xt, p0, p1):
 @njit(cache=True, nogil=True)
 def _order(q, qt):
     """The spread search's order of the attitudes and the caps of its runs: ``(perm, xt, block
-    centres, block radii, tile centres, tile radii)`` (``xt`` = ``q[perm]`` transposed, (4, n);
-    :func:`_caps` of the runs of 8 and of :func:`_tile`), and ``xt`` in float32 into the first
+    centres, block radii, tile centres, tile radii, sub-tile centres, sub-tile radii)`` (``xt`` =
+    ``q[perm]`` transposed, (4, n); :func:`_caps` of the runs of 8, of :func:`_tile` and of
+    ``_SUB``), and ``xt`` in float32 into the first
     ``n`` columns of ``qt`` (4, n) viewed as float32 (4, 2n). From ``_ORDER_MIN`` attitudes the
     order is a k-d tree's (:func:`_kd_build`), so that the runs are compact; below it, the index
     order with caps of infinite radius (no tile is skipped) about ``(1, 0, 0, 0)``."""
@@ -311,14 +316,17 @@ def _order(q, qt):
         tc = np.zeros((nt, 4))
         bc[:, 0] = 1.0
         tc[:, 0] = 1.0
-        return perm, xt, bc, np.full(nb, math.inf), tc, np.full(nt, math.inf)
+        sc = np.zeros((0, 4))  # not read below _ORDER_MIN
+        return (perm, xt, bc, np.full(nb, math.inf), tc, np.full(nt, math.inf), sc,
+                np.empty(0))
     x = q.copy()
     # np.int64: literals would compile _kd_build, _caps and _select once more (Literal[int])
     _kd_build(perm, x, tile, np.int64(0), n)
     _order_rows(x, qt, xt, np.int64(0), n)
     bc, br = _caps(x, np.int64(8))
     tc, tr = _caps(x, tile)
-    return perm, xt, bc, br, tc, tr
+    sc, sr = _caps(x, np.int64(_SUB))
+    return perm, xt, bc, br, tc, tr, sc, sr
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -369,12 +377,16 @@ def _order_threads(q, qt, chunks):
     br = np.empty(nb)
     tc = np.empty((nt, 4))
     tr = np.empty(nt)
+    ns = (n + _SUB - 1) // _SUB
+    sc = np.empty((ns, 4))
+    sr = np.empty(ns)
     for c in prange(chunks):
         ci = np.int64(c)  # (the prange index is typed uint64)
         _order_rows(x, qt, xt, ci * n // chunks, (ci + 1) * n // chunks)
         _caps_into(x, np.int64(8), bc, br, ci * nb // chunks, (ci + 1) * nb // chunks)
         _caps_into(x, tile, tc, tr, ci * nt // chunks, (ci + 1) * nt // chunks)
-    return perm, xt, bc, br, tc, tr
+        _caps_into(x, np.int64(_SUB), sc, sr, ci * ns // chunks, (ci + 1) * ns // chunks)
+    return perm, xt, bc, br, tc, tr, sc, sr
 
 
 @njit(cache=True, nogil=True)
@@ -387,11 +399,14 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
     rows. The running minimum starts at ``best`` (:func:`_seed`'s bound).
 
     A block meets the tiles of columns (:func:`_tile`) from its own on. A (block, tile) is skipped
-    when their caps bound every ``|dot|`` in it above the threshold (:func:`_cap_bound`); else it is
-    screened in float32 (:func:`_screen8`), a row it flags is screened again over the tile in
-    float64 (:func:`_count_near`), and checked pair by pair only if that finds one."""
+    when their caps bound every ``|dot|`` in it above the threshold (:func:`_cap_bound`), and in
+    the k-d order so is each run of ``_SUB`` columns of a tile that is not; the rest is screened
+    in float32 (:func:`_screen8`) over runs of unskipped columns, a row it flags is screened
+    again over the run in float64 (:func:`_count_near`), and checked pair by pair only if that
+    finds one. A skipped pair has ``|dot|`` above the threshold, which only falls: it would
+    never have been recorded, so the skips leave the candidates as they were."""
     n = q.shape[0]
-    perm, xt, bc, br, tc, tr = order
+    perm, xt, bc, br, tc, tr, sc, sr = order
     t = qt.view(np.float32)
     y0 = t[0]
     y1 = t[1]
@@ -399,6 +414,7 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
     y3 = t[3]
     m = tc.shape[0]
     tile = _tile(n)
+    fine = sr.shape[0] > 0
     nc = np.int64(0)  # a literal 0 would compile _prune_candidates twice (Literal[int])
     for kb in range(k0, (n - 1 + 7) // 8, step):
         a = 8 * kb
@@ -410,30 +426,42 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
             # (a fifth of the pairs screened at 1,000 attitudes)
             b0 = max(g * tile, a)
             b1 = min(g * tile + tile, n)
-            hits = _screen8(y0, y1, y2, y3, a, n, b0, b1, np.float32(T))
-            if hits == 0:
-                continue
-            for r in range(8):
-                ar = a + r
-                if (hits >> r) & 1 == 0 or ar >= n - 1:
-                    continue
-                lo = max(b0, ar + 1)
-                # many products can sit within the float32 margin (two clusters a half-turn
-                # apart): screen the row again in float64 with the old margin first
-                if _count_near(xt, xt[0, ar], xt[1, ar], xt[2, ar], xt[3, ar], lo, b1,
-                               best + 2.0 * _EVAL) == 0:
-                    continue
-                for b in range(lo, b1):
-                    s = _absdot(xt.T, ar, b)
-                    if s <= best + _EVAL:
-                        best = min(best, s)
-                        if nc == cand_a.shape[0]:
-                            nc = _prune_candidates(q, best, cand_a, cand_b, nc)
-                            if 2 * nc > cand_a.shape[0]:
-                                return best, -1
-                        cand_a[nc] = perm[ar]
-                        cand_b[nc] = perm[b]
-                        nc += 1
+            s0 = b0
+            while s0 < b1:
+                s1 = b1
+                if fine:  # the next run of sub-tiles the block cannot skip
+                    while s0 < b1 and _cap_bound(bc, br, kb, sc, sr, s0 // _SUB) > T:
+                        s0 = (s0 // _SUB + 1) * _SUB
+                    s1 = s0
+                    while s1 < b1 and _cap_bound(bc, br, kb, sc, sr, s1 // _SUB) <= T:
+                        s1 = (s1 // _SUB + 1) * _SUB
+                    s1 = min(s1, b1)
+                    if s0 >= b1:
+                        break
+                hits = _screen8(y0, y1, y2, y3, a, n, s0, s1, np.float32(T))
+                for r in range(8 if hits != 0 else 0):
+                    ar = a + r
+                    if (hits >> r) & 1 == 0 or ar >= n - 1:
+                        continue
+                    lo = max(s0, ar + 1)
+                    # many products can sit within the float32 margin (two clusters a
+                    # half-turn apart): screen the row again in float64 with the old margin
+                    # first
+                    if lo >= s1 or _count_near(xt, xt[0, ar], xt[1, ar], xt[2, ar], xt[3, ar],
+                                               lo, s1, best + 2.0 * _EVAL) == 0:
+                        continue
+                    for b in range(lo, s1):
+                        s = _absdot(xt.T, ar, b)
+                        if s <= best + _EVAL:
+                            best = min(best, s)
+                            if nc == cand_a.shape[0]:
+                                nc = _prune_candidates(q, best, cand_a, cand_b, nc)
+                                if 2 * nc > cand_a.shape[0]:
+                                    return best, -1
+                            cand_a[nc] = perm[ar]
+                            cand_b[nc] = perm[b]
+                            nc += 1
+                s0 = s1
     return best, nc
 
 
