@@ -398,7 +398,7 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
             if getattr(obj, "targetoptions", {}).get("_nrt") is False:
                 leaves[f"{name}.{attr}"] = obj
     for must in ("batch._move", "batch._graph_part", "batch._sense_grid", "batch._sense_grid_env",
-                 "batch._sense_all_pairs", "batch._score",
+                 "batch._sense_all_pairs", "batch._score", "batch._run_envs_small",
                  "sensing._k_nearest", "neighbours.scan", "neighbours.visit",
                  "so3.se3_step_scalars", "metrics.errors_env_small_ws"):
         assert must in leaves, f"{must} counts references again"

@@ -106,8 +106,10 @@ def _workspace(n, k_near, k_obs):
 # function binds each array argument anew at every call, two atomic reference counts per array
 # (~190 per env-step before, ~1.4 us of a 10-body env's 4.5 us). inline="always" is kept where a
 # body runs once per kernel call or thread (_workspace, _serial, _threaded, _run_envs), inside a
-# LEAF function (_sense, sense_env_ws), or for a large env (_env_step_split, errors_env_ws);
-# _errors_due and the errors' call in _run_envs are what the 14 counts left per env come from.
+# LEAF function (_sense, sense_env_ws; the few-bodies kernels' whole env loop, _run_envs_small,
+# where no call per env is left), or for a large env (_env_step_split, errors_env_ws);
+# _errors_due and the errors' call in _run_envs are what the 14 counts left per env come from
+# in the full kernels.
 @njit(**LEAF)
 def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
     """Bodies ``i0 <= i < i1`` of env ``e``: decode the actions, integrate on SE(3), and keep
@@ -302,14 +304,14 @@ def _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effor
 @njit(cache=True, nogil=True, inline="always")
 def _run_envs(e0, e1, structure, per_env, sense, errors, sense_only, active, auto, p, R, actions,
               fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-              truncated, ws):
+              truncated, ws, grid):
     """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
     step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
     ``V``, clearances, hits and errors only. ``structure``, ``sense``, ``errors``: the compiled
-    neighbour search, sensing and errors, for any number of bodies or for few (:func:`_kernel`,
-    :func:`_kernel_small`); separate arguments, since a tuple of them would be typed as
-    first-class functions and called indirectly. ``per_env``: the search depends on the
-    positions (else the all-pairs marker serves every env, built once: ~0.1 us an env)."""
+    neighbour search, sensing and errors; separate arguments, since a tuple of them would be
+    typed as first-class functions and called indirectly. ``per_env``: the search depends on the
+    positions (else ``grid``, the all-pairs marker, serves every env, built once: ~0.1 us an
+    env)."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
     basis = arrs[0]
@@ -317,8 +319,6 @@ def _run_envs(e0, e1, structure, per_env, sense, errors, sense_only, active, aut
     dt = fc[_F_DT]
     # np.int64(0), not 0: a literal would compile _move and sense once more, for Literal[int](0)
     first = np.int64(0)
-    # a run-time bool, not False: a literal would compile all_pairs_structure once more
-    grid = all_pairs_structure(p[0], fc[_F_S], ic[_I_GRID] != 0)
     for e in range(e0, e1):
         if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
             if not sense_only:
@@ -382,40 +382,87 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
         _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 
 
+# The few-bodies kernels' stages as inline copies, for _run_envs_small only (an inline function
+# is compiled into its caller, never on its own, so these add nothing to the cache)
+_move_inl = njit(cache=True, nogil=True, inline="always")(_move.py_func)
+_sense_all_pairs_inl = njit(cache=True, nogil=True, inline="always")(_sense_all_pairs.py_func)
+_errors_small_inl = njit(cache=True, nogil=True, inline="always")(errors_env_small_ws.py_func)
+_score_inl = njit(cache=True, nogil=True, inline="always")(_score.py_func)
+
+
+@njit(**LEAF)
+def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
+                    clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
+    """:func:`_run_envs` for the few-bodies kernels (all pairs, ``grid`` the marker), with every
+    stage inlined into this one function, which counts no references (``LEAF``): a call per env
+    and stage passed ~60 array structs by value, ~8 % of a 10-body step (measured: this loop
+    takes 0.85x the step's time on one thread). The same loop as :func:`_run_envs`, written out
+    again: numba does not inline a function passed as an argument."""
+    n = p.shape[1]
+    a, Vprev, effort, sws, ews = ws
+    basis = arrs[0]
+    offsets = arrs[1]
+    dt = fc[_F_DT]
+    first = np.int64(0)
+    for e in range(e0, e1):
+        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+            if not sense_only:
+                _move_inl(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
+            _sense_all_pairs_inl(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+            if _errors_due(e, sense_only, ic, t):
+                ep[e], eR[e] = _errors_small_inl(p[e], R[e], offsets, ews)
+            if not sense_only:
+                _score_inl(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
+
+
+@njit(cache=True, nogil=True)
+def _run_envs_full(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
+                   clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
+    """:func:`_run_envs` with the grid search (rebuilt per env) and the pruned errors: one call
+    per kernel call or thread, so it may allocate (the grid) and count references."""
+    _run_envs(e0, e1, search_structure, True, _sense_grid_env, errors_env_ws, sense_only, active,
+              auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
+              terminated, truncated, ws, grid)
+
+
 # The kernels: one pair (serial, threads) per choice of neighbour search and errors. The few-bodies
 # pair gives the same results bit for bit where it applies (SMALL_BODIES) and compiles in about
 # half the time, since it leaves out the cell grid and the pruned diameters.
 @njit(cache=True, nogil=True, inline="always")
-def _serial(structure, per_env, sense, errors, sense_only, active, auto, p, R, actions, fc, ic,
-            twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+def _serial(run, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
+            eR, rew, t, ncoll, terminated, truncated):
+    """Every env by ``run`` (:func:`_run_envs_full` or :func:`_run_envs_small`), one thread."""
     n = p.shape[1]
     arrs = _unpack_jit(fc, ic, n)
     ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-    _run_envs(0, p.shape[0], structure, per_env, sense, errors, sense_only, active, auto, p, R,
-              actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-              truncated, ws)
+    # a run-time bool, not False: a literal would compile all_pairs_structure once more
+    grid = all_pairs_structure(p[0], fc[_F_S], ic[_I_GRID] != 0)
+    run(0, p.shape[0], sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear,
+        hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _threaded(structure, per_env, sense, errors, chunks, sense_only, active, auto, p, R, actions,
-              fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+def _threaded(run, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+              hit, ep, eR, rew, t, ncoll, terminated, truncated):
+    """:func:`_serial` with contiguous runs of envs on ``chunks`` of numba's threads, each with
+    its own scratch (the all-pairs marker is only read)."""
     n = p.shape[1]
     E = p.shape[0]
     arrs = _unpack_jit(fc, ic, n)
+    grid = all_pairs_structure(p[0], fc[_F_S], ic[_I_GRID] != 0)
     for c in prange(chunks):
         ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
-        _run_envs(c * E // chunks, (c + 1) * E // chunks, structure, per_env, sense, errors,
-                  sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear,
-                  hit, ep, eR, rew, t, ncoll, terminated, truncated, ws)
+        run(c * E // chunks, (c + 1) * E // chunks, sense_only, active, auto, p, R, actions, fc,
+            ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws,
+            grid)
 
 
 @njit(cache=True, nogil=True)
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
             rew, t, ncoll, terminated, truncated):
     """:func:`_run_envs` for every env flagged in ``active`` (``auto``: every env not done)."""
-    _serial(search_structure, True, _sense_grid_env, errors_env_ws, sense_only, active, auto, p,
-            R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-            truncated)
+    _serial(_run_envs_full, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+            hit, ep, eR, rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -424,27 +471,24 @@ def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, tw
     """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
     threads, each with its own scratch: every env is computed by the same code on the same data
     as in the serial kernel, so results are bit-identical."""
-    _threaded(search_structure, True, _sense_grid_env, errors_env_ws, chunks, sense_only, active,
-              auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
-              terminated, truncated)
+    _threaded(_run_envs_full, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs,
+              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True)
 def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
                   eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel` for at most ``SMALL_BODIES`` bodies and no forced grid: all pairs."""
-    _serial(all_pairs_structure, False, _sense_all_pairs, errors_env_small_ws, sense_only, active,
-            auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
-            terminated, truncated)
+    _serial(_run_envs_small, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
+            hit, ep, eR, rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
                            clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
     """:func:`_kernel_parallel` for what :func:`_kernel_small` serves."""
-    _threaded(all_pairs_structure, False, _sense_all_pairs, errors_env_small_ws, chunks,
-              sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
-              rew, t, ncoll, terminated, truncated)
+    _threaded(_run_envs_small, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs,
+              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
 
 
 @njit(cache=True, nogil=True, parallel=True)
