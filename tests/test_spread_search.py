@@ -192,3 +192,66 @@ def test_cap_bound_is_below_every_dot_product_of_its_block_and_tile():
             assert low <= true + 1e-12, (size, kb, g, low, true)
             useful += low > 1e-3
         assert useful > 300
+
+
+def test_sub_tile_skips_change_nothing_but_the_pairs_screened():
+    """The k-d order's sub-tile caps (runs of _SUB columns) only skip pairs: _spread_rows with
+    them and without (empty sub-tile caps: every unskipped tile screened whole) finds the same
+    smallest |dot| and records the same pairs within _EVAL of it, on a spread cloud where some
+    (block, sub-tile) inside unskipped (block, tile) pairs are ruled out, so the skips happen."""
+    from envs.core.pair_distance import _EVAL
+
+    rng = np.random.default_rng(33)
+    n = _ORDER_MIN + 517  # a partial last tile and sub-tile
+    q = Rotation.random(n, random_state=rng).as_quat()[:, [3, 0, 1, 2]]
+    q[q[:, 0] < 0] *= -1.0
+    qt = np.empty((4, n))
+    order = _order(q, qt)
+    perm, xt, bc, br, tc, tr, sc, sr = order
+    seed = _seed(xt, qt)
+    coarse = (perm, xt, bc, br, tc, tr, np.zeros((0, 4)), np.empty(0))
+    found = []
+    for o in (order, coarse):
+        ca, cb = np.empty(n, np.int64), np.empty(n, np.int64)
+        best, nc = _spread_rows(q, qt, o, seed, np.int64(0), np.int64(1), ca, cb)
+        assert nc >= 0
+        d = np.abs(np.einsum("ij,ij->i", q[ca[:nc]], q[cb[:nc]]))
+        keep = d <= best + _EVAL
+        found.append((best, sorted(zip(np.minimum(ca[:nc], cb[:nc])[keep],
+                                       np.maximum(ca[:nc], cb[:nc])[keep]))))
+    assert found[0][0] == found[1][0] and found[0][1] == found[1][1] and found[0][1]
+    # the sub-tile skips are not vacuous here: blocks meet tiles they cannot skip whole but
+    # some of whose runs of _SUB columns they can
+    T = found[0][0] + 2.0 * _EVAL + _SCREEN32
+    tile = _tile(n)
+    kb = np.arange(len(bc))
+    g = np.arange(len(tc))
+    tb = np.abs(bc @ tc.T) - br[:, None] - tr[None, :] - br[:, None] * tr[None, :]
+    sbnd = np.abs(bc @ sc.T) - br[:, None] - sr[None, :] - br[:, None] * sr[None, :]
+    kept_tile = tb[:, (np.arange(len(sc)) * _SUB) // tile] <= T
+    upper = (np.arange(len(sc))[None, :] + 1) * _SUB > 8 * kb[:, None]
+    assert len(g) > 1 and np.count_nonzero(kept_tile & upper & (sbnd > T)) > 100
+
+
+def test_spread_search_on_a_nan_attitude_finishes():
+    """A NaN attitude (the core reached directly, past the env's checks) that starts a block or
+    a sub-tile gives NaN cap bounds, which the search must neither skip on nor loop on:
+    _spread_angle on an ordered spread cloud with NaN rows (one in 97, so that some start a
+    block) returns, in a subprocess with a time limit (a loop there would otherwise hang the
+    suite; the sub-tile runs' first version did loop here)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from envs.core.spread_search import _ORDER_MIN, _spread_angle\n"
+        "rng = np.random.default_rng(4)\n"
+        "n = _ORDER_MIN + 300\n"
+        "q = rng.normal(size=(n, 4)); q /= np.linalg.norm(q, axis=1, keepdims=True)\n"
+        "q[::97] = np.nan\n"
+        "v = _spread_angle(q, np.empty((4, n)), np.empty(n, np.int64), np.empty(n, np.int64))\n"
+        "print(type(v).__name__)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=240, cwd=str(__import__("pathlib").Path(__file__).parents[1]))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "float"

@@ -97,7 +97,8 @@ _unpack_jit = njit(cache=True, nogil=True)(_unpack)
 
 @njit(cache=True, nogil=True, inline="always")
 def _workspace(n, k_near, k_obs):
-    """Scratch of :func:`_run_envs`, reusable across envs (one per thread)."""
+    """Scratch of :func:`_run_envs_full` and :func:`_run_envs_small`, reusable across envs
+    (one per thread)."""
     return (np.empty(6), np.empty(n), np.empty(n),
             sense_workspace_jit(n, k_near, k_obs), errors_workspace_jit(n))
 
@@ -105,10 +106,10 @@ def _workspace(n, k_near, k_obs):
 # The per-env stages (_move, _sense_*, _score) are LEAF functions, called once per env: an inline
 # function binds each array argument anew at every call, two atomic reference counts per array
 # (~190 per env-step before, ~1.4 us of a 10-body env's 4.5 us). inline="always" is kept where a
-# body runs once per kernel call or thread (_workspace, _serial, _threaded, _run_envs), inside a
+# body runs once per kernel call or thread (_workspace, _serial, _threaded), inside a
 # LEAF function (_sense, sense_env_ws; the few-bodies kernels' whole env loop, _run_envs_small,
 # where no call per env is left), or for a large env (_env_step_split, errors_env_ws);
-# _errors_due and the errors' call in _run_envs are what the 14 counts left per env come from
+# _errors_due and the errors' call in _run_envs_full are what the 14 counts left per env come from
 # in the full kernels.
 @njit(**LEAF)
 def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
@@ -302,40 +303,9 @@ def _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effor
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _run_envs(e0, e1, structure, per_env, sense, errors, sense_only, active, auto, p, R, actions,
-              fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated,
-              truncated, ws, grid):
-    """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
-    step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
-    ``V``, clearances, hits and errors only. ``structure``, ``sense``, ``errors``: the compiled
-    neighbour search, sensing and errors; separate arguments, since a tuple of them would be
-    typed as first-class functions and called indirectly. ``per_env``: the search depends on the
-    positions (else ``grid``, the all-pairs marker, serves every env, built once: ~0.1 us an
-    env)."""
-    n = p.shape[1]
-    a, Vprev, effort, sws, ews = ws
-    basis = arrs[0]
-    offsets = arrs[1]
-    dt = fc[_F_DT]
-    # np.int64(0), not 0: a literal would compile _move and sense once more, for Literal[int](0)
-    first = np.int64(0)
-    for e in range(e0, e1):
-        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
-            if not sense_only:
-                _move(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
-            if per_env:
-                grid = structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
-            sense(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
-            if _errors_due(e, sense_only, ic, t):
-                ep[e], eR[e] = errors(p[e], R[e], offsets, ews)
-            if not sense_only:
-                _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit,
                     ep, eR, rew, t, ncoll, terminated, truncated, ws):
-    """:func:`_run_envs` for env ``e`` (full search and errors) with its bodies split into
+    """:func:`_run_envs_full` for env ``e`` with its bodies split into
     ``chunks`` runs of indices moved, then runs of search positions sensed (graph blocks first),
     by numba's threads, each run with its own scratch; then the errors (a spread attitude cloud's
     search on the threads too) and the rewards. Each body's results depend on its own data only,
@@ -382,22 +352,25 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
         _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 
 
-# The few-bodies kernels' stages as inline copies, for _run_envs_small only (an inline function
-# is compiled into its caller, never on its own, so these add nothing to the cache)
-_move_inl = njit(cache=True, nogil=True, inline="always")(_move.py_func)
-_sense_all_pairs_inl = njit(cache=True, nogil=True, inline="always")(_sense_all_pairs.py_func)
-_errors_small_inl = njit(cache=True, nogil=True, inline="always")(errors_env_small_ws.py_func)
-_score_inl = njit(cache=True, nogil=True, inline="always")(_score.py_func)
+# The few-bodies kernels' stages as inline copies, for _run_envs_small only: compiled into it
+# (and cached with it). Not cached on their own: numba's cache index keys an entry on the
+# function's bytecode and signature, not its options, so a copy compiled standalone would share
+# entries with its LEAF original.
+_move_inl = njit(nogil=True, inline="always")(_move.py_func)
+_sense_all_pairs_inl = njit(nogil=True, inline="always")(_sense_all_pairs.py_func)
+_errors_small_inl = njit(nogil=True, inline="always")(errors_env_small_ws.py_func)
+_score_inl = njit(nogil=True, inline="always")(_score.py_func)
 
 
 @njit(**LEAF)
 def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
                     clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
-    """:func:`_run_envs` for the few-bodies kernels (all pairs, ``grid`` the marker), with every
-    stage inlined into this one function, which counts no references (``LEAF``): a call per env
-    and stage passed ~60 array structs by value, ~8 % of a 10-body step (measured: this loop
-    takes 0.85x the step's time on one thread). The same loop as :func:`_run_envs`, written out
-    again: numba does not inline a function passed as an argument."""
+    """:func:`_run_envs_full` for the few-bodies kernels (all pairs, ``grid`` the marker), with
+    every stage inlined into this one function, which counts no references (``LEAF``): a call
+    per env and stage passed ~60 array structs by value, ~8 % of a 10-body step (measured: the
+    1,024 x 10-body step took 0.855x as long on one thread). The same loop as
+    :func:`_run_envs_full`, written out again: numba does not inline a function passed as an
+    argument."""
     n = p.shape[1]
     a, Vprev, effort, sws, ews = ws
     basis = arrs[0]
@@ -418,16 +391,31 @@ def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arr
 @njit(cache=True, nogil=True)
 def _run_envs_full(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
                    clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
-    """:func:`_run_envs` with the grid search (rebuilt per env) and the pruned errors: one call
-    per kernel call or thread, so it may allocate (the grid) and count references."""
-    _run_envs(e0, e1, search_structure, True, _sense_grid_env, errors_env_ws, sense_only, active,
-              auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll,
-              terminated, truncated, ws, grid)
+    """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
+    step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
+    ``V``, clearances, hits and errors only; the full kernels' loop, with the neighbour search
+    built per env (``grid``, the all-pairs marker, is only its starting value: one signature
+    with :func:`_run_envs_small` for :func:`_serial`) and the pruned errors. One call per kernel
+    call or thread, so it may allocate (the search) and count references."""
+    n = p.shape[1]
+    a, Vprev, effort, sws, ews = ws
+    basis = arrs[0]
+    offsets = arrs[1]
+    dt = fc[_F_DT]
+    # np.int64(0), not 0: a literal would compile _move and sense once more, for Literal[int](0)
+    first = np.int64(0)
+    for e in range(e0, e1):
+        if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
+            if not sense_only:
+                _move(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
+            grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
+            _sense_grid_env(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+            if _errors_due(e, sense_only, ic, t):
+                ep[e], eR[e] = errors_env_ws(p[e], R[e], offsets, ews)
+            if not sense_only:
+                _score(e, fc, ic, V, hit, rew, t, ncoll, terminated, truncated, Vprev, effort)
 
 
-# The kernels: one pair (serial, threads) per choice of neighbour search and errors. The few-bodies
-# pair gives the same results bit for bit where it applies (SMALL_BODIES) and compiles in about
-# half the time, since it leaves out the cell grid and the pruned diameters.
 @njit(cache=True, nogil=True, inline="always")
 def _serial(run, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
             eR, rew, t, ncoll, terminated, truncated):
@@ -460,7 +448,7 @@ def _threaded(run, chunks, sense_only, active, auto, p, R, actions, fc, ic, twis
 @njit(cache=True, nogil=True)
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
             rew, t, ncoll, terminated, truncated):
-    """:func:`_run_envs` for every env flagged in ``active`` (``auto``: every env not done)."""
+    """:func:`_run_envs_full` for every env flagged in ``active`` (``auto``: every env not done)."""
     _serial(_run_envs_full, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
             hit, ep, eR, rew, t, ncoll, terminated, truncated)
 

@@ -403,8 +403,10 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
     the k-d order so is each run of ``_SUB`` columns of a tile that is not; the rest is screened
     in float32 (:func:`_screen8`) over runs of unskipped columns, a row it flags is screened
     again over the run in float64 (:func:`_count_near`), and checked pair by pair only if that
-    finds one. A skipped pair has ``|dot|`` above the threshold, which only falls: it would
-    never have been recorded, so the skips leave the candidates as they were."""
+    finds one. A skipped pair has ``|dot|`` above the threshold, which only falls, so every pair
+    within ``s* + _EVAL`` of the smallest ``s*`` is still recorded, and the value is the same
+    (the order of the visits, and so the running minimum and what else is recorded, may
+    differ)."""
     n = q.shape[0]
     perm, xt, bc, br, tc, tr, sc, sr = order
     t = qt.view(np.float32)
@@ -433,7 +435,9 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
                     while s0 < b1 and _cap_bound(bc, br, kb, sc, sr, s0 // _SUB) > T:
                         s0 = (s0 // _SUB + 1) * _SUB
                     s1 = s0
-                    while s1 < b1 and _cap_bound(bc, br, kb, sc, sr, s1 // _SUB) <= T:
+                    # "not >", not "<=": a NaN bound (a NaN attitude) is not skipped, and the run
+                    # then holds at least the sub-tile at s0, so the loop moves on
+                    while s1 < b1 and not _cap_bound(bc, br, kb, sc, sr, s1 // _SUB) > T:
                         s1 = (s1 // _SUB + 1) * _SUB
                     s1 = min(s1, b1)
                     if s0 >= b1:
