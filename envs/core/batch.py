@@ -368,7 +368,7 @@ def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arr
     """:func:`_run_envs_full` for the few-bodies kernels (all pairs, ``grid`` the marker), with
     every stage inlined into this one function, which counts no references (``LEAF``): a call
     per env and stage passed ~60 array structs by value, ~8 % of a 10-body step (measured: the
-    1,024 x 10-body step took 0.855x as long on one thread). The same loop as
+    1,024 x 10-body step took 0.86-0.97x as long on one thread). The same loop as
     :func:`_run_envs_full`, written out again: numba does not inline a function passed as an
     argument."""
     n = p.shape[1]
