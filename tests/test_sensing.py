@@ -164,7 +164,7 @@ def test_grid_and_all_pairs_give_the_same_outputs(n):
         np.testing.assert_allclose(a[1], b[1], rtol=1e-13)
 
 
-@pytest.mark.parametrize("c", [1, 5, 9, 31, 45, 200])
+@pytest.mark.parametrize("c", [0, 1, 5, 8, 9, 16, 31, 45, 200])
 def test_k_nearest_is_the_first_k_of_a_sort_by_distance_then_index(c):
     """``_k_nearest`` against numpy's lexsort of ``(d^2, j)``, on candidates with and without
     equal distances, for k below, at and above their count (both of its ranking paths)."""
