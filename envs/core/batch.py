@@ -251,8 +251,9 @@ def _sense_grid_env(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid,
 
 @njit(**LEAF)
 def _sense_all_pairs(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
-    """:func:`_sense` checking all pairs (the few-bodies kernels: the grid is not compiled), each
-    body's graph block written as it is visited (in index order already)."""
+    """:func:`_sense` checking all pairs (the few-bodies kernels, through its inline copy in
+    :func:`_run_envs_small`: the grid is not compiled), each body's graph block written as it is
+    visited (in index order already)."""
     _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit_all_pairs, sws,
            False)
 

@@ -442,19 +442,24 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
                     s1 = min(s1, b1)
                     if s0 >= b1:
                         break
-                hits = _screen8(y0, y1, y2, y3, a, n, s0, s1, np.float32(T))
-                for r in range(8 if hits != 0 else 0):
+                c0 = s0  # this run is columns c0 <= b < c1; the next starts at c1
+                c1 = s1
+                s0 = s1
+                hits = _screen8(y0, y1, y2, y3, a, n, c0, c1, np.float32(T))
+                if hits == 0:
+                    continue
+                for r in range(8):
                     ar = a + r
                     if (hits >> r) & 1 == 0 or ar >= n - 1:
                         continue
-                    lo = max(s0, ar + 1)
+                    lo = max(c0, ar + 1)
                     # many products can sit within the float32 margin (two clusters a
                     # half-turn apart): screen the row again in float64 with the old margin
                     # first
-                    if lo >= s1 or _count_near(xt, xt[0, ar], xt[1, ar], xt[2, ar], xt[3, ar],
-                                               lo, s1, best + 2.0 * _EVAL) == 0:
+                    if lo >= c1 or _count_near(xt, xt[0, ar], xt[1, ar], xt[2, ar], xt[3, ar],
+                                               lo, c1, best + 2.0 * _EVAL) == 0:
                         continue
-                    for b in range(lo, s1):
+                    for b in range(lo, c1):
                         s = _absdot(xt.T, ar, b)
                         if s <= best + _EVAL:
                             best = min(best, s)
@@ -465,7 +470,6 @@ def _spread_rows(q, qt, order, best, k0, step, cand_a, cand_b):
                             cand_a[nc] = perm[ar]
                             cand_b[nc] = perm[b]
                             nc += 1
-                s0 = s1
     return best, nc
 
 
