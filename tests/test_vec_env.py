@@ -167,6 +167,57 @@ def test_bad_actions_raise_and_change_nothing(bad):
     v.step(np.zeros((v.num_envs, v.action_size)))  # still usable
 
 
+@pytest.mark.parametrize("make", ["sb3", "gymnasium"])
+@pytest.mark.parametrize("bad", ["nan", "inf in a padding column", "shape", "strings"])
+def test_a_bad_action_filter_output_raises_naming_the_slot_and_changes_nothing(make, bad):
+    """The filter's output is checked as the policy's actions are: a NaN would otherwise give
+    NaN observations and rewards, and a wrong shape would be read out of bounds."""
+    def f(obs, padded):
+        out = padded.copy()
+        if bad == "nan":
+            out[1, 2, 0] = np.nan
+        elif bad == "inf in a padding column":
+            out[0, 3, 5] = np.inf
+        elif bad == "shape":
+            out = out[:, :, :3]
+        else:
+            out = out.astype(str)
+        return out
+
+    if make == "sb3":
+        v = make_vec_env("nonholonomic", 2, seed=0, action_filter=f)
+        v.reset()
+    else:
+        from training import make_gym_vec_env
+
+        v = make_gym_vec_env("nonholonomic", 2, seed=0, action_filter=f)
+        v.reset(seed=0)
+    n = v.n_agents
+    p0, t0 = v.sim.p.copy(), v.sim.t.copy()
+    match = {"nan": rf"slot {n + 2} \(env 1, body_2\)", "inf in a padding column":
+             r"slot 3 \(env 0, body_3\)", "shape": r"shape \(2, 5, 6\)",
+             "strings": "real numbers"}[bad]
+    with pytest.raises(ValueError, match=match):
+        v.step(np.zeros((v.num_envs, v.action_size)))
+    assert np.array_equal(v.sim.p, p0) and np.array_equal(v.sim.t, t0)
+
+
+@pytest.mark.parametrize("make", ["sb3", "gymnasium"])
+def test_construction_refuses_human_rendering_and_a_filter_that_is_not_callable(make):
+    if make == "sb3":
+        build = make_vec_env
+    else:
+        from training import make_gym_vec_env as build
+    with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+        build("sync", 2, render_mode="human")
+    with pytest.raises(TypeError, match="action_filter must be a callable"):
+        build("sync", 2, action_filter=5)
+    if make == "sb3":
+        v = build("sync", 2)
+        with pytest.raises(TypeError, match="action_filter must be a callable"):
+            v.set_attr("action_filter", "not a function")
+
+
 @pytest.mark.parametrize("bad", [dict(num_envs=0), dict(num_envs=2.5), dict(seed=-1),
                                  dict(seed=True)])
 def test_bad_construction_arguments_raise(bad):

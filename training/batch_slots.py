@@ -30,6 +30,10 @@ class BatchSlots:
                 or num_envs < 1:
             raise ValueError(f"{who}: num_envs must be an integer >= 1, got {num_envs!r}")
         check_seed(seed, who)
+        if render_mode not in (None, "rgb_array"):  # frames come back as arrays (get_images)
+            raise ValueError(f"{who}: render_mode must be None or 'rgb_array', got "
+                             f"{render_mode!r}")
+        check_filter(action_filter, who)
         template = raw_env(scenario, render_mode=render_mode, **overrides)
         self.config = cfg = template.config
         self.scenario = scenario
@@ -114,7 +118,7 @@ class BatchSlots:
         self._padded[:, :, :k] = a.reshape(E, n, k)
         padded = self._padded
         if self.action_filter is not None:  # residual or safety map, from what the bodies saw
-            padded = self.action_filter(sim.obs, padded)
+            padded = self._filtered(self.action_filter(sim.obs, padded))
         sim.step(padded)
         stepped = np.repeat(~waiting, n)
         self._returns += np.where(stepped, sim.rewards.reshape(E * n), 0.0)
@@ -124,6 +128,22 @@ class BatchSlots:
         self._first_sync = np.where((self._first_sync < 0) & synced & ~waiting, sim.t,
                                     self._first_sync)
         return (sim.terminated | sim.truncated) & ~waiting
+
+    def _filtered(self, out) -> np.ndarray:
+        """The action filter's output, checked as the policy's actions are (nothing is stepped
+        on error): real and finite, of shape (E, n, 6)."""
+        E, n = self.batch_size, self.n_agents
+        a = np.asarray(out)
+        if a.shape != (E, n, 6) or a.dtype.kind not in "fiu":
+            raise ValueError(f"step: action_filter must return real numbers of shape ({E}, {n}, "
+                             f"6) (padded actions), got {a.dtype} {a.shape}")
+        bad = ~np.isfinite(a).all(axis=2)
+        if bad.any():
+            e, i = (int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(f"step: action_filter's action of slot {e * n + i} (env {e}, "
+                             f"{self.possible_agents[i]}) must be finite, got {a[e, i].tolist()}")
+        # the kernels' own type and layout: another would compile them again
+        return np.ascontiguousarray(a, dtype=np.float64)
 
     def _episode_end(self, e: int) -> dict:
         """The record of env ``e``'s episode that just ended: ``truncated`` (the time limit, not a
@@ -171,3 +191,10 @@ class BatchSlots:
 def check_seed(seed, who: str = "make_vec_env") -> None:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"{who}: seed must be an integer >= 0, got {seed!r}")
+
+
+def check_filter(action_filter, who: str) -> None:
+    """``TypeError`` unless ``action_filter`` is None or callable."""
+    if action_filter is not None and not callable(action_filter):
+        raise TypeError(f"{who}: action_filter must be a callable f(obs (E, n, D), padded "
+                        f"actions (E, n, 6)) -> padded actions, or None; got {action_filter!r}")

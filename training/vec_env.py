@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .batch_slots import BatchSlots, check_seed
+from .batch_slots import BatchSlots, check_filter, check_seed
 
 
 class BatchVecEnv(BatchSlots, VecEnv):
@@ -107,6 +107,8 @@ class BatchVecEnv(BatchSlots, VecEnv):
         if attr_name.startswith("_") or not hasattr(self, attr_name):
             raise AttributeError(f"set_attr: {type(self).__name__} has no public attribute "
                                  f"{attr_name!r}")
+        if attr_name == "action_filter":
+            check_filter(value, "set_attr")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
