@@ -196,6 +196,15 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert "learned (tiny_sync)" in text and "| passivity |" in text
     assert (out / "tiny_sync" / "compare_e_p.png").exists()
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
+    # --overwrite replaces this tool's files and keeps a foreign one, even inside an entry folder
+    entry = next(p for p in (out / "tiny_sync").iterdir() if p.is_dir())
+    (entry / "notes.txt").write_text("mine")
+    (out / "tiny_sync" / "results.md").write_text("stale")
+    rc = compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet",
+                       "--no-plots", "--overwrite"])
+    assert rc == 0 and (entry / "notes.txt").read_text() == "mine"
+    assert "learned (tiny_sync)" in (out / "tiny_sync" / "results.md").read_text()
+    assert not (out / "tiny_sync" / "compare_e_p.png").exists()  # deleted, not written again
 
 
 def test_the_main_command_runs_without_torch(tmp_path):

@@ -67,11 +67,14 @@ def needs_filter(cfg) -> bool:
 
 
 def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None = None,
-                resume: bool = False, progress: bool = True, plots: bool = True) -> list:
+                resume: bool = False, overwrite: bool = False, progress: bool = True,
+                plots: bool = True) -> list:
     """Evaluate every entry of shipped policy ``name`` on ``seeds``; returns the list of
     ``EvalResult`` / ``NotApplicable`` (``extra``: more config overrides, e.g. ``n_agents``).
     With ``out`` (checked by the caller), each entry's episodes go to ``out/<name>/<entry>/`` as
-    they finish (``resume`` reads back those already there), then the table and plots."""
+    they finish (``resume`` reads back those already there; ``overwrite``: an entry's folder may
+    hold other files, which stay, once the caller has deleted this tool's), then the table and
+    plots."""
     from baselines.evaluate import PolicyNotApplicable, evaluate
     from baselines.output import safe_component
     from baselines.report import NotApplicable
@@ -89,7 +92,7 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
         try:
             res = evaluate(scenario, factory, seeds, overrides=overrides,
                            record=plots or out is not None, progress=progress, label=label,
-                           out=sub, resume=resume)
+                           out=sub, resume=resume, overwrite=overwrite)
         except PolicyNotApplicable as err:
             results.append(NotApplicable(scenario, label, str(err)))
             continue
@@ -270,7 +273,7 @@ def main(argv=None) -> int:
             try:
                 res = compare_one(name, seeds, extra=extra, progress=not args.quiet,
                                   plots=args.out is not None and not args.no_plots,
-                                  resume=args.resume,
+                                  resume=args.resume, overwrite=args.overwrite,
                                   out=None if args.out is None else (
                                       args.out if extra is None else
                                       os.path.join(args.out, f"n{extra['n_agents']}")))
