@@ -141,7 +141,8 @@ def crowd_config(n: int):
 
 
 def time_parallel_env(n: int, steps: int, repeats: int) -> float:
-    """Seconds per ``rigid_body_sync_v0`` ParallelEnv step, ``crowd`` with ``n`` bodies."""
+    """Seconds per ``rigid_body_sync_v0`` ParallelEnv step, ``crowd`` with ``n`` bodies (its
+    default of one thread)."""
     from envs import rigid_body_sync_v0
 
     env = rigid_body_sync_v0.parallel_env("crowd", n_agents=n, max_steps=10**9)

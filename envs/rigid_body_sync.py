@@ -57,7 +57,12 @@ always). Truncation at `max_steps` (alias `max_cycles`). Then `agents` is empty;
 `scenario` (one of `envs.SCENARIOS`), `render_mode` (`None`, `"human"`, `"rgb_array"`), and any
 field of `envs.config.Config` as an override, e.g. `n_agents`, `graph`, `constraints`, `planar`,
 `obstacles`, `offsets`, `collision_radius`, `avoidance_radius`, `dt`, `max_steps`, `v_max`,
-`w_max`, `v_c`, `w_c`, `reward_mode`, ... A misspelled one raises `KeyError`.
+`w_max`, `v_c`, `w_c`, `reward_mode`, ... A misspelled one raises `KeyError`. `threads` (default
+1; `None`: `NUMBA_NUM_THREADS`): numba threads stepping this env, which from 64 bodies splits its
+bodies between them, bit for bit as on one thread. More pay on idle cores only (a 1,000-body step
+about 1.7x faster on two); on busy ones, or with several envs in processes (SB3's
+`SubprocVecEnv`), every parallel region waits for a descheduled thread (a 100-body step took 40
+ms on two threads of a busy machine, 0.15 ms on one).
 
 ## Infos
 `position_error`, `attitude_error` (SPEC 7, global), `min_clearance` (this body, now: distance
@@ -128,14 +133,15 @@ class raw_env(ParallelEnv):
     _BASE_METADATA = {"render_modes": ["human", "rgb_array"], "name": "rigid_body_sync_v0",
                       "is_parallelizable": True}
 
-    def __init__(self, scenario: str = "sync", render_mode: str | None = None, **overrides):
+    def __init__(self, scenario: str = "sync", render_mode: str | None = None, threads=1,
+                 **overrides):
         if render_mode is not None and render_mode not in self._BASE_METADATA["render_modes"]:
             raise ValueError(f"render_mode: expected None or one of "
                              f"{self._BASE_METADATA['render_modes']}, got {render_mode!r}")
         self.config = cfg = _options_config(scenario, overrides)
         self.metadata = dict(self._BASE_METADATA, render_fps=max(1, round(1.0 / cfg.dt)))
         self.render_mode = render_mode
-        self._sim = BatchSim(cfg, num_envs=1)
+        self._sim = BatchSim(cfg, num_envs=1, threads=threads)
         self.obs_layout = self._sim.layout
         self.action_model = self._sim.action_model
         n = cfg.n_agents

@@ -104,6 +104,26 @@ def test_an_unseeded_first_reset_is_random():
     assert not np.array_equal(*starts)
 
 
+def test_threads_default_to_one_and_more_step_the_same_bits():
+    """``threads`` (default 1; None: NUMBA_NUM_THREADS): a 70-body env on two threads, its bodies
+    split between them, steps as on one, bit for bit; a bad count names the argument."""
+    import numba
+
+    kw = dict(scenario="crowd", n_agents=70, max_steps=12)
+    assert rigid_body_sync_v0.parallel_env(**kw).unwrapped._sim.threads == 1
+    assert rigid_body_sync_v0.parallel_env(threads=None, **kw).unwrapped._sim.threads == \
+        numba.config.NUMBA_NUM_THREADS
+    one = rigid_body_sync_v0.parallel_env(**kw)
+    two = rigid_body_sync_v0.parallel_env(threads=2, **kw)
+    assert two.unwrapped._sim._split
+    assert_identical(record(one, 15, seed=2), record(two, 15, seed=2))
+    aec = rigid_body_sync_v0.env(threads=2, **kw)
+    assert aec.unwrapped._sim.threads == 2
+    for bad in (0, 1.5, True, numba.config.NUMBA_NUM_THREADS + 1):
+        with pytest.raises(ValueError, match="threads must be an integer"):
+            rigid_body_sync_v0.parallel_env(threads=bad, **kw)
+
+
 # ---------------------------------------------------------------------------- pickling
 @pytest.mark.parametrize("dumps, loads", [(pickle.dumps, pickle.loads),
                                           (cloudpickle.dumps, cloudpickle.loads),
