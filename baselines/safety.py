@@ -29,6 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
+from envs.config import real_array
 from envs.core.so3 import exp_coefficients
 
 from .base import Policy, require_sensing, twist
@@ -41,6 +42,10 @@ class SafetyFilter(Policy):
     name = "safety_filter"
 
     def __init__(self, env, inner=None, **gains):
+        if inner is not None and not callable(getattr(inner, "act_array", None)) and \
+                not callable(getattr(inner, "act", None)):
+            raise TypeError(f"safety_filter: the wrapped policy needs act(observations, infos) "
+                            f"or act_array(obs, infos), got {inner!r}")
         self.inner = inner
         super().__init__(env, **gains)
         if inner is not None:
@@ -79,7 +84,29 @@ class SafetyFilter(Policy):
     # ------------------------------------------------------------------ the filter
     def act_array(self, obs, infos=None) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
-        return self.filter_actions(obs, self.inner.act_array(obs, infos))
+        return self.filter_actions(obs, self._inner_padded(obs, infos))
+
+    def _inner_padded(self, obs, infos) -> np.ndarray:
+        """The wrapped policy's padded actions (n, 6): its ``act_array``, or (any object with a
+        ParallelEnv policy's ``act(observations, infos) -> actions``) its ``act``, checked."""
+        if callable(getattr(self.inner, "act_array", None)):
+            return self.inner.act_array(obs, infos)
+        n = len(self.agents)
+        if obs.shape != (n, self.layout.size):
+            raise ValueError(f"{self.name}: a policy with act() only takes one env's observations "
+                             f"({n}, {self.layout.size}), got {obs.shape}")
+        acts = self.inner.act({a: obs[i].astype(np.float32) for i, a in enumerate(self.agents)},
+                              infos)
+        sizes = self.action_model.sizes
+        padded = np.zeros((n, 6))
+        for i, a in enumerate(self.agents):
+            x = real_array(acts.get(a)) if isinstance(acts, dict) else None
+            if x is None or x.shape != (sizes[i],) or not np.isfinite(x).all():
+                got = acts.get(a) if isinstance(acts, dict) else acts
+                raise ValueError(f"{self.name}: the wrapped policy's action of {a} must be "
+                                 f"finite real numbers of shape ({sizes[i]},), got {got!r}")
+            padded[i, :sizes[i]] = x
+        return padded
 
     def filter_actions(self, obs, padded) -> np.ndarray:
         """Padded actions (..., n, 6) whose linear velocities satisfy the barrier constraints."""

@@ -154,3 +154,33 @@ def test_bad_gains_and_blind_configs_are_refused():
         SafetyFilter(rigid_body_sync_v0.parallel_env("crowd", n_nearby=0))
     with pytest.raises(ValueError, match="sensing_radius"):
         SafetyFilter(rigid_body_sync_v0.parallel_env("crowd", v_max=20.0, dt=0.05))
+
+
+def test_a_policy_with_only_act_is_wrapped_as_its_policy_is():
+    """README: the filter wraps any policy; an object with only ``act(observations, infos)``
+    gets the same filtered actions as the ``Policy`` it forwards to. Bad actions from it name
+    the body; an object with neither ``act`` nor ``act_array`` is refused when wrapped."""
+    env = rigid_body_sync_v0.parallel_env("crowd")
+
+    class Forward:
+        def __init__(self, inner, spoil=None):
+            self.inner, self.spoil = inner, spoil
+
+        def act(self, observations, infos):
+            out = self.inner.act(observations, infos)
+            if self.spoil:
+                out["body_3"] = self.spoil
+            return out
+
+    inner = baselines.make("avoidance", env)
+    a, b = SafetyFilter(env, inner), SafetyFilter(env, Forward(inner))
+    obs, infos = env.reset(seed=1)
+    for _ in range(5):
+        x, y = a.act(obs, infos), b.act(obs, infos)
+        assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+        obs, _, _, _, infos = env.step(x)
+    for spoil in ([np.nan] * 6, [0.0] * 2, "fast"):
+        with pytest.raises(ValueError, match="action of body_3 must be finite real numbers"):
+            SafetyFilter(env, Forward(inner, spoil)).act(obs, infos)
+    with pytest.raises(TypeError, match="needs act"):
+        SafetyFilter(env, object())
