@@ -21,8 +21,10 @@ E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is 
   the same: each env's next draw from its own stream.
 - episode infos, in the step where env ``e`` ends (Gymnasium's ``_key`` masks mark the slots):
   ``episode`` (``r`` the body's return, ``l`` the length, ``t`` seconds since the env was built,
-  as Gymnasium's ``RecordEpisodeStatistics``), ``is_success`` (synchronized at the end without a
-  collision, SPEC 7), and on slot ``e * n`` ``metrics`` (the SPEC 7 figures of the episode).
+  as Gymnasium's ``RecordEpisodeStatistics``, so that wrapper is not needed: stacked on top, it
+  finds the key taken and raises unless given another ``stats_key``), ``is_success``
+  (synchronized at the end without a collision, SPEC 7), and on slot ``e * n`` ``metrics`` (the
+  SPEC 7 figures of the episode).
 - ``action_filter``: an optional ``f(obs (E, n, D), padded actions (E, n, 6)) -> padded
   actions`` applied before the step (a residual policy's base action, a safety filter).
 
