@@ -214,3 +214,31 @@ def test_is_synchronized_is_strict():
     assert is_synchronized(0.09, 0.04, 0.1, 0.05)
     assert not is_synchronized(0.1, 0.04, 0.1, 0.05)
     assert not is_synchronized(0.09, 0.05, 0.1, 0.05)
+
+
+@pytest.mark.parametrize("turned", [False, True])
+def test_e_r_of_cube_rotations_is_at_most_pi_and_the_same_on_every_kernel(turned):
+    """The 24 rotations of the cube (optionally turned by one random rotation) hold pairs a half
+    turn apart, whose quaternions are orthogonal (exactly, unturned): ``e_R`` never exceeds pi,
+    is pi for the whole group, and the few-bodies and the full kernel agree bit for bit (the
+    sign fold once gave pi on one and pi + 1 ulp on the other)."""
+    from envs.core.batch import BatchSim
+    from envs.scenarios import make_config
+
+    G = Rotation.create_group("O").as_matrix()
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        n = 24 if seed == 0 else int(rng.integers(2, 25))
+        base = Rotation.random(random_state=rng).as_matrix() if turned else np.eye(3)
+        pick = np.arange(24) if seed == 0 else rng.integers(0, 24, n)
+        R = np.einsum("ab,nbc->nac", base, G[pick])
+        P = np.stack([np.arange(n) * 1.5, np.zeros(n), np.zeros(n)], axis=1)
+        cfg = make_config("sync", n_agents=n, graph="ring")
+        got = []
+        for force_grid in (False, True):
+            sim = BatchSim(cfg, 1, force_grid=force_grid, threads=1)
+            sim.reset(positions=P, rotations=R)
+            got.append(sim.e_R[0])
+        assert got[0] == got[1] and got[0] <= np.pi, (seed, got)
+        if seed == 0:
+            assert got[0] == np.pi

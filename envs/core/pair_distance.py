@@ -52,7 +52,7 @@ def _quat(R, q):
 @njit(cache=True, nogil=True, inline="always")
 def _fold(x, a, b):
     """``(|q_a - s q_b|^2, |q_a + s q_b|^2)`` of quaternion rows ``a``, ``b``, with ``s`` the sign
-    of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation)."""
+    of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation), the smaller first."""
     s = 0.0
     for k in range(4):
         s += x[a, k] * x[b, k]
@@ -64,7 +64,11 @@ def _fold(x, a, b):
         v = x[a, k] + sg * x[b, k]
         dm += u * u
         dp += v * v
-    return dm, dp
+    # the smaller first whatever the rounding: for (near-)orthogonal quaternions the sign of the
+    # dot is noise (an exact 0 is "+" for q_b and for -q_b alike), and the larger first would give
+    # an angle above pi, one for q_b and another for -q_b (found by a review on the 24 rotations
+    # of the cube: one kernel returned pi, another pi + 1 ulp)
+    return min(dm, dp), max(dm, dp)
 
 
 @njit(**LEAF)
