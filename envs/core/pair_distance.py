@@ -52,7 +52,8 @@ def _quat(R, q):
 @njit(cache=True, nogil=True, inline="always")
 def _fold(x, a, b):
     """``(|q_a - s q_b|^2, |q_a + s q_b|^2)`` of quaternion rows ``a``, ``b``, with ``s`` the sign
-    of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation), the smaller first."""
+    of ``q_a . q_b`` (the sign fold: ``q`` and ``-q`` are one rotation), the smaller first: the
+    two terms of SPEC 7's attitude distance, which :func:`_dist` takes."""
     s = 0.0
     for k in range(4):
         s += x[a, k] * x[b, k]
