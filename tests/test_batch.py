@@ -429,7 +429,7 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
 @pytest.mark.parametrize("scenario,n", [("sync", None), ("formation_obstacles", None),
                                         ("gap_swap", None), ("crowd", 20), ("crowd", 120)])
 def test_every_observation_entry_is_written_each_step(scenario, n):
-    """Sensing writes each block's empty slots as zeros (not the whole row first): a buffer full
+    """Sensing writes every entry of a body's row each step, empty slots as zeros: a buffer full
     of NaN before a step gives the same observations as a zeroed one."""
     cfg = make_config(scenario) if n is None else make_config(scenario, n_agents=n)
     a, b = BatchSim(cfg, 2), BatchSim(cfg, 2)
