@@ -83,7 +83,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from .config import real_array
-from .core.batch import BatchSim
+from .core.batch import BatchSim, thread_count
 from .scenarios import make_config
 
 _OPTION_KEYS = ("positions", "rotations")
@@ -138,6 +138,7 @@ class raw_env(ParallelEnv):
         if render_mode is not None and render_mode not in self._BASE_METADATA["render_modes"]:
             raise ValueError(f"render_mode: expected None or one of "
                              f"{self._BASE_METADATA['render_modes']}, got {render_mode!r}")
+        threads = thread_count(threads, "rigid_body_sync_v0")
         self.config = cfg = _options_config(scenario, overrides)
         self.metadata = dict(self._BASE_METADATA, render_fps=max(1, round(1.0 / cfg.dt)))
         self.render_mode = render_mode

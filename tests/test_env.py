@@ -120,7 +120,7 @@ def test_threads_default_to_one_and_more_step_the_same_bits():
     aec = rigid_body_sync_v0.env(threads=2, **kw)
     assert aec.unwrapped._sim.threads == 2
     for bad in (0, 1.5, True, numba.config.NUMBA_NUM_THREADS + 1):
-        with pytest.raises(ValueError, match="threads must be an integer"):
+        with pytest.raises(ValueError, match="^rigid_body_sync_v0: threads must be an integer in"):
             rigid_body_sync_v0.parallel_env(threads=bad, **kw)
 
 

@@ -530,8 +530,7 @@ class BatchSim:
         self.cfg = cfg
         self.num_envs = E = _count("num_envs", num_envs, 1)
         self.n = n = cfg.n_agents
-        limit = numba.config.NUMBA_NUM_THREADS
-        self.threads = limit if threads is None else _count("threads", threads, 1, limit)
+        self.threads = thread_count(threads)
         self.metrics_every = _count("metrics_every", metrics_every, 1)
         self.action_model = ActionModel.build(cfg.constraints, cfg.planar, cfg.v_max, cfg.w_max)
         k_near = min(cfg.n_nearby, n - 1)
@@ -730,9 +729,16 @@ class BatchSim:
         return (self.e_p < self.cfg.eps_p) & (self.e_R < self.cfg.eps_R)
 
 
-def _count(name, x, lo, hi=None):
+def thread_count(threads, where="BatchSim"):
+    """``threads`` as an int in ``[1, NUMBA_NUM_THREADS]`` (``None``: ``NUMBA_NUM_THREADS``);
+    a ``ValueError`` that starts with ``where`` otherwise."""
+    limit = numba.config.NUMBA_NUM_THREADS
+    return limit if threads is None else _count("threads", threads, 1, limit, where)
+
+
+def _count(name, x, lo, hi=None, where="BatchSim"):
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < lo or \
             (hi is not None and x > hi):
         span = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
-        raise ValueError(f"BatchSim: {name} must be an integer {span}, got {x!r}")
+        raise ValueError(f"{where}: {name} must be an integer {span}, got {x!r}")
     return int(x)
