@@ -117,6 +117,38 @@ def test_bad_action_is_a_valueerror_naming_the_agent_and_expected_shape(kind, ca
     check_rejected(env, twin, lambda e: e.step(acts), exc, words)
 
 
+AEC_BAD = {"nan": lambda k: np.r_[np.zeros(k - 1), np.nan], "too_short": lambda k: np.zeros(k - 1),
+           "string": lambda k: "fast", "none": lambda k: None}
+
+
+@pytest.mark.parametrize("case", list(AEC_BAD))
+def test_aec_refuses_a_bad_action_at_its_own_turn_and_stays_usable(case):
+    """The AEC env checks an action when its agent steps, not when the last agent does; the
+    refused action is not kept, and the cycle then steps as a twin's that saw no bad input."""
+    _, exc, words = ACTION_CASES[case]
+    env, twin = (rigid_body_sync_v0.env(**ENVS["mixed"]) for _ in range(2))
+    env.reset(seed=4)
+    twin.reset(seed=4)
+    acts = {a: np.full(env.action_space(a).shape, 0.2, np.float32) for a in env.possible_agents}
+    for e in (env, twin):
+        e.step(acts[e.agent_selection])  # body_0's turn
+    bad_agent = env.agent_selection
+    assert bad_agent == "body_1"
+    size = env.action_space(bad_agent).shape[0]
+    with pytest.raises(exc) as info:
+        env.step(AEC_BAD[case](size))
+    for w in [bad_agent] + [f"({size},)" if w == "SIZE" else w for w in words]:
+        assert w in str(info.value)
+    assert env.agent_selection == bad_agent  # still its turn
+    for _ in range(2 * len(env.possible_agents)):
+        agent = env.agent_selection
+        assert twin.agent_selection == agent
+        env.step(acts[agent])
+        twin.step(acts[agent])
+        assert np.array_equal(env.observe(agent), twin.observe(agent))
+        assert env.rewards == twin.rewards
+
+
 @pytest.mark.parametrize("actions", [
     [np.zeros(6)] * 4, np.zeros((4, 6)), None, (np.zeros(6),) * 4, "body_0",
 ], ids=["list", "array", "none", "tuple", "str"])

@@ -62,6 +62,52 @@ def test_bad_reset_arguments_raise_and_change_nothing(bad):
     assert np.array_equal(sim.obs, before[2])
 
 
+def _nan_at(e, i):
+    a = np.zeros((2, 4, 6))
+    a[e, i, 3] = np.nan
+    return a
+
+
+@pytest.mark.parametrize("actions, active, message", [
+    (np.zeros((1, 4, 6)), None, r"shape \(2, 4, 6\).*got \(1, 4, 6\)"),  # one env short
+    (np.zeros((2, 4, 3)), None, r"shape \(2, 4, 6\).*got \(2, 4, 3\)"),  # unpadded
+    (np.zeros((2, 4, 6), dtype=complex), None, "real numbers"),
+    (_nan_at(1, 2), None, r"env 1, body 2 must be finite"),
+    (np.full((2, 4, 6), np.inf), np.array([True, False]), r"env 0, body 0 must be finite"),
+    (np.zeros((2, 4, 6)), np.ones(3, bool), r"active must be a bool array of shape \(2,\)"),
+    (np.zeros((2, 4, 6)), np.full(2, 0.5), "active must be a bool array"),
+])
+def test_bad_step_arguments_raise_and_change_nothing(actions, active, message):
+    """The kernel reads the shape it was built for, and a NaN passes its clip: both refused
+    before any state changes, naming the env and body."""
+    sim = BatchSim(make_config("sync"), num_envs=2)
+    twin = BatchSim(make_config("sync"), num_envs=2)
+    for s in (sim, twin):
+        s.reset([seeded_rng(1), seeded_rng(2)])
+        s.step(np.full((2, 4, 6), 0.3))
+    with pytest.raises(ValueError, match="^BatchSim.step: .*" + message):
+        sim.step(actions, active=active)
+    good = np.random.default_rng(0).uniform(-1, 1, (2, 4, 6))
+    for s in (sim, twin):
+        s.step(good)
+    for x, y in zip(sim._state_arrays(), twin._state_arrays()):
+        assert np.array_equal(x, y)
+
+
+def test_step_takes_any_real_actions_as_float64():
+    """float32, integer and non-contiguous actions step as their float64 copy does."""
+    a = np.random.default_rng(3).uniform(-1, 1, (2, 4, 6)).astype(np.float32)
+    forms = [a, np.asfortranarray(a), a.astype(np.float64), np.round(a).astype(np.int64)]
+    runs = []
+    for form in forms:
+        sim = BatchSim(make_config("sync"), num_envs=2)
+        sim.reset([seeded_rng(1), seeded_rng(2)])
+        sim.step(form)
+        runs.append(sim.p.copy())
+    assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+    assert not np.array_equal(runs[0], runs[3])  # the rounded actions are other actions
+
+
 # ---------------------------------------------------------------- parallel and scale (issue 8)
 
 

@@ -660,18 +660,41 @@ class BatchSim:
     def step(self, actions: np.ndarray, active=None) -> None:
         """Advance the envs flagged in ``active`` (E,) bool (default: all not done) by one ``dt``.
 
-        ``actions`` (E, n, 6) float64, padded; values are clipped to [-1, 1]. Results land in the
-        state arrays (``obs``, ``rewards``, ``t``, ``collisions``, ``terminated``, ...), all
-        updated by one compiled call. Validation of ``actions`` is the caller's.
+        ``actions`` (E, n, 6) real, padded (every row, stepped or not); values are clipped to
+        [-1, 1]. Results land in the state arrays (``obs``, ``rewards``, ``t``, ``collisions``,
+        ``terminated``, ...), all updated by one compiled call. A wrong shape or type, or a value
+        that is not finite, raises ``ValueError`` (naming the env and body) before any state
+        changes.
         """
         auto = active is None
         if not auto:
-            active = np.asarray(active, dtype=np.bool_)
-            if active.shape != (self.num_envs,):
-                raise ValueError(f"step: active must have shape ({self.num_envs},), got "
-                                 f"{active.shape}")
+            active = np.asarray(active)
+            if active.shape != (self.num_envs,) or active.dtype.kind not in "bi":
+                raise ValueError(f"BatchSim.step: active must be a bool array of shape "
+                                 f"({self.num_envs},), got {active.dtype} {active.shape}")
+            active = active.astype(np.bool_, copy=False)
         self._run(False, self._no_active if auto else active, auto, self._state_arrays(),
-                  actions)
+                  self._checked_actions(actions))
+
+    def _checked_actions(self, actions) -> np.ndarray:
+        """``actions`` as the kernel's C-contiguous float64 (E, n, 6) (no copy if it is one),
+        checked: the kernel reads the shape it was built for, and a NaN would pass its clip."""
+        E, n = self.num_envs, self.n
+        a = actions
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64 or not a.flags.c_contiguous:
+            a = np.asarray(a)
+            if a.dtype.kind not in "fiu":
+                raise ValueError(f"BatchSim.step: actions must be real numbers of shape "
+                                 f"({E}, {n}, 6), got dtype {a.dtype}")
+            a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.shape != (E, n, 6):
+            raise ValueError(f"BatchSim.step: actions must have shape ({E}, {n}, 6) (envs, "
+                             f"bodies, padded action), got {a.shape}")
+        if not np.isfinite(a).all():
+            e, i = np.argwhere(~np.isfinite(a).all(axis=2))[0]
+            raise ValueError(f"BatchSim.step: actions of env {e}, body {i} must be finite, got "
+                             f"{a[e, i].tolist()}")
+        return a
 
     @property
     def _split(self) -> bool:
