@@ -108,8 +108,11 @@ _PENALTY_LIMIT = 1e15
 MAX_AGENTS = MAX_BODIES
 # max_steps: step counts are int64 in the kernel and t = k dt must stay exact in float64
 MAX_STEPS = 2**53
-# n_obstacle_slots: 4 floats per slot per body in every observation
+# n_obstacle_slots, n_nearby: 4 floats per slot per body in every observation
 MAX_OBSTACLE_SLOTS = 1024
+MAX_NEARBY_SLOTS = 1024
+# dt: far below any step a simulation takes, far above the float64 subnormals
+MIN_DT = 1e-9
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
 # other libraries' names for a field (PettingZoo's max_cycles, MPE's N), for the error hint
@@ -215,7 +218,13 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     weight = _positive("graph_weight", c.get("graph_weight", 1.0))
     g = c.get("graph", "ring")
     if isinstance(g, str):
-        graph = Graph.named(str(g), n, weight)
+        try:
+            graph = Graph.named(str(g), n, weight)
+        except ValueError as err:
+            if "weights must be <=" not in str(err):
+                raise
+            # the named graph's own weights times graph_weight went past the bound
+            raise ValueError(f"config field 'graph_weight' (graph {g!r}): {err}") from None
     elif isinstance(g, Graph):
         graph = g
     else:
@@ -265,12 +274,18 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     # capped at n - 1: a body never senses more bodies than there are others
     k_near = min(n - 1, 12) if k_near is None else \
         min(n - 1, _int("n_nearby", k_near, 0))
+    if k_near > MAX_NEARBY_SLOTS:  # n_agents * k_near slots of 4 floats in each step's obs
+        _fail("n_nearby", f"at most {MAX_NEARBY_SLOTS} slots after the cap at n_agents - 1 = "
+              f"{n - 1}", c["n_nearby"])
     k_obs = c.get("n_obstacle_slots", None)
     k_obs = min(len(obstacles), 4) if k_obs is None else \
         _int("n_obstacle_slots", k_obs, 0, MAX_OBSTACLE_SLOTS)
 
     # time, speeds, reference motion
     dt = _positive("dt", c.get("dt", 0.05))
+    if dt < MIN_DT:
+        _fail("dt", f"a step >= {MIN_DT:g} (below it a step's motion underflows, and render_fps = "
+              "1 / dt overflows)", dt)
     max_steps = _int("max_steps", c.get("max_steps", 400), 1, MAX_STEPS)
     v_max = _positive("v_max", c.get("v_max", 1.0))
     w_max = _positive("w_max", c.get("w_max", 1.0))

@@ -46,7 +46,8 @@ the other modes pay almost nothing for the last factor of ten of precision); sca
 Seeded from `np_random` (`reset(seed=...)`, an integer >= 0; anything else is a `ValueError`):
 `lattice` (jittered lattice sites) or `ring` (a wide
 jittered circle) positions, attitudes within `init_attitude` of the identity. Or given:
-`reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated.
+`reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated (a rotation within 1e-6
+of SO(3) starts as its nearest rotation).
 
 ## Episode end
 Termination for every body at the first collision (body-body when `collisions`, body-obstacle

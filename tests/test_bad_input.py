@@ -213,6 +213,11 @@ DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # bodies {0, 1} 
     (dict(collision_radius=0.5, avoidance_radius=0.3), ValueError, ["'avoidance_radius'", "R >"]),
     (dict(dt=0.0), ValueError, ["'dt'", "> 0"]),
     (dict(dt=-0.05), ValueError, ["'dt'", "> 0"]),
+    (dict(dt=1e-310), ValueError, ["'dt'", ">= 1e-09"]),  # 1 / dt (render_fps) overflowed
+    (dict(scenario="crowd", n_agents=2000, n_nearby=1025), ValueError,
+     ["'n_nearby'", "at most 1024 slots", "1025"]),
+    (dict(graph="seed_example", graph_weight=5e8), ValueError,  # valid alone, not as w * 5
+     ["'graph_weight'", "'seed_example'", "<= 1e+09"]),
     (dict(constraints=3), ValueError, ["'constraints'", "0, 1 or 2"]),
     (dict(constraints=-1), ValueError, ["'constraints'", "0, 1 or 2"]),
     (dict(constraints=[0, 1, 2, 5]), ValueError, ["'constraints'", "0, 1 or 2"]),
@@ -334,6 +339,31 @@ def test_bad_initial_poses_are_rejected_naming_the_body(case):
                    ["reset options"] + words)
     # the same call with a seed is rejected too, and also leaves the env alone
     check_rejected(env, twin, lambda e: e.reset(seed=1, options=options), ValueError, words)
+
+
+@pytest.mark.parametrize("kind", ["uniform", "planar"])
+def test_a_near_rotation_start_is_projected_onto_so3_and_an_exact_one_kept(kind):
+    """A rotation accepted within ROTATION_TOL (1e-6) starts as its nearest rotation, so the
+    attitude entries of observations and state stay in their [-1, 1] bounds; a rotation exact to
+    float64 rounding keeps its bits."""
+    from envs.core.initial import ROTATION_TOL
+    from envs.core.so3 import rotation_defect
+
+    env = make(kind, steps=0)
+    p, R = env.poses()
+    near = R.copy()
+    near[:, 0, 0] *= 1 + 4.5e-7  # an entry at 1 would read 1.00000045 (> 1 in float32 too)
+    near[:, 1, 0] *= 1 - 3e-7
+    assert 1e-7 < rotation_defect(near).max() <= ROTATION_TOL
+    obs, _ = env.reset(options={"positions": p, "rotations": near})
+    got = env.poses()[1]
+    assert rotation_defect(got).max() < 1e-14 and np.abs(got - near).max() < ROTATION_TOL
+    for _ in range(20):
+        assert all(env.observation_space(a).contains(obs[a]) for a in obs)
+        assert env.state_space.contains(env.state())
+        obs, *_ = env.step({a: np.full(env.action_space(a).shape, 0.9) for a in env.agents})
+    env.reset(options={"positions": p, "rotations": R})
+    assert np.array_equal(env.poses()[1], R)
 
 
 def test_the_unchanged_check_detects_a_consumed_rng():

@@ -360,6 +360,7 @@ def test_n_nearby_is_capped_at_n_minus_one():
     for k in (4, 10**6, 10**30):
         assert make_config("sync", n_nearby=k).n_nearby == 3  # 4 bodies: 3 others to sense
     assert make_config("crowd", n_nearby=5).n_nearby == 5
+    assert make_config("crowd", n_agents=1025, n_nearby=10**6).n_nearby == 1024  # the most slots
 
 
 @pytest.mark.parametrize("field, bad", [

@@ -277,3 +277,23 @@ def test_random_rotations_planar_are_about_z(seed, max_angle):
     yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
     assert np.abs(yaw).max() <= max_angle + 1e-12
     assert kstest((yaw + max_angle) / (2 * max_angle), "uniform").pvalue > 1e-3
+
+
+def test_nearest_rotations_is_the_polar_factor_within_tol_and_identity_elsewhere():
+    """SPEC 2 keeps R_i in SO(3): near-rotations (defect in (1e-12, tol]) become their polar
+    factor (scipy's); exact rotations and matrices beyond tol keep every bit."""
+    from scipy.linalg import polar
+
+    from envs.core.so3 import nearest_rotations, random_rotations, rotation_defect
+
+    rng = np.random.default_rng(5)
+    R = random_rotations(rng, 40, np.pi)
+    near = R + rng.uniform(-3e-7, 3e-7, R.shape)
+    far = R + rng.uniform(-1e-3, 1e-3, R.shape)
+    mixed = np.concatenate([R, near, far])
+    out = nearest_rotations(mixed, 1e-6)
+    assert np.array_equal(out[:40], R) and np.array_equal(out[80:], far)
+    for a, b in zip(near, out[40:80]):
+        assert rotation_defect(b) < 1e-14
+        np.testing.assert_allclose(b, polar(a)[0], atol=1e-14)
+    assert np.array_equal(mixed[40:80], near)  # the input is not written

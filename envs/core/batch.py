@@ -32,7 +32,7 @@ from numba import njit, prange
 
 from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
-from .initial import lattice_sites, pose_problem, sample_starts, start_problem
+from .initial import ROTATION_TOL, lattice_sites, pose_problem, sample_starts, start_problem
 from .layout import ObservationLayout
 from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
                       errors_positions, errors_workspace_jit)
@@ -40,7 +40,7 @@ from .neighbours import (GRID_MIN_BODIES, all_pairs_structure, search_structure,
                          visit_all_pairs)
 from .sensing import graph_share, graph_shares, sense_env_ws, sense_workspace_jit
 from .spread_search import _spread_angle_threads
-from .so3 import se3_step_scalars
+from .so3 import nearest_rotations, se3_step_scalars
 
 REWARD_CODES = {"potential": 0, "progress": 1, "global": 2, "log_progress": 3}
 _NO_NOTICE = contextlib.nullcontext()
@@ -567,7 +567,8 @@ class BatchSim:
         apart). :func:`seeded_rng` gives the generator ``ParallelEnv.reset(seed=s)`` uses, so an
         env reset from ``seeded_rng(s)`` starts as that env does. Given ``positions`` (n, 3) /
         ``rotations`` (n, 3, 3) apply to every reset env and are validated first (``ValueError``
-        names the body; nothing changes on error). A missing one is sampled: every env's draws
+        names the body; nothing changes on error; a rotation within ``ROTATION_TOL`` of SO(3)
+        is replaced by its nearest rotation). A missing one is sampled: every env's draws
         come first (as :func:`envs.core.initial.sample_poses` makes them), then one array pass
         builds the starts, one compiled call validates them and one senses the reset envs.
         """
@@ -591,6 +592,8 @@ class BatchSim:
                 raise ValueError(f"reset: rng must be a numpy Generator or {len(ids)} of them (one "
                                  f"per reset env), got {rng!r}")
         m = len(ids)
+        if fixed_R is not None and fixed_R.shape == (self.n, 3, 3):
+            fixed_R = nearest_rotations(fixed_R, ROTATION_TOL)  # to be accepted: made exact
         if fixed_p is not None and fixed_R is not None:
             problem = pose_problem(self.cfg, fixed_p, fixed_R)
             if problem is not None:

@@ -25,7 +25,8 @@ from .potentials import obstacle_distances
 from .so3 import exp_so3, rotation_defect
 from .start_draws import draw_starts
 
-_ROTATION_TOL = 1e-6
+#: largest rotation defect (so3.rotation_defect) a given start may have; it is then projected
+ROTATION_TOL = 1e-6
 #: largest coordinate or length accepted anywhere: keeps V_c, observations and rewards finite
 WORLD_LIMIT = 1e9
 #: most lattice sites considered (beyond twice the ``ceil(n / init_fill)`` asked for)
@@ -229,10 +230,10 @@ def pose_problem(cfg, p, R):
             return (f"'{name}' of body_{int(np.flatnonzero(bad)[0])} must be finite, of "
                     f"magnitude <= {WORLD_LIMIT:g}")
     defect = rotation_defect(R)
-    if (defect > _ROTATION_TOL).any():
+    if (defect > ROTATION_TOL).any():
         i = int(np.argmax(defect))
         return (f"'rotations' of body_{i} is not a rotation matrix (|R^T R - I|, |det R - 1| = "
-                f"{defect[i]:.3g} > {_ROTATION_TOL})")
+                f"{defect[i]:.3g} > {ROTATION_TOL})")
     if cfg.planar:
         # R[2, 2] = 1 too: diag(1, -1, -1) (pi about x) has a zero third row and column off the
         # diagonal but is no rotation about z

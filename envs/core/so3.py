@@ -242,3 +242,22 @@ def rotation_defect(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
     return np.maximum(orth, np.abs(np.linalg.det(R) - 1.0))
+
+
+#: defect (:func:`rotation_defect`) above which :func:`nearest_rotations` projects a matrix;
+#: rotations computed in float64 stay far below it, and keep their bits
+PROJECT_DEFECT = 1e-12
+
+
+def nearest_rotations(R: np.ndarray, tol: float) -> np.ndarray:
+    """``R`` (..., 3, 3) with each matrix whose defect lies in ``(PROJECT_DEFECT, tol]`` replaced
+    by the nearest rotation, the polar factor ``U V^T`` of its SVD (SPEC 2 keeps ``R_i`` in
+    SO(3)); others unchanged (a caller refuses those beyond ``tol``). A start accepted within
+    ``tol`` then steps exactly in SO(3), and no attitude entry leaves [-1, 1]."""
+    R = np.array(R, dtype=float)
+    defect = rotation_defect(R)
+    near = (defect > PROJECT_DEFECT) & (defect <= tol)
+    if near.any():
+        U, _, Vt = np.linalg.svd(R[near])
+        R[near] = U @ Vt
+    return R
