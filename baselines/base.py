@@ -10,10 +10,40 @@ observation algebra shared by the controller families (read by name from the lay
 """
 from __future__ import annotations
 
+import math
+import numbers
+from typing import ClassVar, NamedTuple
+
 import numpy as np
 
 from envs.config import real_array
 from envs.core.so3 import sk
+
+
+class GainError(ValueError):
+    """A gain is not a value its law allows: bad input, not a policy that does not fit the env."""
+
+
+class GainRange(NamedTuple):
+    """The values a gain may take: a finite real number from ``low`` (excluded if ``open_low``)
+    to ``high``, a whole number if ``integer``; ``why`` says where the bound comes from."""
+
+    low: float = 0.0
+    open_low: bool = False
+    high: float = math.inf
+    integer: bool = False
+    why: str = ""
+
+    def text(self) -> str:
+        kind = "an integer" if self.integer else "a finite real number"
+        bound = f"{'>' if self.open_low else '>='} {self.low:g}"
+        if self.high < math.inf:
+            bound += f" and <= {self.high:g}"
+        return f"{kind} {bound}" + (f" ({self.why})" if self.why else "")
+
+
+#: a gain not in :attr:`Policy.gain_ranges`: SPEC 5 bounds it nowhere, so it is only kept >= 0
+ANY_GAIN = GainRange()
 
 
 class Policy:
@@ -21,6 +51,15 @@ class Policy:
 
     #: short name used by ``baselines.make``
     name = "policy"
+    #: the gains whose law bounds them more than :data:`ANY_GAIN` does, by name (the same name
+    #: means the same role in every policy)
+    gain_ranges: ClassVar[dict] = {
+        "k": GainRange(open_low=True, why="SPEC 5.4: K_i = k I positive definite"),
+        "margin": GainRange(open_low=True, why="the filter keeps d > r + margin > r"),
+        "rate": GainRange(open_low=True, high=1.0, why="the filter's beta in (0, 1]"),
+        "rounds": GainRange(integer=True, why="projection rounds"),
+        "dwell": GainRange(integer=True, why="consecutive calls"),
+    }
 
     def __init__(self, env, **gains):
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
@@ -29,12 +68,36 @@ class Policy:
         self.action_model = self.env.action_model
         self.agents = list(self.env.possible_agents)
         self._agent_set = frozenset(self.agents)
-        unknown = set(gains) - set(self.default_gains())
-        if unknown:
-            raise KeyError(f"{self.name}: unknown gains {sorted(unknown)}; expected "
-                           f"{sorted(self.default_gains())}")
-        self.gains = dict(self.default_gains(), **gains)
+        self.gains = self.check_gains(gains, name=self.name)
         self.check_env()
+
+    @classmethod
+    def check_gains(cls, gains: dict, name: str | None = None) -> dict:
+        """The default gains updated by ``gains``, each checked: ``KeyError`` for an unknown
+        name, :class:`GainError` (naming the policy, the gain and what it may be) for a value
+        that is not a real number (bool and str are not) in its :class:`GainRange`. A gain whose
+        default is ``None`` (a design constant derived from the task) may also be ``None``."""
+        name = name or cls.name
+        defaults = cls.default_gains()
+        unknown = set(gains) - set(defaults)
+        if unknown:
+            raise KeyError(f"{name}: unknown gains {sorted(unknown)}; expected {sorted(defaults)}")
+        for key, value in gains.items():
+            if value is None and defaults[key] is None:
+                continue
+            rule = cls.gain_ranges.get(key, ANY_GAIN)
+            x = math.nan
+            if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+                try:
+                    x = float(value)
+                except OverflowError:  # an int beyond float range
+                    x = math.inf
+            if not (math.isfinite(x) and (x > rule.low if rule.open_low else x >= rule.low)
+                    and x <= rule.high and (not rule.integer or x == int(x))):
+                extra = " or None (the default)" if defaults[key] is None else ""
+                shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+                raise GainError(f"{name}: gain {key} must be {rule.text()}{extra}, got {shown}")
+        return dict(defaults, **gains)
 
     # -------------------------------------------------------------- to override
     @classmethod

@@ -430,3 +430,53 @@ def test_policies_refuse_envs_that_break_their_assumptions(name, kw, words):
         baselines.make(name, env)
     for w in words:
         assert w in str(err.value), (w, str(err.value))
+
+
+# ------------------------------------------------------------------ gains
+def _every_gain():
+    for name, cls in sorted(baselines.POLICIES.items()):
+        for gain, default in sorted(cls.default_gains().items()):
+            yield name, gain, default
+
+
+@pytest.mark.parametrize("name, gain, default", list(_every_gain()))
+def test_bad_gains_are_refused_at_construction_naming_policy_gain_and_range(name, gain,
+                                                                            default):
+    from baselines.base import GainError
+
+    env = rigid_body_sync_v0.parallel_env(**MATCHING[name])
+    bad = [float("nan"), float("inf"), -float("inf"), 1e400, 10**400, -1, -1e-12, "abc", "1",
+           True, np.True_, 1j, [1.0], np.array([1.0, 2.0])]
+    bad += [None] if default is not None else []
+    bad += [0, 0.0] if gain == "k" else []  # SPEC 5.4: K = k I positive definite
+    bad += [2.5] if gain == "dwell" else []
+    for value in bad:
+        with pytest.raises(GainError) as err:
+            baselines.make(name, env, **{gain: value})
+        text = str(err.value)
+        assert text.startswith(f"{name}: gain {gain} must be ") and "got " in text, text
+        assert (" > 0" if gain == "k" else " >= 0") in text, text
+    # the edge of the range and numpy scalars are taken, and act() stays finite
+    good = [np.float32(0.5) if gain == "k" else 0, 3, np.int64(2)]
+    for value in good:
+        pol = baselines.make(name, env, **{gain: value})
+        obs, infos = env.reset(seed=0)
+        for a in pol.act(obs, infos).values():
+            assert np.isfinite(a).all()
+    if default is None:
+        assert baselines.make(name, env, **{gain: None}).gains[gain] is None
+
+
+def test_safety_filter_gains_keep_its_bounds():
+    from baselines.base import GainError
+    from baselines.safety import SafetyFilter
+
+    env = rigid_body_sync_v0.parallel_env("crowd")
+    for gains, words in [({"rate": 0}, "rate must be a finite real number > 0 and <= 1"),
+                         ({"rate": 1.0001}, "<= 1"), ({"rate": float("nan")}, "rate"),
+                         ({"margin": 0.0}, "margin must be a finite real number > 0"),
+                         ({"rounds": 1.5}, "rounds must be an integer >= 0"),
+                         ({"rounds": -1}, "rounds must be an integer >= 0")]:
+        with pytest.raises(GainError, match=words):
+            SafetyFilter(env, **gains)
+    assert SafetyFilter(env, rate=1, rounds=0).gains["rate"] == 1
