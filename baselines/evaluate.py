@@ -20,14 +20,16 @@ CLI::
 One scenario and one policy write into ``--out``: ``run.json`` (what ran) first, then each
 episode's row of ``episodes.csv`` and its ``series/seed_<s>.npz`` as it finishes, then
 ``summary.json``, ``series.npz`` and the plots. Several (``--policy all``, repeated
-``--scenario``/``--policy``, ``--table``) write each pair into ``OUT/<scenario>/<policy>/`` (names
-made safe path components) and the table into ``OUT/results.md`` and ``OUT/results.json``. A
-policy that refuses the scenario (``ValueError``) is reported as not applicable.
+``--scenario``/``--policy``, ``--table``) write ``OUT/run.json`` (what ran), each pair into
+``OUT/<scenario>/<policy>/`` (names made safe path components) and the table into
+``OUT/results.md`` and ``OUT/results.json``. A policy that refuses the scenario (``ValueError``)
+is reported as not applicable.
 
 ``--out`` is checked before any episode runs and a non-empty one is refused, unless
-``--overwrite`` (deletes this tool's files there first) or ``--resume`` (keeps the episodes
-already in ``episodes.csv`` and runs only the missing seeds; the summary is the one an
-uninterrupted run gives). Bad arguments exit 2 with one line on stderr.
+``--overwrite`` (deletes an earlier run of this tool there first; refused if the directory holds
+anything else) or ``--resume`` (continues the same run, marked by its ``run.json``: keeps the
+episodes already in ``episodes.csv`` and runs only the missing seeds; the summary is the one an
+uninterrupted run gives). Bad arguments, gains included, exit 2 with one line on stderr.
 """
 from __future__ import annotations
 
@@ -44,11 +46,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .episode_log import OUT_DEPTH, OUTPUT_PATTERNS, EpisodeLog, open_run_dir, run_identity
+from .base import GainError
+from .episode_log import OUTPUT_PATTERNS, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
-from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401 (for callers)
+from .output import OutputError, clear_run, prepare_out_dir, safe_component  # noqa: F401
 from .report import (NotApplicable, jsonable, markdown_table, plain, progress_line, seed_text,
                      summary_lines, write_text)
+
+#: the files of one run, relative to its directory: all that ``--overwrite`` may find there
+RUN_LAYOUT = tuple(p for p in OUTPUT_PATTERNS if p not in ("seed_*.npz", "results.md",
+                                                          "results.json")) + \
+    ("series/seed_*.npz", "series/.tmp-*")
+#: what ``run.json`` of a table (``--table``, several pairs) names as its tool
+TABLE_TOOL = "baselines.evaluate --table"
+#: the files of a table: its own, then each pair's run in ``<scenario>/<policy>/``
+TABLE_LAYOUT = ("run.json", "results.md", "results.json", ".tmp-*") + \
+    tuple("*/*/" + p for p in RUN_LAYOUT)
 
 #: config fields copied into every result (what a reader needs to interpret the numbers)
 _CONFIG_KEYS = ("n_agents", "dt", "max_steps", "eps_p", "eps_R", "collisions", "planar",
@@ -167,8 +180,11 @@ class EvalResult:
              overwrite: bool = False) -> list:
         """``run.json``, ``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots
         and an optional ``episode.gif`` into ``out``; returns the paths written. ``out`` must be
-        empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or
-        be cleared with ``overwrite``; else :class:`baselines.output.OutputError`."""
+        empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or,
+        with ``overwrite``, another run of this tool and nothing else (which is deleted); else
+        :class:`baselines.output.OutputError`."""
+        if overwrite:
+            clear_run(out, RUN_LAYOUT, self.identity()["tool"])
         open_run_dir(out, self.identity(), overwrite=overwrite, resume=not overwrite)
         written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
         self.to_json(written[0])
@@ -322,14 +338,18 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
     try:
         try:
             pol = resolve_policy(policy, env, gains)
+        except GainError:
+            raise  # bad input, whatever the env
         except ValueError as err:
             raise PolicyNotApplicable(str(err)) from err
         name = label or policy_label(policy, pol)
         cfg = env.unwrapped.config
         out = None if out_for is None else out_for(name)
-        log = None if out is None else EpisodeLog(
-            out, run_identity(scenario, name, overrides, gains), seeds, overwrite=overwrite,
-            resume=resume)
+        identity = run_identity(scenario, name, overrides, gains)
+        if out is not None and overwrite and not resume:  # both: EpisodeLog refuses them
+            clear_run(out, RUN_LAYOUT, identity["tool"])
+        log = None if out is None else EpisodeLog(out, identity, seeds, overwrite=overwrite,
+                                                  resume=resume)
         if workers is not None:
             rows, series, ran = _run_parallel(scenario, policy, seeds, overrides, gains, log,
                                               cfg, record, keep_poses, progress, name, total,
@@ -433,20 +453,26 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                   ray_address: str | None = None) -> tuple:
     """Evaluate every policy on every scenario (default: all of both) over seeds
     ``seed .. seed + episodes - 1``. Returns ``(markdown, results)`` with ``results`` a list of
-    :class:`EvalResult` and :class:`NotApplicable`. With ``out`` (checked first, as in
-    :func:`evaluate`, with ``resume``/``overwrite``): each pair into
-    ``out/<scenario>/<policy>/`` (safe path components, made unique), the table into
-    ``out/results.md`` and ``out/results.json``; the time series are then dropped from memory
-    unless ``keep_series`` (``series.npz`` has them). ``workers``/``ray_address``: as in
-    :func:`evaluate`."""
+    :class:`EvalResult` and :class:`NotApplicable`. Policy names and ``gains`` are checked
+    before anything runs. With ``out`` (checked first; ``resume`` only continues a table with the
+    same scenarios, policies, overrides and gains, ``overwrite`` only replaces a table and
+    nothing else): ``out/run.json`` (what ran), each pair into ``out/<scenario>/<policy>/``
+    (safe path components, made unique), the table into ``out/results.md`` and
+    ``out/results.json``; the time series are then dropped from memory unless ``keep_series``
+    (``series.npz`` has them). ``workers``/``ray_address``: as in :func:`evaluate`."""
     from envs import SCENARIOS
 
     scenarios = list(SCENARIOS) if not scenarios else list(scenarios)
     policies = policy_names() if not policies or "all" in policies else list(policies)
     seeds = checked_seeds(range(seed, seed + episodes))
+    check_policies(policies, gains or {})
     if out is not None:
-        prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=OUTPUT_PATTERNS,
-                        depth=OUT_DEPTH)
+        identity = json.loads(json.dumps(jsonable({
+            "tool": TABLE_TOOL, "scenarios": scenarios, "policies": [_key(p) for p in policies],
+            "overrides": overrides or {}, "gains": gains or {}}), allow_nan=False))
+        if overwrite and not resume:  # both: open_run_dir refuses them
+            clear_run(out, TABLE_LAYOUT, TABLE_TOOL)
+        open_run_dir(out, identity, overwrite=overwrite, resume=resume)
     used = set()  # pair directories taken, so that two equal safe names do not share one
     results = []
     for sc in scenarios:
@@ -481,6 +507,28 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
     return md, results
 
 
+def check_policies(policies, gains: dict) -> None:
+    """Each registry name of ``policies`` known and ``gains`` right for each policy class
+    (:meth:`baselines.base.Policy.check_gains`): ``KeyError`` or ``ValueError`` before any
+    episode runs. Factories and ``pkg.module:attr`` names are checked when built."""
+    import baselines
+
+    for p in policies:
+        if isinstance(p, str) and ":" not in p and p not in baselines.POLICIES:
+            raise KeyError(f"unknown policy {p!r}; expected one of {list(baselines.POLICIES)}")
+        cls = baselines.POLICIES[p] if isinstance(p, str) and ":" not in p else p
+        if isinstance(cls, type) and hasattr(cls, "check_gains"):
+            cls.check_gains(gains)
+
+
+def _key(policy) -> str:
+    """How ``run.json`` of a table names ``policy`` (a name, or a factory's name)."""
+    if isinstance(policy, str):
+        return policy
+    return str(getattr(policy, "name", None) or getattr(policy, "__name__", None)
+               or type(policy).__name__)
+
+
 def _unique_dir(root: str, names: tuple, used: set) -> str:
     """``root/<name>/...`` with each name a safe path component (:func:`safe_component`), and a
     ``-2``, ``-3``, ... suffix if another pair of this table already took it."""
@@ -494,17 +542,22 @@ def _unique_dir(root: str, names: tuple, used: set) -> str:
 
 
 # ---------------------------------------------------------------------- CLI
-def parse_assignments(items, what: str) -> dict:
-    """``["key=value", ...]`` -> dict; values read as Python literals, else kept as strings."""
+def parse_assignments(items, what: str, numbers: bool = False) -> dict:
+    """``["key=value", ...]`` -> dict; values read as Python literals, else kept as strings, or
+    with ``numbers`` refused (``ValueError``) unless a real number or ``None``."""
     out = {}
     for item in items or []:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--{what}: expected key=value, got {item!r}")
         try:
-            out[key.strip()] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            out[key.strip()] = text
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError, MemoryError, RecursionError):
+            value = text
+        if numbers and value is not None and (isinstance(value, bool) or
+                                              not isinstance(value, (int, float))):
+            raise ValueError(f"--{what} {key.strip()}: expected a real number, got {text!r}")
+        out[key.strip()] = value
     return out
 
 
@@ -540,12 +593,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out: keep its episodes, run the missing seeds")
     p.add_argument("--overwrite", action="store_true",
-                   help="delete this tool's files in --out first (other files stay)")
+                   help="delete the earlier run of this tool in --out first (refused if --out "
+                        "holds anything else)")
     p.add_argument("--gif", action="store_true", help="also write an animation of one episode")
     p.add_argument("--override", action="append", metavar="KEY=VALUE",
                    help="config override, e.g. max_steps=200 or graph=complete (repeatable)")
     p.add_argument("--gain", action="append", metavar="KEY=VALUE",
-                   help="policy gain passed to baselines.make (repeatable)")
+                   help="policy gain passed to baselines.make, a number (repeatable)")
     p.add_argument("--table", action="store_true",
                    help="every (scenario, policy) pair into OUT/results.md")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -582,7 +636,7 @@ def main(argv=None) -> int:
     if problem is None:
         try:
             overrides = parse_assignments(args.override, "override")
-            gains = parse_assignments(args.gain, "gain")
+            gains = parse_assignments(args.gain, "gain", numbers=True)
         except ValueError as err:
             problem = str(err)
     if problem is not None:

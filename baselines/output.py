@@ -5,6 +5,8 @@ CLIs.
 - :func:`prepare_out_dir` refuses a path that is a file, cannot be created or written, or is a
   non-empty directory, unless ``overwrite`` (first deletes the files the tool writes, by name,
   and nothing else) or ``resume`` (keeps them, to continue the run they hold).
+- :func:`clear_run` is ``--overwrite`` for a tool that marks its runs with ``run.json``: it
+  refuses a directory holding anything but an earlier run of that tool, then deletes that run.
 - :func:`append_csv_row` adds one row and flushes it, so an interrupted run keeps every finished
   row; :func:`read_csv_rows` reads them back for a resume, dropping a torn last line.
 - :func:`safe_component` turns a name (a policy's, a scenario's) into one path component that
@@ -14,8 +16,10 @@ from __future__ import annotations
 
 import csv
 import fnmatch
+import json
 import os
 import re
+import secrets
 import tempfile
 
 
@@ -67,6 +71,70 @@ def _clear(path: str, patterns: tuple, depth: int) -> None:
             os.remove(entry.path)
 
 
+def clear_run(path: str, layout: tuple, tool: str) -> None:
+    """Delete the earlier run of ``tool`` in ``path`` (for ``--overwrite``), or refuse.
+
+    ``layout``: the tool's files as ``/``-separated patterns relative to ``path`` (each part a
+    shell pattern, e.g. ``"*/series/seed_*.npz"``). ``OutputError``, with nothing deleted, if
+    ``path`` (a directory, created if missing) holds a file or folder no pattern covers, or holds
+    anything while its ``run.json`` does not name ``tool``. Else the files go, then the folders
+    this leaves empty; ``path`` stays."""
+    prepare_out_dir(path, resume=True)  # a writable directory, kept as it is
+    files, folders, foreign = [], [], []
+    for top, dirs, names in os.walk(path):
+        rel = os.path.relpath(top, path)
+        parts = () if rel == os.curdir else tuple(rel.split(os.sep))
+        for d in list(dirs):
+            if os.path.islink(os.path.join(top, d)):  # never followed: a file of its own
+                dirs.remove(d)
+                names.append(d)
+            elif _covers(layout, parts + (d,), folder=True):
+                folders.append(os.path.join(top, d))
+            else:
+                dirs.remove(d)
+                foreign.append("/".join(parts + (d,)) + "/")
+        for n in names:
+            if _covers(layout, parts + (n,), folder=False):
+                files.append(os.path.join(top, n))
+            else:
+                foreign.append("/".join(parts + (n,)))
+    if foreign:
+        foreign.sort()
+        shown = ", ".join(foreign[:4]) + (f", ... ({len(foreign)} in all)" if len(foreign) > 4
+                                          else "")
+        raise OutputError(f"--overwrite: {path!r} holds files this tool did not write "
+                          f"({shown}); move them away or choose another directory")
+    if (files or folders) and _run_tool(path) != tool:
+        raise OutputError(f"--overwrite: {path!r} holds no run of {tool} (its run.json is "
+                          "missing or names another tool); choose another directory")
+    for f in files:
+        os.remove(f)
+    for d in sorted(folders, key=len, reverse=True):  # the deepest first
+        if not os.listdir(d):
+            os.rmdir(d)
+
+
+def _covers(layout: tuple, parts: tuple, folder: bool) -> bool:
+    """Whether a pattern of ``layout`` names the file ``parts`` (or, for a ``folder``, a path
+    below it)."""
+    for pattern in layout:
+        pat = pattern.split("/")
+        if (len(pat) > len(parts) if folder else len(pat) == len(parts)) and \
+                all(fnmatch.fnmatchcase(p, q) for p, q in zip(parts, pat)):
+            return True
+    return False
+
+
+def _run_tool(path: str):
+    """The ``tool`` named by ``path/run.json``, or ``None`` if there is no readable one."""
+    try:
+        with open(os.path.join(path, "run.json"), encoding="utf-8") as f:
+            held = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return held.get("tool") if isinstance(held, dict) else None
+
+
 def safe_component(name: str) -> str:
     """``name`` as one path component: every character but letters, digits, ``.``, ``_`` and
     ``-`` becomes ``_``, and leading dots go (no ``..``, no hidden file, never empty)."""
@@ -109,10 +177,19 @@ def read_csv_rows(path: str, fields: tuple) -> list:
 
 def write_atomic(path: str, data: bytes | str) -> None:
     """Write ``path`` through a temporary file and a rename: a reader (or an interruption) sees
-    the old file or the new one, never half of one."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)),
-                               prefix=".tmp-", suffix=os.path.basename(path))
+    the old file or the new one, never half of one. The file gets the mode a plain ``open``
+    gives (``0o666`` less the umask)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    while True:
+        # not mkstemp: its files are 0o600 whatever the umask
+        tmp = os.path.join(folder, f".tmp-{secrets.token_hex(6)}{os.path.basename(path)}")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0),
+                         0o666)
+            break
+        except FileExistsError:
+            continue
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data.encode("utf-8") if isinstance(data, str) else data)

@@ -537,24 +537,112 @@ def test_a_torn_last_row_is_run_again_on_resume(tmp_path, registry):
     assert [int(r["seed"]) for r in csv.DictReader(open(out / "episodes.csv"))] == [2, 3, 4]
 
 
-def test_overwrite_replaces_only_this_tools_files(tmp_path, capsys, registry):
+def _tree(root):
+    return {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_overwrite_replaces_this_tools_run_and_refuses_a_directory_holding_more(
+        tmp_path, capsys, registry):
     out = tmp_path / "out"
     assert ev.main(_cli(out)) == 0  # formation_obstacles: writes clearance.png
     (out / "notes.txt").write_text("mine\n")
     (out / "episode.gif").write_bytes(b"GIF89a old")  # as if an earlier run had --gif
-    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    before = _tree(out)
     second = ["--scenario", "sync", "--policy", "toward", "--episodes", "2", "--out", str(out),
               "--override", "max_steps=20", "--quiet"]
     assert ev.main(second) == 2  # refused: everything as it was
     assert "is not empty" in _err_line(capsys)
-    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert _tree(out) == before
+    assert ev.main(second + ["--overwrite"]) == 2  # a file of someone else's: nothing deleted
+    assert "did not write (notes.txt)" in _err_line(capsys)
+    assert _tree(out) == before
+    (out / "notes.txt").unlink()
     assert ev.main(second + ["--overwrite"]) == 0
-    assert (out / "notes.txt").read_text() == "mine\n"
     assert not (out / "episode.gif").exists() and not (out / "clearance.png").exists()
     assert json.loads((out / "summary.json").read_text())["scenario"] == "sync"
     assert sorted(os.listdir(out / "series")) == ["seed_0.npz", "seed_1.npz"]
     assert ev.main(second + ["--overwrite", "--resume"]) == 2
     assert "not both" in _err_line(capsys)
+
+
+def _table_cli(out, *extra, episodes=1):
+    return ["--table", "--scenario", "sync", "--policy", "toward", "--episodes", str(episodes),
+            "--out", str(out), "--override", "max_steps=5", "--quiet", "--no-plots", *extra]
+
+
+def test_table_resume_refuses_a_directory_holding_no_table(tmp_path, capsys, registry):
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "results.md").write_text("MY NOTES\n")
+    assert ev.main(_table_cli(notes, "--resume")) == 2
+    assert "holds no run of this tool to resume" in _err_line(capsys)
+    assert (notes / "results.md").read_text() == "MY NOTES\n"
+    assert os.listdir(notes) == ["results.md"]
+    # one pair's run is not a table either
+    single = tmp_path / "single"
+    assert ev.main(["--scenario", "sync", "--policy", "toward", "--episodes", "1", "--out",
+                    str(single), "--override", "max_steps=5", "--quiet", "--no-plots"]) == 0
+    before = _tree(single)
+    assert ev.main(_table_cli(single, "--resume")) == 2
+    assert "holds another run (tool 'baselines.evaluate'" in _err_line(capsys)
+    assert _tree(single) == before
+    # a table resumes, a table of other pairs does not
+    table = tmp_path / "table"
+    assert ev.main(_table_cli(table)) == 0
+    assert json.loads((table / "run.json").read_text())["tool"] == ev.TABLE_TOOL
+    assert ev.main(_table_cli(table, "--resume", episodes=2)) == 0
+    assert "| 2 |" in (table / "results.md").read_text()
+    assert ev.main(_table_cli(table, "--resume", "--scenario", "crowd")) == 2
+    assert "holds another run (scenarios" in _err_line(capsys)
+
+
+def test_overwrite_refuses_a_directory_holding_anything_but_this_tools_run(tmp_path, capsys,
+                                                                           registry):
+    # files other tools (and people) wrote, under names this tool also uses
+    proj = tmp_path / "proj"
+    for rel in ("docs/SPEC.md", "results.md", "docs/results/sync/toward/run.json",
+                "docs/results/sync/toward/summary.json", "a/b/series/seed_0.npz"):
+        (proj / rel).parent.mkdir(parents=True, exist_ok=True)
+        (proj / rel).write_text("theirs\n")
+    before = _tree(proj)
+    assert ev.main(_table_cli(proj, "--overwrite")) == 2
+    err = _err_line(capsys)
+    assert "did not write" in err and "docs/SPEC.md" in err and repr(str(proj)) in err
+    assert _tree(proj) == before
+    single = _cli(proj, "--overwrite")
+    assert ev.main(single) == 2 and "did not write" in _err_line(capsys)
+    assert _tree(proj) == before
+    # files laid out as a table's, but no run.json of a table: not this tool's run
+    (proj / "docs").rename(tmp_path / "docs")
+    assert ev.main(_table_cli(proj, "--overwrite")) == 2
+    assert "holds no run of baselines.evaluate --table" in _err_line(capsys)
+    assert sorted(p.name for p in proj.rglob("*") if p.is_file()) == ["results.md",
+                                                                    "seed_0.npz"]
+    # a table and a single run do not overwrite each other ...
+    table, one = tmp_path / "table", tmp_path / "one"
+    assert ev.main(_table_cli(table)) == 0 and ev.main(_cli(one)) == 0
+    kept = _tree(table), _tree(one)
+    assert ev.main(_cli(table, "--overwrite")) == 2 and "did not write" in _err_line(capsys)
+    assert ev.main(_table_cli(one, "--overwrite")) == 2 and "did not write" in _err_line(capsys)
+    assert (_tree(table), _tree(one)) == kept
+    # ... and each replaces its own earlier run, every file of it
+    (table / "sync" / "toward" / "episode.gif").write_bytes(b"GIF89a old")
+    assert ev.main(_table_cli(table, "--overwrite", "--override", "max_steps=6")) == 0
+    assert not (table / "sync" / "toward" / "episode.gif").exists()
+    assert json.loads((table / "run.json").read_text())["overrides"] == {"max_steps": 6}
+
+
+def test_result_files_get_the_mode_a_plain_open_gives(tmp_path, registry):
+    old = os.umask(0o027)
+    try:
+        assert ev.main(_cli(tmp_path / "out", episodes=1)) == 0
+    finally:
+        os.umask(old)
+    modes = {p.relative_to(tmp_path / "out").as_posix(): p.stat().st_mode & 0o777
+             for p in (tmp_path / "out").rglob("*") if p.is_file()}
+    for name in ("run.json", "episodes.csv", "summary.json", "series/seed_2.npz"):
+        assert modes.pop(name) == 0o640, name
+    assert set(modes.values()) == {0o640}  # the plots, series.npz
 
 
 def test_overwrite_clears_every_file_the_tool_writes(tmp_path):
@@ -622,6 +710,21 @@ def test_policy_names_become_safe_path_components(tmp_path):
 def test_bad_seeds_are_a_valueerror_naming_the_seed(seeds):
     with pytest.raises(ValueError, match=r"evaluate: seed must be an integer >= 0, got "):
         ev.evaluate("sync", TowardNeighbours, seeds, overrides={"max_steps": 3}, record=False)
+
+
+@pytest.mark.parametrize("gain, words", [
+    ("k_p=abc", "--gain k_p: expected a real number, got 'abc'"),
+    ("k_p=True", "--gain k_p: expected a real number, got 'True'"),
+    ("k_p=1e400", "passivity: gain k_p must be a finite real number >= 0, got inf"),
+    ("k_p=-1", "passivity: gain k_p must be a finite real number >= 0, got -1"),
+])
+def test_a_bad_gain_exits_2_naming_it_before_any_episode(gain, words, tmp_path, capsys):
+    out = tmp_path / "out"
+    for table in ([], ["--table"]):
+        code = ev.main(["--scenario", "sync", "--policy", "passivity", "--episodes", "1",
+                        "--gain", gain, "--out", str(out), "--quiet", *table])
+        assert code == 2 and words in _err_line(capsys)
+        assert not out.exists() or os.listdir(out) == []
 
 
 @pytest.mark.parametrize("argv, words", [

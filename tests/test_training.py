@@ -196,15 +196,129 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert "learned (tiny_sync)" in text and "| passivity |" in text
     assert (out / "tiny_sync" / "compare_e_p.png").exists()
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
-    # --overwrite replaces this tool's files and keeps a foreign one, even inside an entry folder
+    # --overwrite refuses a foreign file, even inside an entry folder, and deletes nothing
     entry = next(p for p in (out / "tiny_sync").iterdir() if p.is_dir())
     (entry / "notes.txt").write_text("mine")
     (out / "tiny_sync" / "results.md").write_text("stale")
-    rc = compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet",
-                       "--no-plots", "--overwrite"])
-    assert rc == 0 and (entry / "notes.txt").read_text() == "mine"
+    again = ["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet",
+             "--no-plots", "--overwrite"]
+    assert compare.main(again) == 2
+    assert (out / "tiny_sync" / "results.md").read_text() == "stale"
+    # without it, --overwrite replaces every file of the earlier run
+    (entry / "notes.txt").unlink()
+    assert compare.main(again) == 0
     assert "learned (tiny_sync)" in (out / "tiny_sync" / "results.md").read_text()
     assert not (out / "tiny_sync" / "compare_e_p.png").exists()  # deleted, not written again
+
+
+def _files(root):
+    return {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def _compare(out, *extra):
+    from training import compare
+
+    return compare.main(["--policy", "sync", "--episodes", "1", "--out", str(out), "--quiet",
+                         "--no-plots", *extra])
+
+
+def test_compare_resume_refuses_a_directory_holding_no_comparison(tmp_path, capsys):
+    notes = tmp_path / "d"
+    notes.mkdir()
+    (notes / "results.md").write_text("MY NOTES\n")
+    assert _compare(notes, "--resume") == 2
+    assert "holds no run of this tool to resume" in capsys.readouterr().err
+    assert os.listdir(notes) == ["results.md"]
+    assert (notes / "results.md").read_text() == "MY NOTES\n"
+    # a comparison resumes; one of other settings does not
+    out = tmp_path / "cmp"
+    assert _compare(out) == 0
+    before = _files(out)
+    assert _compare(out, "--resume") == 0
+    assert _files(out) == before
+    assert _compare(out, "--resume", "--n-agents", "4") == 2
+    assert "holds another run (n_agents" in capsys.readouterr().err
+    assert _files(out) == before
+
+
+def test_compare_overwrite_refuses_files_of_others_and_deletes_none(tmp_path, capsys):
+    import shutil
+
+    from baselines.evaluate import main as evaluate_main
+
+    # the audit's case: a project folder whose docs hold result files of other runs
+    proj = tmp_path / "proj"
+    shutil.copytree(os.path.join(os.path.dirname(os.path.dirname(__file__)), "docs"),
+                    proj / "docs")
+    before = _files(proj)
+    assert any(p.name in ("summary.json", "results.md") for p in before)
+    assert _compare(proj, "--overwrite") == 2
+    err = capsys.readouterr().err
+    assert "holds files this tool did not write" in err and "docs/SPEC.md" in err
+    assert repr(str(proj)) in err
+    assert _files(proj) == before
+    # baselines.evaluate (one pair, or a table) does not overwrite a comparison ...
+    out = tmp_path / "cmp"
+    assert _compare(out) == 0
+    before = _files(out)
+    for table in ([], ["--table"]):
+        assert evaluate_main(["--scenario", "sync", "--policy", "passivity", "--episodes", "1",
+                              "--out", str(out), "--quiet", "--no-plots", "--overwrite",
+                              *table]) == 2
+        assert "did not write" in capsys.readouterr().err
+        assert _files(out) == before
+    # ... nor a comparison a table
+    table = tmp_path / "table"
+    assert evaluate_main(["--table", "--scenario", "sync", "--policy", "passivity", "--episodes",
+                          "1", "--out", str(table), "--quiet", "--no-plots",
+                          "--override", "max_steps=5"]) == 0
+    kept = _files(table)
+    assert _compare(table, "--overwrite") == 2
+    assert "did not write (results.json)" in capsys.readouterr().err
+    assert _files(table) == kept
+    # files laid out as a comparison's, but no run.json of one: not this tool's run
+    unmarked = tmp_path / "unmarked"
+    shutil.copytree(out, unmarked)
+    (unmarked / "run.json").unlink()
+    kept = _files(unmarked)
+    assert _compare(unmarked, "--overwrite") == 2
+    assert "holds no run of training.compare" in capsys.readouterr().err
+    assert _files(unmarked) == kept
+    # a comparison replaces its own earlier run
+    (out / "sync" / "compare_e_p.png").write_bytes(b"old plot")
+    assert _compare(out, "--overwrite") == 0
+    assert not (out / "sync" / "compare_e_p.png").exists()
+    assert "passivity" in (out / "sync" / "results.md").read_text()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--policy", "sync", "--n-agents", "5"],
+     ["shipped policy 'sync'", "has 4 bodies", "n_agents = 5"]),
+    (["--n-agents", "3"], ["shipped policy 'sync'", "has 4 bodies", "n_agents = 3"]),
+    (["--policy", "crowd", "--n-agents", "1"], ["--n-agents 1", "'n_agents'", ">= 2", "got 1"]),
+    (["--policy", "crowd", "--n-agents", "5", "5"], ["--n-agents: 5 given more than once"]),
+    (["--policy", "crowd", "--policy", "sync", "--n-agents", "8", "4"],
+     ["shipped policy 'sync'", "n_agents = 8"]),
+])
+def test_compare_checks_every_n_agents_before_any_work(argv, words, tmp_path, capsys):
+    from training import compare
+
+    out = tmp_path / "cmp"
+    assert compare.main(argv + ["--episodes", "1", "--out", str(out), "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "==" not in captured.err  # no entry ran
+    assert captured.err.startswith("error: ") and captured.err.count("\n") == 1
+    for w in words:
+        assert w in captured.err, (w, captured.err)
+    assert not out.exists()
+
+
+def test_a_bad_override_leaves_no_out_directory(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = train_main(["--scenario", "sync", "--out", str(out), "--timesteps", "64",
+                     "--override", "n_agents=abc"] + TINY)
+    assert rc == 2 and "'n_agents'" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_the_main_command_runs_without_torch(tmp_path):

@@ -3,7 +3,7 @@ harness, same SPEC 7 metrics. Needs numpy (and matplotlib for plots), not torch.
 
     python -m training.compare                       # every shipped policy, 10 seeds each
     python -m training.compare --scenario crowd --episodes 50 --out runs/compare
-    python -m training.compare --policy nonholonomic_m2 --n-agents 4 5 8 12
+    python -m training.compare --policy nonholonomic_m2 --n-agents 4 8 12
 
 For each shipped policy (:func:`training.shipped.shipped_policies`) on its scenario and config
 overrides, over seeds ``seed .. seed + episodes - 1`` (training starts from seeds of at least
@@ -13,10 +13,14 @@ baseline that accepts the env (``baselines.POLICIES``), and the shipped baseline
 too. One table per policy (success, first time synchronized, time to sync, share of time
 synchronized after first, final errors, collisions, clearance, effort), printed and, with
 ``--out``, written with plots that put learned and analytic on the same axes. ``--out`` is
-checked before anything runs and refused when not empty, unless ``--overwrite`` (deletes only
-what this tool writes) or ``--resume``; each entry's episodes are written as they finish
-(``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents`` also runs every
-entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing).
+checked before anything runs and refused when not empty, unless ``--overwrite`` (replaces an
+earlier comparison there, and is refused if the directory holds anything else) or ``--resume``
+(continues the same comparison, marked by ``OUT/run.json``); each entry's episodes are written
+as they finish (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
+also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
+count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
+4 bodies, so select others with ``--policy`` or ``--scenario``); all checked before anything
+runs.
 """
 from __future__ import annotations
 
@@ -40,6 +44,48 @@ COLUMNS = (
 )
 _PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
         "effort_after_first_sync_share"}
+
+
+#: what ``OUT/run.json`` names as its tool
+TOOL = "training.compare"
+
+
+def out_layout() -> tuple:
+    """Every file this tool writes, relative to ``--out`` (what ``--overwrite`` may find)."""
+    from baselines.evaluate import RUN_LAYOUT
+
+    per_policy = ("results.md", "results.json", "compare_*.png", ".tmp-*") + \
+        tuple("*/" + p for p in RUN_LAYOUT)
+    return ("run.json", "results.md", ".tmp-*") + tuple("*/" + p for p in per_policy) + \
+        tuple("n*/*/" + p for p in per_policy)
+
+
+def check_n_agents(names: list, counts: list) -> None:
+    """``ValueError`` unless each of ``counts`` (``--n-agents``) is given once, is a number of
+    bodies the config allows, and is one that the scenario of every shipped policy of ``names``
+    accepts (a fixed graph refuses any other count)."""
+    from envs.config import build_config
+    from envs.scenarios import make_config
+
+    twice = sorted({k for k in counts if counts.count(k) > 1})
+    if twice:
+        raise ValueError(f"--n-agents: {', '.join(map(str, twice))} given more than once")
+    for k in counts:
+        try:
+            build_config({"n_agents": k})
+        except ValueError as err:
+            raise ValueError(f"--n-agents {k}: {err}") from None
+    for name in names:
+        scenario, overrides, _, _ = shipped_policies()[name]
+        own = make_config(scenario, **overrides).n_agents
+        for k in counts:
+            try:
+                make_config(scenario, **dict(overrides, n_agents=k))
+            except ValueError as err:
+                raise ValueError(
+                    f"--n-agents {k}: shipped policy {name!r} cannot run at n_agents = {k}: its "
+                    f"scenario {scenario!r} has {own} bodies and refuses {k} ({err}); select "
+                    "policies whose scenario takes it with --policy or --scenario") from None
 
 
 def entries(name: str) -> list:
@@ -72,9 +118,8 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     """Evaluate every entry of shipped policy ``name`` on ``seeds``; returns the list of
     ``EvalResult`` / ``NotApplicable`` (``extra``: more config overrides, e.g. ``n_agents``).
     With ``out`` (checked by the caller), each entry's episodes go to ``out/<name>/<entry>/`` as
-    they finish (``resume`` reads back those already there; ``overwrite``: an entry's folder may
-    hold other files, which stay, once the caller has deleted this tool's), then the table and
-    plots."""
+    they finish (``resume`` reads back those already there; ``overwrite`` replaces an earlier
+    run there, as :func:`baselines.evaluate.evaluate` does), then the table and plots."""
     from baselines.evaluate import PolicyNotApplicable, evaluate
     from baselines.output import safe_component
     from baselines.report import NotApplicable
@@ -220,10 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=10, help="seeds per policy (default 10)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--n-agents", type=int, nargs="+", default=None,
-                   help="also run at these numbers of bodies (parameter sharing)")
+                   help="also run at these numbers of bodies (parameter sharing; each once, "
+                        "and one every selected policy's scenario accepts)")
     p.add_argument("--out", default=None, help="write tables and plots here")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace what this tool wrote into --out (nothing else)")
+                   help="replace an earlier comparison in --out (refused if --out holds "
+                        "anything else)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted comparison in --out (runs only missing seeds)")
     p.add_argument("--no-plots", action="store_true")
@@ -253,20 +300,24 @@ def main(argv=None) -> int:
     if args.episodes < 1 or args.seed < 0:
         print("error: --episodes must be >= 1 and --seed >= 0", file=sys.stderr)
         return 2
-    if args.out is not None:
-        from baselines.episode_log import OUT_DEPTH, OUTPUT_PATTERNS
-        from baselines.output import OutputError, prepare_out_dir
+    counts = args.n_agents or []
+    try:  # every argument, then --out, before any episode runs
+        check_n_agents(names, counts)
+        if args.out is not None:
+            from baselines.episode_log import open_run_dir
+            from baselines.output import clear_run
 
-        try:  # before any episode runs
-            prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume,
-                            patterns=OUTPUT_PATTERNS + ("compare_*.png",), depth=OUT_DEPTH + 1)
-        except OutputError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+            if args.overwrite and not args.resume:  # both: open_run_dir refuses them
+                clear_run(args.out, out_layout(), TOOL)
+            open_run_dir(args.out, {"tool": TOOL, "policies": names, "n_agents": counts},
+                         overwrite=args.overwrite, resume=args.resume)
+    except ValueError as err:  # OutputError is a ValueError
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     seeds = range(args.seed, args.seed + args.episodes)
     md = []
     for name in names:
-        extras = [None] + [{"n_agents": n} for n in (args.n_agents or [])]
+        extras = [None] + [{"n_agents": n} for n in counts]
         for extra in extras:
             at = "" if extra is None else f" at n_agents={extra['n_agents']}"
             print(f"== {name}{at}: {len(seeds)} seeds", file=sys.stderr, flush=True)

@@ -62,6 +62,15 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
+def check_env_config(cfg: dict) -> None:
+    """``KeyError``/``ValueError`` naming the field if the env of ``cfg`` (its scenario with its
+    overrides) is not a valid config: checked before ``--out`` is made, so a bad override leaves
+    nothing behind."""
+    from envs.scenarios import make_config
+
+    make_config(cfg["scenario"], **cfg["overrides"])
+
+
 def latest_checkpoint(out: str):
     """``(steps, model path, vecnormalize path)`` of the newest checkpoint, or ``None``."""
     folder = os.path.join(out, "checkpoints")
@@ -218,6 +227,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
           progress_bar: bool = True, verbose: int = 0, command: str | None = None) -> dict:
     """Run the training ``cfg`` (from :func:`training.config.load_config`) into ``out``;
     returns the ``train_info`` dict (see the module docstring for the files)."""
+    check_env_config(cfg)
     prepare_out(out, resume=resume, overwrite=overwrite)
     if resume:
         saved = load_config(os.path.join(out, "config.yaml"))
@@ -373,6 +383,7 @@ def main(argv=None) -> int:
                           timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
                           residual=args.residual, safety_filter=args.safety_filter)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
+        check_env_config(cfg)  # before either backend makes --out
         if args.backend == "rllib":
             from .rllib_train import train as train_rllib
 
