@@ -52,13 +52,9 @@ class Policy:
     #: short name used by ``baselines.make``
     name = "policy"
     #: the gains whose law bounds them more than :data:`ANY_GAIN` does, by name (the same name
-    #: means the same role in every policy)
+    #: means the same role in every policy); a subclass adds its own
     gain_ranges: ClassVar[dict] = {
         "k": GainRange(open_low=True, why="SPEC 5.4: K_i = k I positive definite"),
-        "margin": GainRange(open_low=True, why="the filter keeps d > r + margin > r"),
-        "rate": GainRange(open_low=True, high=1.0, why="the filter's beta in (0, 1]"),
-        "rounds": GainRange(integer=True, why="projection rounds"),
-        "dwell": GainRange(integer=True, why="consecutive calls"),
     }
 
     def __init__(self, env, **gains):

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.csgraph import shortest_path
 
-from .base import (Policy, attitude_term, consensus_term, local_disagreement, project, steering,
-                   twist)
+from .base import (GainRange, Policy, attitude_term, consensus_term, local_disagreement, project,
+                   steering, twist)
 
 
 class _TwoStep(Policy):
@@ -107,6 +107,7 @@ class LocalSwitch:
     """
 
     GAINS = {"switch_on": None, "switch_off": None, "dwell": 10}
+    RANGES = {"dwell": GainRange(integer=True, why="consecutive calls")}
 
     def __init__(self, config, gains: dict):
         diam = graph_diameter(config.graph)
@@ -144,6 +145,8 @@ def graph_diameter(graph) -> int:
 class LocallySwitched:
     """Mixin for a policy whose bodies enter step 2 by a :class:`LocalSwitch` built from its gains
     (list it before the :class:`baselines.base.Policy` subclass)."""
+
+    gain_ranges = {**Policy.gain_ranges, **LocalSwitch.RANGES}
 
     def __init__(self, env, **gains):
         super().__init__(env, **gains)

@@ -25,6 +25,7 @@ close the gap in one step (checked when the filter is built).
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 from numba import njit
@@ -32,7 +33,7 @@ from numba import njit
 from envs.config import real_array
 from envs.core.so3 import exp_coefficients
 
-from .base import Policy, require_sensing, twist
+from .base import GainRange, Policy, require_sensing, twist
 
 
 class SafetyFilter(Policy):
@@ -40,6 +41,12 @@ class SafetyFilter(Policy):
     ``inner=None`` gives the bare filter, whose :meth:`filter_actions` maps padded actions."""
 
     name = "safety_filter"
+    gain_ranges: ClassVar[dict] = {
+        **Policy.gain_ranges,
+        "margin": GainRange(open_low=True, why="the filter keeps d > r + margin > r"),
+        "rate": GainRange(open_low=True, high=1.0, why="the filter's beta in (0, 1]"),
+        "rounds": GainRange(integer=True, why="projection rounds"),
+    }
 
     def __init__(self, env, inner=None, **gains):
         if inner is not None and not callable(getattr(inner, "act_array", None)) and \
