@@ -693,7 +693,7 @@ class BatchSim:
         if a.shape != (E, n, 6):
             raise ValueError(f"BatchSim.step: actions must have shape ({E}, {n}, 6) (envs, "
                              f"bodies, padded action), got {a.shape}")
-        if not np.isfinite(a).all():
+        if _any_not_finite(a.reshape(-1).view(np.int64)):
             e, i = np.argwhere(~np.isfinite(a).all(axis=2))[0]
             raise ValueError(f"BatchSim.step: actions of env {e}, body {i} must be finite, got "
                              f"{a[e, i].tolist()}")
@@ -753,6 +753,18 @@ class BatchSim:
     def synchronized(self) -> np.ndarray:
         """(E,) ``e_p < eps_p and e_R < eps_R`` (SPEC 7)."""
         return (self.e_p < self.cfg.eps_p) & (self.e_R < self.cfg.eps_R)
+
+
+@njit(cache=True, nogil=True)
+def _any_not_finite(bits):
+    """Whether any of the float64 values whose bits are ``bits`` (int64) is NaN or inf: its
+    exponent field all ones. An integer max vectorizes; ``np.isfinite(a).all()`` took 4.5x as
+    long at 1,024 x 10 x 6 (15 vs 3.4 us), and a dot product, BLAS threads beside numba's, made
+    the step 2.3x slower."""
+    top = np.int64(0)
+    for q in range(bits.shape[0]):
+        top = max(top, bits[q] & 0x7FF0000000000000)
+    return top == 0x7FF0000000000000
 
 
 def thread_count(threads, where="BatchSim"):
