@@ -12,9 +12,10 @@ class Unicycle(Policy):
 
     In body coordinates (``h_i`` = body ``x``): ``R_i^T delta_i = a_i = -sum_j w_ij offset_ij``,
     so ``delta_i . h_i = a_x`` and ``theta_nh_i - theta_i`` is the bearing ``atan2(a_y, a_x)`` of
-    ``a_i``, wrapped to (-pi, pi]. Hence ``v_i = -k_p sgn(a_x) |a_i|`` (always towards
-    the neighbours, forward or backward) and ``w_i = k_w atan2(a_y, a_x)`` (turns the heading onto
-    the line of ``delta_i``). ``k_p = k_w = 1`` is the paper's law; the env saturates at
+    ``a_i``. Hence ``v_i = -k_p sgn(a_x) |a_i|`` (always towards the neighbours, forward or
+    backward) and ``w_i = k_w atan2(a_y, a_x)`` (turns the heading onto the line of ``delta_i``),
+    in [-pi, pi): SPEC wraps ``theta_i - theta_nh_i`` to (-pi, pi] before the minus, so with the
+    neighbours dead ahead (``a_y = 0 > a_x``, a bearing of +-pi) the turn is -pi. ``k_p = k_w = 1`` is the paper's law; the env saturates at
     ``v_max``/``w_max`` (direction preserved per part). The ``atan2`` of a zero vector is 0.
     """
 
@@ -38,5 +39,5 @@ class Unicycle(Policy):
         sgn = np.where(a[..., 0] >= 0.0, 1.0, -1.0)
         out[..., 0] = -g["k_p"] * sgn * np.hypot(a[..., 0], a[..., 1])
         bearing = np.arctan2(a[..., 1], a[..., 0])
-        out[..., 5] = g["k_w"] * np.where(bearing <= -np.pi, np.pi, bearing)  # -0.0: keep (-pi, pi]
+        out[..., 5] = g["k_w"] * np.where(bearing >= np.pi, -np.pi, bearing)  # (+-0.0): [-pi, pi)
         return out

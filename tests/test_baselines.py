@@ -136,6 +136,22 @@ def test_unicycle_law_matches_spec_5_3_in_the_world_frame():
     assert np.all(tw[:, 0] * (delta * heading).sum(1) <= 0)  # always towards the neighbours
 
 
+def test_unicycle_turns_by_minus_pi_with_its_neighbour_dead_ahead():
+    """SPEC 5.3 wraps theta_i - theta_nh_i to (-pi, pi] and negates it: w in [-pi, pi), so a
+    neighbour straight ahead (a_y = +0.0 or -0.0, a_x < 0) gives w = -pi, never +pi."""
+    env = rigid_body_sync_v0.parallel_env("unicycle", n_agents=2, graph="complete", w_max=4.0)
+    obs, _ = env.reset(options={"positions": np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]),
+                                "rotations": np.tile(np.eye(3), (2, 1, 1))})
+    L = env.unwrapped.obs_layout
+    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    policy = baselines.make("unicycle", env)
+    for zero in (0.0, -0.0):
+        L.get(ob, "neighbours", "offset")[1, 0, 1] = zero  # a view of ob
+        tw = policy.twists(ob)
+        assert tw[1, 5] == -np.pi and tw[1, 0] == 1.0  # forward, towards body 0
+        assert np.all((-np.pi <= tw[:, 5]) & (tw[:, 5] < np.pi))
+
+
 def test_avoidance_law_is_minus_half_k_times_the_gradient_of_Vc():
     """SPEC 5.4 with v_c = 0: v_i = -(k/2) R_i^T grad_{p_i} V_c, in a state where body-body and
     obstacle repulsion both act."""
