@@ -117,6 +117,8 @@ MIN_DT = 1e-9
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Config) if f.name != "scenario")
 # other libraries' names for a field (PettingZoo's max_cycles, MPE's N), for the error hint
 _ALIASES = {"max_cycles": "max_steps", "N": "n_agents"}
+# names users pass to a constructor that belong elsewhere
+_ELSEWHERE = {"seed": "the seed goes to reset(seed=...)"}
 
 
 def _fail(name, expected, got):
@@ -184,14 +186,21 @@ def _floats(x, kinds="fiu"):
     return None if a is None else a.astype(float)
 
 
-def check_names(overrides: dict) -> None:
-    """Reject any override that is not a config field, suggesting the closest name."""
+def check_names(overrides: dict, arguments: tuple = ()) -> None:
+    """Reject any override that is not a config field, suggesting the closest config field or
+    argument of the caller's own (``arguments``, e.g. ``render_mode``), or where it goes."""
     for key in overrides:
-        if key not in FIELD_NAMES:
-            close = [_ALIASES[key]] if key in _ALIASES else \
-                difflib.get_close_matches(key, FIELD_NAMES, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise KeyError(f"unknown config field {key!r}{hint} Valid fields: {list(FIELD_NAMES)}")
+        if key in FIELD_NAMES:
+            continue
+        if key in _ALIASES:
+            hint = f"; did you mean {_ALIASES[key]!r}?"
+        elif key in _ELSEWHERE:
+            hint = f"; {_ELSEWHERE[key]}"
+        else:
+            close = difflib.get_close_matches(key, FIELD_NAMES + tuple(arguments), n=1)
+            kind = "the argument " if close and close[0] in arguments else ""
+            hint = f"; did you mean {kind}{close[0]!r}?" if close else ""
+        raise KeyError(f"unknown config field {key!r}{hint} Valid fields: {list(FIELD_NAMES)}")
 
 
 def build_config(raw: dict, scenario: str = "custom") -> Config:

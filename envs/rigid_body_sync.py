@@ -83,7 +83,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from .config import real_array
+from .config import check_names, real_array
 from .core.batch import BatchSim, thread_count
 from .scenarios import make_config
 
@@ -139,6 +139,8 @@ class raw_env(ParallelEnv):
         if render_mode is not None and render_mode not in self._BASE_METADATA["render_modes"]:
             raise ValueError(f"render_mode: expected None or one of "
                              f"{self._BASE_METADATA['render_modes']}, got {render_mode!r}")
+        check_names({k: v for k, v in overrides.items() if k != "max_cycles"},
+                    arguments=("scenario", "render_mode", "threads"))
         threads = thread_count(threads, "rigid_body_sync_v0")
         self.config = cfg = _options_config(scenario, overrides)
         self.metadata = dict(self._BASE_METADATA, render_fps=max(1, round(1.0 / cfg.dt)))

@@ -224,6 +224,10 @@ DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # bodies {0, 1} 
     (dict(scenario="rendezvous"), KeyError, ["'rendezvous'", "sync", "crowd"]),
     (dict(max_step=3), KeyError, ["'max_step'", "did you mean 'max_steps'"]),
     (dict(colisions=False), KeyError, ["'colisions'", "did you mean 'collisions'"]),
+    (dict(render_mod="rgb_array"), KeyError,  # not reward_mode: the constructor's own argument
+     ["'render_mod'", "did you mean the argument 'render_mode'"]),
+    (dict(treads=2), KeyError, ["'treads'", "did you mean the argument 'threads'"]),
+    (dict(seed=3), KeyError, ["'seed'", "reset(seed=...)"]),
     (dict(max_steps=3, max_cycles=3), ValueError, ["max_steps", "max_cycles"]),
     (dict(render_mode="rgb"), ValueError, ["render_mode", "rgb_array"]),
 ])
