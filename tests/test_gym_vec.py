@@ -85,6 +85,94 @@ def test_next_step_mode_returns_the_same_starts_one_step_later():
     assert np.array_equal(nxt.step(zeros)[0], same.step(zeros)[0])
 
 
+def same(a, b) -> bool:
+    """``a`` and ``b`` hold the same data: types, keys, shapes, dtypes and values (NaN equal)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray):
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        if a.dtype == object:
+            return all(same(x, y) for x, y in zip(a, b))
+        return np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
+    return a == b
+
+
+class BodyEnv(gym.Env):
+    """Body ``i`` of a one-env SB3 vec env as a single Gymnasium env, giving that slot's own step
+    info: what Gymnasium's ``SyncVectorEnv`` batches. Body 0 steps the shared vec env with
+    ``shared["actions"]`` (set before each vector step); the others read its result."""
+
+    def __init__(self, shared: dict, i: int):
+        self.shared, self.i = shared, i
+        self.observation_space = shared["venv"].observation_space
+        self.action_space = shared["venv"].action_space
+
+    def reset(self, *, seed=None, options=None):
+        sh = self.shared
+        if self.i == 0 and "step" not in sh:  # the first reset; later ones follow an end
+            sh["obs"] = sh["venv"].reset()
+        return sh["obs"][self.i], {}
+
+    def step(self, action):
+        sh = self.shared
+        if self.i == 0:
+            sh["obs"], sh["rewards"], sh["dones"], sh["step"] = sh["venv"].step(sh["actions"])
+        info = dict(sh["step"][self.i])
+        reward = float(sh["rewards"][self.i])
+        if not sh["dones"][self.i]:
+            return sh["obs"][self.i], reward, False, False, info
+        last = info.pop("terminal_observation")
+        truncated = info.pop("TimeLimit.truncated")
+        return last, reward, not truncated, truncated, info
+
+
+def test_same_step_infos_are_gymnasium_sync_vector_envs_over_the_bodies(monkeypatch):
+    """``final_obs`` / ``final_info`` and their masks equal, on every step, what Gymnasium's own
+    ``SyncVectorEnv`` (SAME_STEP) makes of each body's step info."""
+    pytest.importorskip("stable_baselines3")
+    from gymnasium.vector import SyncVectorEnv
+
+    from training import make_vec_env
+    from training.batch_slots import BatchSlots
+
+    monkeypatch.setattr(BatchSlots, "_elapsed", lambda self: 0.25)  # episode["t"] is wall time
+    E, seed, kw = 2, 3, dict(max_steps=12)
+    g = make_gym_vec_env("formation_obstacles", E, seed=seed,
+                         autoreset_mode=AutoresetMode.SAME_STEP, **kw)
+    n = g.n_agents
+    shared = [{"venv": make_vec_env("formation_obstacles", 1, seed=seed + e, **kw)}
+              for e in range(E)]
+    ref = SyncVectorEnv([lambda sh=sh, i=i: BodyEnv(sh, i) for sh in shared for i in range(n)],
+                        autoreset_mode=AutoresetMode.SAME_STEP)
+    assert np.array_equal(g.reset()[0], ref.reset()[0])
+    # env 0's body 0 drives into obstacle 0 (a termination); env 1 runs to the time limit
+    o = g.config.obstacles[0]
+    p = g.sim.p[0].copy()
+    p[0] = o[:3] + np.array([o[3] + 0.3, 0.0, 0.0])
+    for v in (g, shared[0]["venv"]):
+        v.sim.reset(positions=p, rotations=np.tile(np.eye(3), (n, 1, 1)), env_ids=[0])
+    act = np.zeros((g.num_envs, g.action_size))
+    act[0, 0] = -1.0
+    ended = []
+    for _ in range(26):
+        for e, sh in enumerate(shared):
+            sh["actions"] = act[e * n:(e + 1) * n]
+        obs, _, term, trunc, infos = g.step(act)
+        obs_ref, _, term_ref, trunc_ref, infos_ref = ref.step(act)
+        assert np.array_equal(obs, obs_ref)
+        assert np.array_equal(term, term_ref) and np.array_equal(trunc, trunc_ref)
+        final = {k: v for k, v in infos.items() if "final_" in k}
+        assert same(final, infos_ref)  # the reference's other infos are its resets': none
+        ended.append((tuple(sorted(set(np.flatnonzero(term | trunc) // n))), term.any()))
+        if (term | trunc).any():
+            assert same(infos["final_info"]["episode"], infos["episode"])
+    # envs ending apart (masks not all True), by collision and by the time limit
+    assert ((0,), True) in ended and ((1,), False) in ended
+
+
 def test_gymnasium_make_vec_builds_it_and_counts_slots():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # make_vec warns of a missing or bad autoreset_mode

@@ -141,6 +141,62 @@ def test_attribute_access_acts_on_the_shared_batched_env():
         v.get_attr("no_such_thing")
 
 
+def test_out_of_range_indices_raise_index_error_naming_the_index_and_num_envs():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    v = make_vec_env("sync", 2)
+    N = v.num_envs
+    with pytest.raises(IndexError):  # what SB3's own vec env does
+        DummyVecEnv([lambda: __import__("gymnasium").make("CartPole-v1")]).get_attr(
+            "render_mode", indices=[99])
+    calls = {"get_attr": lambda i: v.get_attr("render_mode", indices=i),
+             "set_attr": lambda i: v.set_attr("action_filter", None, indices=i),
+             "env_method": lambda i: v.env_method("seed", 1, indices=i),
+             "env_is_wrapped": lambda i: v.env_is_wrapped(object, indices=i)}
+    for name, call in calls.items():
+        for bad in ([99], 99, [0, N], -N - 1, np.int64(N)):
+            with pytest.raises(IndexError, match=rf"{name}: index {int(np.ravel(bad)[-1])} is "
+                                                 rf"out of range for num_envs = {N}"):
+                call(bad)
+        with pytest.raises(TypeError, match=f"{name}: indices must be"):
+            call([1.5])
+    assert v.get_attr("n_agents", indices=[-1, np.int64(0)]) == [4, 4]  # in range, as a list's
+    assert v.get_attr("n_agents", indices=[]) == []
+
+
+@pytest.mark.parametrize("name", ["batch_size", "n_agents", "config", "num_envs", "slots",
+                                  "action_size", "observation_space", "render_mode", "sim"])
+def test_set_attr_refuses_structural_attributes_naming_them_and_changes_nothing(name):
+    v = make_vec_env("sync", 2)
+    v.reset()
+    before = getattr(v, name)
+    with pytest.raises(AttributeError, match=rf"set_attr: '{name}' is fixed.*settable: "
+                                             rf"\['action_filter'\]"):
+        v.set_attr(name, 5)
+    assert getattr(v, name) is before
+    obs, *_ = v.step(np.zeros((8, 6)))  # the shapes it was built with
+    assert obs.shape == (8, v.observation_space.shape[0])
+
+
+def test_seed_errors_name_seed_and_seed_returns_the_python_int_seeds_each_env_uses():
+    v = make_vec_env("sync", 3)
+    n = v.n_agents
+    for bad in (-1, 2.0, True, "1"):
+        with pytest.raises(ValueError, match=r"^seed: seed must be an integer >= 0"):
+            v.seed(bad)
+    assert v._pending_seed is None  # nothing set on error
+    top = np.uint64(2**64 - 1)
+    seeds = v.seed(top)
+    assert seeds == [2**64 - 1] * n + [2**64] * n + [2**64 + 1] * n
+    assert all(type(s) is int for s in seeds)
+    obs = v.reset()
+    for e in range(3):  # env e restarts from the seed seed() returned for its slots
+        sim = BatchSim(v.config, num_envs=1)
+        sim.reset(seeded_rng(seeds[e * n]))
+        assert np.array_equal(obs[e * n:(e + 1) * n], sim.obs[0])
+    assert v.seed(7) == [7] * n + [8] * n + [9] * n
+
+
 def test_mixed_constraints_are_refused_with_the_bodies_named():
     with pytest.raises(ValueError, match="parameter sharing.*body_0"):
         make_vec_env("nonholonomic", 2, constraints=[0, 1, 2, 1, 0])

@@ -152,7 +152,8 @@ class BatchSlots:
         logging)."""
         sim, cfg, n = self.sim, self.config, self.n_agents
         synced = bool(sim.synchronized[e])
-        success = synced and sim.collisions[e] == 0
+        # a Python bool: Gymnasium's _add_info batches an np.bool_ into an object array
+        success = synced and bool(sim.collisions[e] == 0)
         length = int(sim.t[e])
         first = int(self._first_sync[e])
         metrics = {"success": float(success), "e_p": float(sim.e_p[e]),
@@ -162,6 +163,16 @@ class BatchSlots:
         return {"truncated": bool(sim.truncated[e] and not sim.terminated[e]),
                 "success": success, "length": length,
                 "returns": self._returns[e * n:(e + 1) * n].copy(), "metrics": metrics}
+
+    def _slot_infos(self, e: int, elapsed: float) -> tuple:
+        """``(truncated, infos)`` of env ``e``'s episode that just ended: ``infos[i]`` is body
+        ``i``'s own ``{"episode": {"r": return, "l": length, "t": elapsed}, "is_success": ...}``,
+        body 0's also ``"metrics"``."""
+        end = self._episode_end(e)
+        infos = [{"episode": {"r": float(end["returns"][i]), "l": end["length"], "t": elapsed},
+                  "is_success": end["success"]} for i in range(self.n_agents)]
+        infos[0]["metrics"] = end["metrics"]
+        return end["truncated"], infos
 
     def _elapsed(self) -> float:
         """Seconds since the vector env was built (``episode["t"]``)."""

@@ -16,10 +16,13 @@ E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is 
   ``max_steps`` truncates; a collision at the time limit is a termination), its ``n`` slots
   report it together. ``NEXT_STEP`` (Gymnasium's default, what RLlib's env runners need): the
   next ``step`` ignores those slots' actions and returns the next start with reward 0.
-  ``SAME_STEP`` (the SB3 vec env's): the returned observation is already the next start and
-  ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last one. Either way the starts are
-  the same: each env's next draw from its own stream.
-- episode infos, in the step where env ``e`` ends (Gymnasium's ``_key`` masks mark the slots):
+  ``SAME_STEP`` (the SB3 vec env's): the returned observation is already the next start;
+  ``infos["final_obs"]`` (an object array, ``None`` elsewhere) holds each ended slot's last one and
+  ``infos["final_info"]`` its step info (the episode infos below), batched as Gymnasium's
+  ``SyncVectorEnv`` does (``VectorEnv._add_info``, with ``_final_obs`` / ``_final_info`` masks).
+  Either way the starts are the same: each env's next draw from its own stream.
+- episode infos, in the step where env ``e`` ends (batched by ``VectorEnv._add_info``, its
+  ``_key`` masks marking the slots):
   ``episode`` (``r`` the body's return, ``l`` the length, ``t`` seconds since the env was built,
   as Gymnasium's ``RecordEpisodeStatistics``, so that wrapper is not needed: stacked on top, it
   finds the key taken and raises unless given another ``stats_key``), ``is_success``
@@ -101,51 +104,21 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
         infos = {}
         if ended.any():
             ids = np.flatnonzero(ended)
-            infos = self._end_infos(ids)
+            elapsed = self._elapsed()
+            ends = [(int(e) * n + i, info) for e in ids
+                    for i, info in enumerate(self._slot_infos(int(e), elapsed)[1])]
+            for s, info in ends:  # Gymnasium's own batching, so masks and dtypes are its
+                infos = self._add_info(infos, info, s)
             if self.autoreset_mode == AutoresetMode.SAME_STEP:
-                final = np.zeros(self.slots, dtype=np.bool_)
-                final[np.repeat(ended, n)] = True
-                final_obs = np.empty(self.slots, dtype=object)
-                final_info = np.empty(self.slots, dtype=object)
-                for s in np.flatnonzero(final):
-                    final_obs[s] = obs[s].copy()
-                    final_info[s] = {}
-                infos.update(final_obs=final_obs, _final_obs=final, final_info=final_info,
-                             _final_info=final.copy())
+                for s, info in ends:  # what SyncVectorEnv adds for an env that ended
+                    infos = self._add_info(infos, {"final_obs": obs[s].copy(),
+                                                   "final_info": info}, s)
                 self._restart(ids)
                 for e in ids:
                     obs[e * n:(e + 1) * n] = sim.obs[e]
             else:
                 self._waiting[ids] = True
         return obs, rewards, terminated, truncated, infos
-
-    def _end_infos(self, ids) -> dict:
-        """Gymnasium's batched infos (arrays with ``_key`` masks) for the envs ``ids`` that just
-        ended."""
-        N, n = self.slots, self.n_agents
-        mask = np.zeros(N, dtype=np.bool_)
-        r, l_, t = np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N)
-        success = np.zeros(N, dtype=np.bool_)
-        first = np.zeros(N, dtype=np.bool_)
-        metrics = {}
-        elapsed = self._elapsed()
-        for e in ids:
-            end = self._episode_end(int(e))
-            sl = slice(e * n, (e + 1) * n)
-            mask[sl] = True
-            r[sl] = end["returns"]
-            l_[sl] = end["length"]
-            t[sl] = elapsed
-            success[sl] = end["success"]
-            first[e * n] = True
-            for key, value in end["metrics"].items():
-                metrics.setdefault(key, np.zeros(N))[e * n] = value
-        for key in list(metrics):
-            metrics[f"_{key}"] = first.copy()
-        return {"episode": {"r": r, "l": l_, "t": t, "_r": mask.copy(), "_l": mask.copy(),
-                            "_t": mask.copy()},
-                "_episode": mask, "is_success": success, "_is_success": mask.copy(),
-                "metrics": metrics, "_metrics": first}
 
     def render(self):
         """One RGB frame per simulated env (a tuple; ``render_mode="rgb_array"``)."""

@@ -18,8 +18,13 @@ call steps every env. Semantics are those of SB3's own vector envs:
   stream: training is reproducible and independent of ``num_envs`` per env.
 - ``action_filter``: an optional ``f(obs (E, n, D), padded actions (E, n, 6)) -> padded
   actions`` applied before the step (a residual policy's base action, a safety filter).
-- ``get_attr``/``set_attr``/``env_method``: every slot shares the one batched env, so they act on
-  it (``get_attr("config")``); ``get_images()`` renders each env (``render_mode="rgb_array"``).
+- ``get_attr``/``set_attr``/``env_method``/``env_is_wrapped``: every slot shares the one batched
+  env, so they act on it (``get_attr("config")``); an index outside ``-num_envs .. num_envs - 1``
+  raises ``IndexError`` (as ``DummyVecEnv``'s list does). ``set_attr`` sets only
+  :data:`SETTABLE` (``action_filter``), for all slots at once: every other attribute
+  (``batch_size``, ``n_agents``, ``config``, ``num_envs``, the spaces, ...) shapes the batch and
+  is fixed when the vec env is built. ``get_images()`` renders each env
+  (``render_mode="rgb_array"``).
 
 Parameter sharing needs one action space: bodies with different constraints (different action
 sizes) are refused with an error naming them.
@@ -30,6 +35,9 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .batch_slots import BatchSlots, check_filter, check_seed
+
+#: what ``set_attr`` may set, with the check the constructor applies to it
+SETTABLE = {"action_filter": check_filter}
 
 
 class BatchVecEnv(BatchSlots, VecEnv):
@@ -48,11 +56,13 @@ class BatchVecEnv(BatchSlots, VecEnv):
     # ------------------------------------------------------------------ seeding and reset
     def seed(self, seed: int | None = None) -> list:
         """Env ``e`` restarts from ``seeded_rng(seed + e)`` at the next ``reset()``; returns each
-        slot's env seed (SB3 convention: a list of ``num_envs`` entries)."""
+        slot's env seed, the Python int ``seed + e`` reset() uses (SB3 convention: a list of
+        ``num_envs`` entries)."""
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % 2**32)  # fresh entropy, as SB3 does
-        check_seed(seed)
-        self._pending_seed = int(seed)
+        check_seed(seed, "seed")
+        seed = int(seed)  # an np.uint64 seed + e would wrap at 2**64; reset's Python sum does not
+        self._pending_seed = seed
         return [seed + e for e in range(self.batch_size) for _ in range(self.n_agents)]
 
     def reset(self) -> np.ndarray:
@@ -83,41 +93,62 @@ class BatchVecEnv(BatchSlots, VecEnv):
 
     def _finish(self, e: int, obs, infos, elapsed: float) -> None:
         """Fill the infos of env ``e``'s slots at the end of its episode."""
-        end = self._episode_end(e)
-        n = self.n_agents
-        for i in range(n):
-            s = e * n + i
-            info = infos[s]
-            info["terminal_observation"] = obs[s].copy()
-            info["TimeLimit.truncated"] = end["truncated"]
-            info["episode"] = {"r": float(end["returns"][i]), "l": end["length"], "t": elapsed}
-            info["is_success"] = end["success"]
-        infos[e * n]["metrics"] = end["metrics"]
+        truncated, ends = self._slot_infos(e, elapsed)
+        for i, end in enumerate(ends):
+            s = e * self.n_agents + i
+            infos[s] = dict(end, terminal_observation=obs[s].copy())
+            infos[s]["TimeLimit.truncated"] = truncated
 
     # ------------------------------------------------------------------ attributes
+    def _get_indices(self, indices, who: str = "indices") -> list:
+        """The slots ``indices`` names (``None``: all; an int; or ints), each checked:
+        ``IndexError`` naming it unless ``-num_envs <= i < num_envs``."""
+        if indices is None:
+            return list(range(self.num_envs))
+        many = not isinstance(indices, (int, np.integer))
+        try:
+            given = list(indices) if many else [indices]
+        except TypeError:
+            given = [indices]
+        out = []
+        for i in given:
+            if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
+                raise TypeError(f"{who}: indices must be None, an int or ints (slots), got "
+                                f"{indices!r}")
+            if not -self.num_envs <= i < self.num_envs:
+                raise IndexError(f"{who}: index {int(i)} is out of range for num_envs = "
+                                 f"{self.num_envs} slots")
+            out.append(int(i) % self.num_envs)
+        return out
+
     def get_attr(self, attr_name: str, indices=None) -> list:
-        idx = list(self._get_indices(indices))
+        idx = self._get_indices(indices, "get_attr")
         return [getattr(self, attr_name)] * len(idx)
 
     def set_attr(self, attr_name: str, value, indices=None) -> None:
-        idx = list(self._get_indices(indices))
+        """Set ``attr_name`` (one of :data:`SETTABLE`) for every slot (``indices`` all of
+        them); any other attribute is refused with ``AttributeError`` naming it."""
+        idx = self._get_indices(indices, "set_attr")
         if sorted(idx) != list(range(self.num_envs)):
             raise ValueError("set_attr: every slot shares one batched env; set an attribute for "
                              "all slots (indices=None)")
-        if attr_name.startswith("_") or not hasattr(self, attr_name):
-            raise AttributeError(f"set_attr: {type(self).__name__} has no public attribute "
-                                 f"{attr_name!r}")
-        if attr_name == "action_filter":
-            check_filter(value, "set_attr")
+        if attr_name not in SETTABLE:
+            if attr_name.startswith("_") or not hasattr(self, attr_name):
+                why = f"{type(self).__name__} has no public attribute {attr_name!r}"
+            else:
+                why = (f"{attr_name!r} is fixed when the vec env is built (the batch depends on "
+                       f"it; build another with make_vec_env)")
+            raise AttributeError(f"set_attr: {why}; settable: {sorted(SETTABLE)}")
+        SETTABLE[attr_name](value, "set_attr")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
-        idx = list(self._get_indices(indices))
+        idx = self._get_indices(indices, "env_method")
         result = getattr(self, method_name)(*method_args, **method_kwargs)
         return [result] * len(idx)
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list:
-        return [False] * len(list(self._get_indices(indices)))
+        return [False] * len(self._get_indices(indices, "env_is_wrapped"))
 
     # ------------------------------------------------------------------ rendering
     def get_images(self) -> list:
