@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numba
 import numpy as np
 import pytest
 
@@ -49,6 +50,103 @@ def test_config_defaults_files_and_dotted_settings():
 def test_bad_training_settings_name_the_key(sets, match):
     with pytest.raises((KeyError, ValueError), match=match):
         tc.load_config(tc.config_path("sync"), sets=sets)
+
+
+_SYNC = ["--scenario", "sync"]
+_M1 = ["--scenario", "nonholonomic_m1"]
+_THREADS = numba.config.NUMBA_NUM_THREADS
+
+
+@pytest.mark.parametrize("argv, key, expect", [
+    (_SYNC + ["--set", f"env_threads={_THREADS + 1}"], "env_threads", f"in [1, {_THREADS}]"),
+    (_SYNC + ["--seed", str(2**32)], "seed", "in [0, 4294967295]"),
+    (_SYNC + ["--residual", "nosuchpolicy"], "residual", "'avoidance'"),
+    (_SYNC + ["--set", "residual_scale=abc"], "residual_scale", "> 0"),
+    (_SYNC + ["--set", "residual_scale=0"], "residual_scale", "> 0"),
+    (_M1 + ["--residual", "avoidance"], "residual 'avoidance' does not fit", "holonomic"),
+    (_M1 + ["--set", "baseline=avoidance"], "baseline 'avoidance' does not fit", "holonomic"),
+    (["--scenario", "formation_obstacles", "--override", "n_nearby=0", "--set", "baseline=None"],
+     "safety_filter True does not fit", "no 'nearby' slots"),
+    (_SYNC + ["--set", "baseline=nosuch"], "baseline", "'passivity'"),
+    (_SYNC + ["--set", "ppo.learning_rate=1e400"], "ppo.learning_rate", "finite number > 0"),
+    (_SYNC + ["--set", "ppo.learning_rate=linear:1e400"], "ppo.learning_rate", "linear:"),
+    (_SYNC + ["--set", "ppo.n_steps=0"], "ppo.n_steps", ">= 1"),
+    (_SYNC + ["--set", "ppo.batch_size=abc"], "ppo.batch_size", ">= 2"),
+    (_SYNC + ["--set", "ppo.batch_size=1"], "ppo.batch_size", ">= 2"),
+    (_SYNC + ["--set", "ppo.n_epochs=0"], "ppo.n_epochs", ">= 1"),
+    (_SYNC + ["--set", "ppo.gamma=5"], "ppo.gamma", "in [0, 1]"),
+    (_SYNC + ["--set", "ppo.gae_lambda=-0.5"], "ppo.gae_lambda", "in [0, 1]"),
+    (_SYNC + ["--set", "ppo.clip_range=0"], "ppo.clip_range", "> 0"),
+    (_SYNC + ["--set", "ppo.ent_coef=-0.01"], "ppo.ent_coef", ">= 0"),
+    (_SYNC + ["--set", "ppo.vf_coef=abc"], "ppo.vf_coef", ">= 0"),
+    (_SYNC + ["--set", "ppo.max_grad_norm=0"], "ppo.max_grad_norm", "> 0"),
+    (_SYNC + ["--set", "ppo.target_kl=-1"], "ppo.target_kl", "> 0 or null"),
+    (_SYNC + ["--set", "vec_normalize.clip_obs=-1"], "vec_normalize.clip_obs", "> 0"),
+    (_SYNC + ["--set", "vec_normalize.clip_reward=0"], "vec_normalize.clip_reward", "> 0"),
+    (_SYNC + ["--set", "vec_normalize.norm_obs=1"], "vec_normalize.norm_obs", "true or false"),
+    (_SYNC + ["--set", "policy.log_std_init=abc"], "policy.log_std_init", "finite number"),
+    (_SYNC + ["--set", "policy.log_std_init=1e400"], "policy.log_std_init", "finite number"),
+    (_SYNC + ["--set", "policy.net_arch=[]"], "policy.net_arch", "non-empty list"),
+])
+def test_bad_settings_exit_2_naming_the_key_before_any_output(argv, key, expect, tmp_path,
+                                                              capsys):
+    out = tmp_path / "run"
+    rc = train_main(["--out", str(out), "--timesteps", "64"] + TINY + argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: training config") and err.count("\n") == 1, err
+    assert key in err and expect in err, err
+    assert not out.exists()
+
+
+def test_every_config_key_has_a_rule():
+    def keys(d, where=""):
+        for k, v in d.items():
+            if isinstance(v, dict) and k != "overrides":
+                yield from keys(v, f"{where}{k}.")
+            elif k != "overrides":
+                yield where + k
+
+    assert sorted(keys(tc.DEFAULTS)) == sorted(tc.RULES)
+
+
+def test_settings_at_the_ends_of_their_ranges_are_accepted():
+    cfg = tc.load_config(None, seed=2**32 - 1, sets=[
+        "ppo.gamma=1", "ppo.gae_lambda=0", "ppo.ent_coef=0", "ppo.vf_coef=0", "ppo.n_steps=1",
+        "ppo.batch_size=2", "ppo.target_kl=None", "policy.log_std_init=-3", "max_minutes=None",
+        "ppo.learning_rate=linear:1e-3", "residual=avoidance", "residual_scale=2",
+        "checkpoint_every=0", "eval_seeds=0"])
+    assert cfg["seed"] == 2**32 - 1 and cfg["ppo"]["gamma"] == 1
+
+
+def test_every_shipped_config_passes_the_checks_made_before_output():
+    from training.train import check_env_config
+
+    folder = os.path.dirname(tc.config_path("sync"))
+    for name in sorted(f[:-5] for f in os.listdir(folder) if f.endswith(".yaml")):
+        check_env_config(tc.load_config(tc.config_path(name)))
+
+
+@pytest.mark.parametrize("contents, words", [
+    (None, ["cannot be read", "directory"]),
+    ("ppo: {n_steps: 16\n", ["not valid YAML", "line 2", "from line 1"]),
+    (b"\xff\xfe\x00", ["cannot be read"]),
+])
+def test_an_unreadable_or_malformed_config_file_exits_2_naming_it(contents, words, tmp_path,
+                                                                  capsys):
+    path = tmp_path / "cfg.yaml"
+    if contents is None:
+        path.mkdir()
+    elif isinstance(contents, bytes):
+        path.write_bytes(contents)
+    else:
+        path.write_text(contents)
+    out = tmp_path / "run"
+    assert train_main(["--config", str(path), "--out", str(out)] + TINY) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: training config {str(path)!r}") and err.count("\n") == 1
+    for w in words:
+        assert w in err, (w, err)
+    assert not out.exists()
 
 
 def test_config_names_cannot_leave_the_config_folder():
@@ -140,6 +238,48 @@ def test_out_folder_is_checked_first_and_resume_continues(tiny_run, tmp_path, ca
     assert info["timesteps"] >= 2048 and len(info["segments"]) == 2
     after = open(os.path.join(tiny_run, "curve.csv")).read().splitlines()
     assert after[:len(before)] == before and len(after) > len(before)
+
+
+def test_export_refuses_a_directory_or_a_missing_folder_naming_the_users_path(
+        tiny_run, tmp_path, capsys):
+    from training.export import main as export_main
+
+    folder = tmp_path / "existing"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("mine")
+    assert export_main([tiny_run, "--out", str(folder), "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert f"{str(folder)!r} is a directory" in err and ".tmp" not in err
+    assert os.listdir(folder) == ["notes.txt"] and os.listdir(tmp_path) == ["existing"]
+    missing = tmp_path / "missing" / "x.npz"
+    assert export_main([tiny_run, "--out", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert f"{str(missing)!r}" in err and "does not exist" in err and ".tmp" not in err
+    assert os.listdir(tmp_path) == ["existing"]
+    # a file path is written, and replaced only with --overwrite
+    path = tmp_path / "p.npz"
+    assert export_main([tiny_run, "--out", str(path)]) == 0
+    assert export_main([tiny_run, "--out", str(path)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert export_main([tiny_run, "--out", str(path), "--overwrite"]) == 0
+    assert sorted(os.listdir(tmp_path)) == ["existing", "p.npz"]
+
+
+def test_a_failed_export_write_leaves_no_temp_file_and_the_old_file_intact(tmp_path,
+                                                                           monkeypatch):
+    from training.export import write_policy_file
+
+    path = tmp_path / "policy.npz"
+    path.write_bytes(b"old")
+
+    def fail(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    layers = [(np.ones((2, 3)), np.zeros(2))]
+    with pytest.raises(OSError, match="disk full"):
+        write_policy_file(str(path), layers, None, "tanh", {}, overwrite=True)
+    assert os.listdir(tmp_path) == ["policy.npz"] and path.read_bytes() == b"old"
 
 
 @pytest.mark.parametrize("extra", [["--residual", "avoidance"], ["--safety-filter"]])

@@ -5,14 +5,18 @@ trained well in the first probe: PPO, 32 envs, ``n_steps`` 128, batch 4096, 5 ep
 [64, 64] tanh, ``log_std_init`` -1, lr 3e-4, gamma 0.99, lambda 0.95, no entropy bonus,
 ``VecNormalize`` on observations and rewards, one torch thread). :func:`load_config` reads a YAML
 file over the defaults, applies ``key.sub=value`` overrides and rejects unknown keys (with the
-closest name), so a misspelt hyper-parameter never goes silently unused.
+closest name), so a misspelt hyper-parameter never goes silently unused, and checks every value
+against :data:`RULES` (type and range), so a bad one fails before a run writes anything.
 """
 from __future__ import annotations
 
 import ast
 import copy
 import difflib
+import math
 import os
+from collections.abc import Callable
+from typing import NamedTuple
 
 DEFAULTS: dict = {
     "name": None,  # the shipped policy's name (defaults to the config file's stem)
@@ -92,50 +96,131 @@ def dotted(assignments, what: str = "--set") -> dict:
     return out
 
 
+class Rule(NamedTuple):
+    """What one config key may hold: ``ok(value)`` is true for the values ``expect`` names (a
+    text, or a function giving it)."""
+
+    ok: Callable[[object], bool]
+    expect: str | Callable[[], str]
+
+
+def _integer(lo: int, hi: int | None = None) -> Rule:
+    span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+    return Rule(lambda v: _is_int(v) and lo <= v and (hi is None or v <= hi),
+                f"an integer {span}")
+
+
+def _real(lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False,
+          null: bool = False) -> Rule:
+    """A finite real number (int or float, not bool) from ``lo`` (excluded if ``open_lo``) to
+    ``hi``; ``null``: or ``None``."""
+    if lo == -math.inf:
+        span = ""
+    elif hi < math.inf:
+        span = f" in {'(' if open_lo else '['}{lo:g}, {hi:g}]"
+    else:
+        span = f" {'>' if open_lo else '>='} {lo:g}"
+    return Rule(lambda v: (null and v is None) or (
+        _is_finite(v) and (v > lo if open_lo else v >= lo) and v <= hi),
+        f"a finite number{span}" + (" or null" if null else ""))
+
+
+def _one_of(options) -> Rule:
+    return Rule(lambda v: isinstance(v, str) and v in options, f"one of {list(options)}")
+
+
+def _policies() -> dict:
+    from baselines import POLICIES  # here, not at the top: importing baselines takes ~1 s
+
+    return POLICIES
+
+
+def _learning_rate(v) -> bool:
+    if isinstance(v, str) and v.startswith("linear:"):
+        v = parse_value(v[7:])
+    return _is_finite(v) and v > 0
+
+
+_FLAG = Rule(lambda v: isinstance(v, bool), "true or false")
+_POLICY = Rule(lambda v: v is None or (isinstance(v, str) and v in _policies()),
+               lambda: f"null or one of {list(_policies())} (baselines.POLICIES)")
+
+#: every key of :data:`DEFAULTS` but ``overrides`` (checked as the env's config, by
+#: ``envs.scenarios.make_config``), dotted; ranges are the libraries' meaning of the setting
+RULES: dict = {
+    "name": Rule(lambda v: v is None or (isinstance(v, str) and v != ""),
+                 "a non-empty string or null"),
+    "scenario": Rule(lambda v: isinstance(v, str), "a scenario name (envs.scenarios)"),
+    "baseline": _POLICY,
+    "algo": _one_of(ALGOS),
+    "timesteps": _integer(1),
+    "max_minutes": _real(0, open_lo=True, null=True),
+    "num_envs": _integer(1),
+    # SB3 seeds numpy's legacy generator, which takes seeds below 2**32
+    "seed": _integer(0, 2**32 - 1),
+    "torch_threads": _integer(1),
+    "env_threads": _integer(1),  # numba's thread count caps it: training.train checks that
+    "residual": _POLICY,
+    "residual_scale": _real(0, open_lo=True),
+    "safety_filter": _FLAG,
+    "checkpoint_every": _integer(0),
+    "eval_seeds": _integer(0),
+    "vec_normalize.norm_obs": _FLAG,
+    "vec_normalize.norm_reward": _FLAG,
+    # clip_obs <= 0 clips every normalised observation to one value: the policy would train blind
+    "vec_normalize.clip_obs": _real(0, open_lo=True),
+    "vec_normalize.clip_reward": _real(0, open_lo=True),
+    "ppo.n_steps": _integer(1),
+    # SB3 asserts batch_size > 1 (advantages are normalised per mini-batch)
+    "ppo.batch_size": _integer(2),
+    "ppo.n_epochs": _integer(1),
+    "ppo.learning_rate": Rule(_learning_rate, "a finite number > 0 or 'linear:<start>' (decays "
+                                              "from start > 0 to 0 over timesteps)"),
+    "ppo.gamma": _real(0, 1),  # also VecNormalize's discount of the reward normaliser
+    "ppo.gae_lambda": _real(0, 1),
+    "ppo.clip_range": _real(0, open_lo=True),
+    "ppo.ent_coef": _real(0),
+    "ppo.vf_coef": _real(0),
+    "ppo.max_grad_norm": _real(0, open_lo=True),
+    "ppo.target_kl": _real(0, open_lo=True, null=True),
+    "policy.net_arch": Rule(lambda v: isinstance(v, list) and v != [] and all(
+        _is_int(h) and h > 0 for h in v), "a non-empty list of layer widths (integers >= 1)"),
+    "policy.activation": _one_of(ACTIVATIONS),
+    "policy.log_std_init": _real(),
+}
+
+
 def validate(cfg: dict) -> dict:
-    """Check ``cfg`` (a full config) and return it; errors name the key and what it expects."""
+    """Check ``cfg`` (a full config) against :data:`RULES` and return it; errors name the key
+    and what it expects."""
     _check_keys(cfg, DEFAULTS, "")
-    if cfg["algo"] not in ALGOS:
-        raise ValueError(f"training config: algo must be one of {ALGOS}, got {cfg['algo']!r}")
-    for key in ("timesteps", "num_envs", "torch_threads", "env_threads", "eval_seeds",
-                "checkpoint_every"):
-        v = cfg[key]
-        lo = 0 if key in ("checkpoint_every", "eval_seeds") else 1
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ValueError(f"training config: {key} must be an integer >= {lo}, got {v!r}")
-    mm = cfg["max_minutes"]
-    if mm is not None and (isinstance(mm, bool) or not isinstance(mm, (int, float))
-                           or not mm > 0):
-        raise ValueError(f"training config: max_minutes must be a number > 0 or null, got {mm!r}")
-    if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
-        raise ValueError(f"training config: seed must be an integer >= 0, got {cfg['seed']!r}")
-    if cfg["eval_seeds"] > cfg["seed"]:
-        raise ValueError(f"training config: eval_seeds ({cfg['eval_seeds']}) must stay below the "
-                         f"training seed ({cfg['seed']}): evaluation seeds are 0 .. eval_seeds - 1")
-    lr = cfg["ppo"]["learning_rate"]
-    if not (_positive_number(lr) or (isinstance(lr, str) and lr.startswith("linear:")
-                                    and _positive_number(parse_value(lr[7:])))):
-        raise ValueError(f"training config: ppo.learning_rate must be a number > 0 or "
-                         f"'linear:<start>' (decays to 0 over timesteps), got {lr!r}")
+    for key, rule in RULES.items():
+        section, _, sub = key.rpartition(".")
+        value = cfg[section][sub] if section else cfg[key]
+        if not rule.ok(value):
+            expect = rule.expect() if callable(rule.expect) else rule.expect
+            raise ValueError(f"training config: {key} must be {expect}, got {value!r}")
     if not isinstance(cfg["overrides"], dict):
         raise ValueError(f"training config: overrides must be a mapping of envs.config fields, "
                          f"got {cfg['overrides']!r}")
-    if cfg["policy"]["activation"] not in ACTIVATIONS:
-        raise ValueError(f"training config: policy.activation must be one of {ACTIVATIONS}, got "
-                         f"{cfg['policy']['activation']!r}")
-    arch = cfg["policy"]["net_arch"]
-    if not isinstance(arch, list) or not arch or not all(
-            isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in arch):
-        raise ValueError(f"training config: policy.net_arch must be a list of layer widths, got "
-                         f"{arch!r}")
-    if not isinstance(cfg["safety_filter"], bool):
-        raise ValueError(f"training config: safety_filter must be true or false, got "
-                         f"{cfg['safety_filter']!r}")
+    if cfg["eval_seeds"] > cfg["seed"]:
+        raise ValueError(f"training config: eval_seeds ({cfg['eval_seeds']}) must stay below the "
+                         f"training seed ({cfg['seed']}): evaluation seeds are 0 .. eval_seeds - 1")
     return cfg
 
 
-def _positive_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_finite(x) -> bool:
+    """``x`` an int or float (not bool) of finite float value."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond float range
+        return False
 
 
 def learning_rate(value):
@@ -164,10 +249,7 @@ def load_config(path: str | None = None, *, sets=None, overrides: dict | None = 
     (those that are not ``None``); validated."""
     cfg = copy.deepcopy(DEFAULTS)
     if path is not None:
-        import yaml
-
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f) or {}
+        data = read_yaml(path) or {}
         if not isinstance(data, dict):
             raise ValueError(f"training config {path}: expected a mapping at the top level")
         _check_keys(data, DEFAULTS, "")
@@ -179,6 +261,31 @@ def load_config(path: str | None = None, *, sets=None, overrides: dict | None = 
         cfg["overrides"] = merge(cfg["overrides"], overrides)
     cfg = merge(cfg, {k: v for k, v in top.items() if v is not None})
     return validate(cfg)
+
+
+def read_yaml(path: str):
+    """The contents of the YAML file ``path``; ``ValueError`` naming the file (and the line
+    PyYAML stopped at) if it cannot be read or parsed."""
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            return yaml.safe_load(f)
+    except (OSError, UnicodeDecodeError) as err:
+        why = getattr(err, "strerror", None) or err
+        raise ValueError(f"training config {path!r} cannot be read: {why}") from None
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        context = ""
+        if err.context and err.context_mark:
+            context = (f" ({err.context} from line {err.context_mark.line + 1}, column "
+                       f"{err.context_mark.column + 1})")
+        raise ValueError(f"training config {path!r} is not valid YAML{where}: {err.problem}"
+                         f"{context}") from None
+    except yaml.YAMLError as err:
+        raise ValueError(f"training config {path!r} is not valid YAML: "
+                         f"{' '.join(str(err).split())}") from None
 
 
 def config_path(name: str) -> str:

@@ -6,6 +6,7 @@ The SB3 zip stays beside it for resuming and fine-tuning; the npz is what
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 
@@ -51,9 +52,8 @@ def write_policy_file(path: str, layers: list, norm: dict | None, activation: st
     """``policy.npz`` from an actor's ``layers`` (``[(W, b), ...]``, the last giving the mean
     action), the observation map ``clip((obs - mean) / sqrt(var + epsilon), +-clip)`` (``norm``
     with those keys, or ``None`` for none), the hidden ``activation`` and ``meta``; any backend's
-    exporter ends here. Refuses to replace a file unless ``overwrite``."""
-    if os.path.exists(path) and not overwrite:
-        raise FileExistsError(f"export: {path} exists; pass overwrite=True to replace it")
+    exporter ends here. Refuses what :func:`check_policy_path` refuses."""
+    check_policy_path(path, overwrite)
     arrays = {}
     for k, (W, b) in enumerate(layers):
         arrays[f"w{k}"] = W
@@ -69,10 +69,27 @@ def write_policy_file(path: str, layers: list, norm: dict | None, activation: st
                       epsilon=np.float64(0.0), norm_obs=np.bool_(False))
     arrays["activation"] = np.str_(activation)
     arrays["meta"] = np.str_(json.dumps(meta, sort_keys=True))
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)  # a reader never sees half a file
+    from baselines.output import write_atomic
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_atomic(path, buf.getvalue())  # a reader never sees half a file; no temp file stays
     return path
+
+
+def check_policy_path(path: str, overwrite: bool = False) -> None:
+    """Refuse ``path`` as a policy file to write: a directory (even with ``overwrite``), a file
+    unless ``overwrite``, or a path whose folder does not exist."""
+    if os.path.isdir(path):
+        raise ValueError(f"export: {path!r} is a directory; give the policy file's path "
+                         f"(e.g. {os.path.join(path, 'policy.npz')!r})")
+    if os.path.lexists(path) and not overwrite:
+        raise FileExistsError(f"export: {path!r} exists; pass overwrite=True (--overwrite) to "
+                              f"replace it")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"export: the folder of {path!r} does not exist "
+                                f"({folder!r})")
 
 
 def export_checkpoint(run: str, out: str, steps: int | None = None,
@@ -86,6 +103,7 @@ def export_checkpoint(run: str, out: str, steps: int | None = None,
     from .train import latest_checkpoint, policy_meta
     from .vec_env import make_vec_env
 
+    check_policy_path(out, overwrite)  # before any work
     cfg = load_config(os.path.join(run, "config.yaml"))
     if steps is None:
         found = latest_checkpoint(run)

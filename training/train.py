@@ -17,6 +17,8 @@ versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. e
 which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
 least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
 newest checkpoint up to ``timesteps``) or ``--overwrite`` (clear what this tool wrote there).
+Every setting is checked (:data:`training.config.RULES`, then against the env and this machine)
+before ``--out`` is made.
 
 Timesteps count agent-steps, as SB3 counts slots: one env step of ``n`` bodies is ``n``.
 """
@@ -63,12 +65,35 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
 
 
 def check_env_config(cfg: dict) -> None:
-    """``KeyError``/``ValueError`` naming the field if the env of ``cfg`` (its scenario with its
-    overrides) is not a valid config: checked before ``--out`` is made, so a bad override leaves
-    nothing behind."""
+    """``KeyError``/``ValueError`` naming the key if ``cfg`` does not fit its env or this machine:
+    the env config (scenario and overrides), ``env_threads`` (at most numba's thread count), and
+    the ``residual``/``baseline`` policies and ``safety_filter`` built on the env. Called before
+    ``--out`` is made, so a bad setting leaves nothing behind."""
+    from envs.core.batch import thread_count
     from envs.scenarios import make_config
 
     make_config(cfg["scenario"], **cfg["overrides"])
+    thread_count(cfg["env_threads"],
+                 "training config: env_threads (at most numba.config.NUMBA_NUM_THREADS)")
+    if not (cfg["residual"] or cfg["baseline"] or cfg["safety_filter"]):
+        return
+    import baselines
+    from baselines.safety import SafetyFilter
+    from envs.rigid_body_sync import raw_env
+
+    env = raw_env(cfg["scenario"], **cfg["overrides"])  # what the policies check themselves on
+    for key in ("residual", "baseline", "safety_filter"):
+        if not cfg[key]:
+            continue
+        try:
+            if key == "safety_filter":
+                SafetyFilter.for_env(env)
+            else:
+                baselines.make(cfg[key], env)
+        except ValueError as err:
+            raise ValueError(f"training config: {key} {cfg[key]!r} does not fit scenario "
+                             f"{cfg['scenario']!r} with overrides {cfg['overrides']}: {err}"
+                             ) from None
 
 
 def latest_checkpoint(out: str):
@@ -233,8 +258,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         saved = load_config(os.path.join(out, "config.yaml"))
         saved["timesteps"] = cfg["timesteps"]  # the one setting a resume may change
         cfg = saved
-    else:
-        dump(cfg, os.path.join(out, "config.yaml"))
+        check_env_config(cfg)  # the run may come from another machine (env_threads)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -266,6 +290,8 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
                                             "relu": torch.nn.ReLU}[pol["activation"]])
         model = PPO("MlpPolicy", norm, seed=cfg["seed"], device="cpu", verbose=verbose,
                     policy_kwargs=policy_kwargs, **ppo)
+    if not resume:  # once the model is built: a failure before leaves no run to refuse
+        dump(cfg, os.path.join(out, "config.yaml"))
     model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
     t0 = time.time()
     start = model.num_timesteps
