@@ -12,7 +12,6 @@ num_envs: 32
 # linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
 # exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
 ppo: {learning_rate: 'linear:3e-4'}
-ppo: {learning_rate: 'linear:3e-4'}
 # This is the shipped run's config. A second run with effort_weight 0.05 succeeded in 18 of 20
 # starts behind the filter, took 20 s instead of 7 s and used as much effort: see
 # docs/RESULTS.md.
