@@ -1,0 +1,148 @@
+"""A policy file is checked whole when it is loaded (training/policy.py): a damaged one raises
+one ValueError naming the file, the entry and what it must be, before anything acts."""
+import json
+import os
+import re
+
+import numpy as np
+import pytest
+
+from envs import rigid_body_sync_v0
+from training import load_policy
+from training.policy import META_KEYS, PolicyFileError, read_policy_file
+from training.shipped import POLICY_DIR, shipped_policies
+
+SYNC = os.path.join(POLICY_DIR, "sync", "policy.npz")
+
+
+@pytest.fixture(scope="module")
+def arrays():
+    with np.load(SYNC, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+@pytest.fixture(scope="module")
+def env():
+    return rigid_body_sync_v0.parallel_env("sync")
+
+
+def with_meta(arrays, **change):
+    meta = json.loads(str(arrays["meta"]))
+    meta.update(change)
+    for key in [k for k, v in change.items() if v is KeyError]:
+        del meta[key]
+    return np.str_(json.dumps(meta))
+
+
+def nan_at(x, index):
+    x = x.copy()
+    x[index] = np.nan
+    return x
+
+
+# each: what to change (None drops the array), the message it must give
+DAMAGE = {
+    "w0 three columns short": (lambda a: {"w0": a["w0"][:, :-3]},
+                               r"w0 must have 46 columns \(the obs size of meta\['layout'\]\)"),
+    "w1 missing rows": (lambda a: {"w1": a["w1"][:-5]}, r"w1 must have 64 rows"),
+    "b0 one short": (lambda a: {"b0": a["b0"][:-1]}, r"b0 must have shape \(64,\)"),
+    "w0 3-D": (lambda a: {"w0": a["w0"][..., None]}, r"w0 must be a 2-D matrix"),
+    "obs_mean of length 5": (lambda a: {"obs_mean": a["obs_mean"][:5]},
+                             r"obs_mean must have shape \(46,\)"),
+    "a NaN weight": (lambda a: {"w1": nan_at(a["w1"], (3, 7))},
+                     r"w1 must be finite, got nan at index \(3, 7\)"),
+    "obs_var < 0": (lambda a: {"obs_var": a["obs_var"] - 1.0}, r"obs_var must be >= 0"),
+    "clip_obs NaN": (lambda a: {"clip_obs": np.float64(np.nan)},
+                     r"clip_obs must be a finite number > 0"),
+    "clip_obs 0": (lambda a: {"clip_obs": np.float64(0.0)}, r"clip_obs must be"),
+    "epsilon < 0": (lambda a: {"epsilon": np.float64(-1e-8)}, r"epsilon must be >= 0"),
+    "no variance to divide by": (lambda a: {"obs_var": np.zeros(46), "epsilon": np.float64(0)},
+                                 r"obs_var \+ epsilon must be > 0"),
+    "unknown activation": (lambda a: {"activation": np.str_("gelu")},
+                           r"activation must be one of \['relu', 'tanh'\]"),
+    "meta not JSON": (lambda a: {"meta": np.str_("{not json")}, r"meta must be a JSON object"),
+    "meta a list": (lambda a: {"meta": np.str_("[1, 2]")}, r"meta must be a JSON object"),
+    "b1 missing": (lambda a: {"b1": None}, r"the archive must hold array 'b1'"),
+    "obs_var missing": (lambda a: {"obs_var": None}, r"the archive must hold array 'obs_var'"),
+    "a layer past a gap": (lambda a: {"b3": a["b2"]}, r"array 'b3' must continue the layer"),
+    "meta without layout": (lambda a: {"meta": with_meta(a, layout=KeyError)},
+                            r"meta must have key 'layout'"),
+    "meta layout broken": (lambda a: {"meta": with_meta(a, layout={"nearby": 3})},
+                           r"meta\['layout'\] must be an observation layout"),
+    "meta obs_size off": (lambda a: {"meta": with_meta(a, obs_size=40)},
+                          r"meta\['obs_size'\] must be 46"),
+    "meta action_size off": (lambda a: {"meta": with_meta(a, action_size=5)},
+                             r"w2 must have 5 rows \(meta\['action_size'\]\)"),
+    "unknown residual": (lambda a: {"meta": with_meta(a, residual="nobody")},
+                         r"meta\['residual'\] must be null or a scripted policy"),
+    "residual_scale NaN": (lambda a: {"meta": with_meta(a, residual_scale=float("nan"))},
+                           r"meta\['residual_scale'\] must be a finite number >= 0"),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGE))
+def test_a_damaged_policy_file_is_refused_at_load_naming_the_file_and_entry(case, arrays, env,
+                                                                         tmp_path):
+    change, message = DAMAGE[case]
+    damaged = dict(arrays)
+    for key, value in change(arrays).items():
+        if value is None:
+            del damaged[key]
+        else:
+            damaged[key] = value
+    path = str(tmp_path / "policy.npz")
+    np.savez(path, **damaged)
+    with pytest.raises(PolicyFileError, match=rf"^policy file {re.escape(path)}: {message}"):
+        load_policy(path, env)
+    with pytest.raises(ValueError, match=message):  # read_policy_file alone checks as much
+        read_policy_file(path, required=META_KEYS)
+
+
+@pytest.mark.parametrize("kind", ["npy", "text", "empty", "truncated zip"])
+def test_a_file_that_is_not_an_npz_archive_is_refused_naming_it(kind, arrays, env, tmp_path):
+    path = str(tmp_path / "policy.npz")
+    if kind == "npy":
+        with open(path, "wb") as f:
+            np.save(f, arrays["w0"])
+    elif kind == "text":
+        with open(path, "w") as f:
+            f.write("w0 = [[1, 2], [3, 4]]\n")
+    elif kind == "empty":
+        open(path, "wb").close()
+    else:
+        with open(SYNC, "rb") as f:
+            head = f.read(300)
+        with open(path, "wb") as f:
+            f.write(head)
+    got = {"npy": r"an \.npy file", "text": r"a file starting b'w0 = \['",
+           "empty": "a file starting b''", "truncated zip": "BadZipFile"}[kind]
+    with pytest.raises(PolicyFileError, match=rf"^policy file {re.escape(path)}: the file "
+                                              rf"must be an \.npz archive .*, got {got}"):
+        load_policy(path, env)
+
+
+def test_every_shipped_policy_file_passes_the_checks():
+    shipped = shipped_policies()
+    assert "sync" in shipped
+    for name, (_, _, folder, _) in shipped.items():
+        mlp, meta = read_policy_file(os.path.join(folder, "policy.npz"), required=META_KEYS)
+        assert mlp.obs_size == meta["obs_size"] and mlp.action_size == meta["action_size"], name
+
+
+def test_a_file_without_normalization_loads_and_acts_finitely(arrays, env, tmp_path):
+    """export's no-normalization form: ``norm_obs`` off, ``clip_obs`` inf, ``epsilon`` 0."""
+    plain = dict(arrays, norm_obs=np.bool_(False), clip_obs=np.float64(np.inf),
+                 epsilon=np.float64(0.0), obs_mean=np.zeros(46), obs_var=np.ones(46))
+    path = str(tmp_path / "policy.npz")
+    np.savez(path, **plain)
+    policy = load_policy(path, env)
+    obs, _ = env.reset(seed=0)
+    actions = policy.act(obs)
+    assert all(np.isfinite(a).all() for a in actions.values())
+
+
+def test_a_missing_path_is_still_file_not_found(env, tmp_path):
+    with pytest.raises(FileNotFoundError, match="no policy file"):
+        load_policy(str(tmp_path), env)  # a folder without policy.npz
+    with pytest.raises(FileNotFoundError, match="no policy file"):
+        load_policy(str(tmp_path / "nothing.npz"), env)
