@@ -282,6 +282,15 @@ def test_bad_construction_arguments_raise(bad):
         make_vec_env("sync", kw.pop("num_envs"), **kw)
 
 
+@pytest.mark.parametrize("typo, meant", [("render_mod", "render_mode"), ("num_env", "num_envs"),
+                                         ("sead", "seed"), ("action_filer", "action_filter")])
+def test_a_misspelt_constructor_argument_is_named_as_an_argument(typo, meant):
+    """Not as the nearest config field (render_mod is closer to no field than to the argument
+    render_mode; reward_mode was suggested before)."""
+    with pytest.raises(KeyError, match=f"'{typo}'; did you mean the argument '{meant}'"):
+        make_vec_env("sync", 2, **{typo: 1})
+
+
 def test_get_images_renders_every_env():
     pytest.importorskip("matplotlib")
     v = make_vec_env("formation_obstacles", 2, render_mode="rgb_array")

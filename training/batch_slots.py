@@ -10,10 +10,12 @@ It imports neither SB3 nor Gymnasium.
 """
 from __future__ import annotations
 
+import inspect
 import time
 
 import numpy as np
 
+from envs.config import check_names
 from envs.core.batch import BatchSim, seeded_rng
 from envs.rigid_body_sync import raw_env
 
@@ -34,6 +36,10 @@ class BatchSlots:
             raise ValueError(f"{who}: render_mode must be None or 'rgb_array', got "
                              f"{render_mode!r}")
         check_filter(action_filter, who)
+        # a misspelt argument of the constructor is named as one, not as a config field
+        own = [a for a, prm in inspect.signature(type(self).__init__).parameters.items()
+               if a != "self" and prm.kind is not prm.VAR_KEYWORD]
+        check_names({k: v for k, v in overrides.items() if k != "max_cycles"}, tuple(own))
         template = raw_env(scenario, render_mode=render_mode, **overrides)
         self.config = cfg = template.config
         self.scenario = scenario
