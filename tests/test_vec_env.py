@@ -285,8 +285,7 @@ def test_bad_construction_arguments_raise(bad):
 @pytest.mark.parametrize("typo, meant", [("render_mod", "render_mode"), ("num_env", "num_envs"),
                                          ("sead", "seed"), ("action_filer", "action_filter")])
 def test_a_misspelt_constructor_argument_is_named_as_an_argument(typo, meant):
-    """Not as the nearest config field (render_mod is closer to no field than to the argument
-    render_mode; reward_mode was suggested before)."""
+    """Not as the nearest config field (render_mod used to suggest reward_mode)."""
     with pytest.raises(KeyError, match=f"'{typo}'; did you mean the argument '{meant}'"):
         make_vec_env("sync", 2, **{typo: 1})
 
