@@ -7,14 +7,13 @@ import json
 import os
 
 from .episode_metrics import ROW_FIELDS, EpisodeSeries, row_from_strings
-from .output import OutputError, append_csv_row, prepare_out_dir, read_csv_rows
+from .output import OutputError, append_csv_row, clear_run, prepare_out_dir, read_csv_rows
 from .report import jsonable, seed_text, write_text
 
-#: every file this tool writes into an output directory: what ``--overwrite`` deletes
-OUTPUT_PATTERNS = ("run.json", "summary.json", "episodes.csv", "series.npz", "seed_*.npz",
-                   "position_error.png", "attitude_error.png", "clearance.png", "potential.png",
-                   "trajectory.png", "episode.gif", "results.md", "results.json", ".tmp-*")
-OUT_DEPTH = 3  # OUT/<scenario>/<policy>/series/
+#: the files of one run, relative to its directory: all that ``--overwrite`` may find there
+RUN_LAYOUT = ("run.json", "summary.json", "episodes.csv", "series.npz", "series/seed_*.npz",
+              "series/.tmp-*", "position_error.png", "attitude_error.png", "clearance.png",
+              "potential.png", "trajectory.png", "episode.gif", ".tmp-*")
 
 
 def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> dict:
@@ -25,11 +24,17 @@ def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> di
     return json.loads(json.dumps(jsonable(ident), allow_nan=False))
 
 
-def open_run_dir(path: str, identity: dict, *, overwrite: bool, resume: bool) -> None:
-    """Check ``path`` (:func:`baselines.output.prepare_out_dir`), refuse to resume a different
-    run, and write ``run.json``."""
-    prepare_out_dir(path, overwrite=overwrite, resume=resume, patterns=OUTPUT_PATTERNS,
-                    depth=OUT_DEPTH)
+def open_run_dir(path: str, identity: dict, layout: tuple = RUN_LAYOUT, *, overwrite: bool,
+                 resume: bool) -> None:
+    """Check ``path`` (:func:`baselines.output.prepare_out_dir`); with ``overwrite``, first
+    delete the earlier run of ``identity["tool"]`` there, files ``layout``
+    (:func:`baselines.output.clear_run`); refuse to resume a different run; write ``run.json``."""
+    if overwrite and resume:
+        raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
+    if overwrite:
+        clear_run(path, layout, identity["tool"])
+    else:
+        prepare_out_dir(path, resume=resume)
     run_file = os.path.join(path, "run.json")
     if os.path.exists(run_file):
         with open(run_file, encoding="utf-8") as f:

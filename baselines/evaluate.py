@@ -47,16 +47,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import GainError
-from .episode_log import OUTPUT_PATTERNS, EpisodeLog, open_run_dir, run_identity
+from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
-from .output import OutputError, clear_run, prepare_out_dir, safe_component  # noqa: F401
+from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401
 from .report import (NotApplicable, jsonable, markdown_table, plain, progress_line, seed_text,
                      summary_lines, write_text)
 
-#: the files of one run, relative to its directory: all that ``--overwrite`` may find there
-RUN_LAYOUT = tuple(p for p in OUTPUT_PATTERNS if p not in ("seed_*.npz", "results.md",
-                                                          "results.json")) + \
-    ("series/seed_*.npz", "series/.tmp-*")
 #: what ``run.json`` of a table (``--table``, several pairs) names as its tool
 TABLE_TOOL = "baselines.evaluate --table"
 #: the files of a table: its own, then each pair's run in ``<scenario>/<policy>/``
@@ -183,8 +179,6 @@ class EvalResult:
         empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or,
         with ``overwrite``, another run of this tool and nothing else (which is deleted); else
         :class:`baselines.output.OutputError`."""
-        if overwrite:
-            clear_run(out, RUN_LAYOUT, self.identity()["tool"])
         open_run_dir(out, self.identity(), overwrite=overwrite, resume=not overwrite)
         written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
         self.to_json(written[0])
@@ -346,8 +340,6 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
         cfg = env.unwrapped.config
         out = None if out_for is None else out_for(name)
         identity = run_identity(scenario, name, overrides, gains)
-        if out is not None and overwrite and not resume:  # both: EpisodeLog refuses them
-            clear_run(out, RUN_LAYOUT, identity["tool"])
         log = None if out is None else EpisodeLog(out, identity, seeds, overwrite=overwrite,
                                                   resume=resume)
         if workers is not None:
@@ -470,9 +462,7 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
         identity = json.loads(json.dumps(jsonable({
             "tool": TABLE_TOOL, "scenarios": scenarios, "policies": [_key(p) for p in policies],
             "overrides": overrides or {}, "gains": gains or {}}), allow_nan=False))
-        if overwrite and not resume:  # both: open_run_dir refuses them
-            clear_run(out, TABLE_LAYOUT, TABLE_TOOL)
-        open_run_dir(out, identity, overwrite=overwrite, resume=resume)
+        open_run_dir(out, identity, TABLE_LAYOUT, overwrite=overwrite, resume=resume)
     used = set()  # pair directories taken, so that two equal safe names do not share one
     results = []
     for sc in scenarios:

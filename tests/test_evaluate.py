@@ -646,7 +646,7 @@ def test_result_files_get_the_mode_a_plain_open_gives(tmp_path, registry):
 
 
 def test_overwrite_clears_every_file_the_tool_writes(tmp_path):
-    from baselines.output import prepare_out_dir
+    from baselines.output import clear_run
 
     one, table = tmp_path / "one", tmp_path / "table"
     res = ev.evaluate("formation_obstacles", TowardNeighbours, [0, 1],
@@ -664,9 +664,10 @@ def test_overwrite_clears_every_file_the_tool_writes(tmp_path):
     res.gif(str(one / "episode.gif"), renderer_factory=Blank)
     ev.results_table(["formation_obstacles"], [TowardNeighbours], episodes=1,
                      overrides={"max_steps": 5}, out=str(table), progress=False)
-    for out in (one, table):
+    for out, layout, tool in ((one, ev.RUN_LAYOUT, "baselines.evaluate"),
+                              (table, ev.TABLE_LAYOUT, ev.TABLE_TOOL)):
         assert len(list(out.rglob("*.*"))) >= 4
-        prepare_out_dir(str(out), overwrite=True, patterns=ev.OUTPUT_PATTERNS, depth=3)
+        clear_run(str(out), layout, tool)
         assert os.listdir(out) == []
 
 

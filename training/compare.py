@@ -305,12 +305,9 @@ def main(argv=None) -> int:
         check_n_agents(names, counts)
         if args.out is not None:
             from baselines.episode_log import open_run_dir
-            from baselines.output import clear_run
 
-            if args.overwrite and not args.resume:  # both: open_run_dir refuses them
-                clear_run(args.out, out_layout(), TOOL)
             open_run_dir(args.out, {"tool": TOOL, "policies": names, "n_agents": counts},
-                         overwrite=args.overwrite, resume=args.resume)
+                         out_layout(), overwrite=args.overwrite, resume=args.resume)
     except ValueError as err:  # OutputError is a ValueError
         print(f"error: {err}", file=sys.stderr)
         return 2
