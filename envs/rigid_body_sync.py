@@ -248,13 +248,8 @@ class raw_env(ParallelEnv):
             rng, seed_used = seeding.np_random(seed)
         else:
             rng, seed_used = self.np_random, self._np_random_seed
-        saved = rng.bit_generator.state
-        try:
-            self._sim.reset(rng, positions=positions, rotations=rotations)
-        except ValueError:
-            # a rejected start must not consume randomness (the sim samples the missing half)
-            rng.bit_generator.state = saved
-            raise
+        # a rejected start consumes no randomness: BatchSim.reset puts the generator back
+        self._sim.reset(rng, positions=positions, rotations=rotations)
         self._np_random, self._np_random_seed = rng, seed_used
         self.agents = list(self.possible_agents)
         self._started = True

@@ -8,8 +8,8 @@ import pytest
 
 from envs import SCENARIOS, make_config
 from envs.core.batch import BatchSim, seeded_rng
-from envs.core.initial import (SITE_LIMIT, lattice_sites, pose_problem, sample_poses,
-                                sample_starts)
+from envs.core.initial import (SITE_LIMIT, _build, lattice_sites, pose_problem, sample_poses,
+                                sample_starts, start_always_valid)
 from envs.core.so3 import exp_so3, random_rotations, rotation_angle
 
 SEEDS = range(100)
@@ -294,7 +294,7 @@ def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
 ])
 def test_configs_on_which_every_reset_fails_say_which_field_to_change(overrides, words):
     """Item 18: a start that cannot be drawn names the field, before drawing where decidable;
-    the batch keeps its state."""
+    the batch and the generator keep their states."""
     try:
         cfg = make_config("sync", **overrides)
     except ValueError as err:  # decidable without drawing: refused where the config is built
@@ -302,11 +302,14 @@ def test_configs_on_which_every_reset_fails_say_which_field_to_change(overrides,
         return
     sim = BatchSim(cfg, 2)
     before = sim.p.copy()
+    rng = seeded_rng(0)
+    drawn = rng.bit_generator.state
     with pytest.raises(ValueError) as err:
-        sim.reset(seeded_rng(0))
+        sim.reset(rng)
     for w in words:
         assert w in str(err.value)
     assert np.array_equal(sim.p, before)
+    assert rng.bit_generator.state == drawn  # nothing drawn either
 
 
 def test_overlapping_starts_are_allowed_when_collisions_are_off():
@@ -325,3 +328,80 @@ def test_overlapping_starts_are_allowed_when_collisions_are_off():
     # an obstacle still counts when collisions are off
     obst = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 0.5)])
     assert "inside obstacle 0" in pose_problem(obst, p, R)
+
+
+def _ring_bound(n, radius, j):
+    return 2.0 * radius * (1.0 - j) * np.sin(np.pi * (1.0 - 2.0 * j) / n)
+
+
+@pytest.mark.parametrize("n, radius, j, planar", [(2, 1.0, 0.3, False), (5, 2.0, 0.1, True),
+                                                  (8, 1.0, 0.3, False), (40, 7.0, 0.45, False)])
+def test_the_ring_bound_of_start_always_valid_is_its_worst_case(n, radius, j, planar):
+    """The ring's closest possible pair (two neighbours jittered towards each other, both at the
+    smallest radius, at one height) is exactly the bound, and ``start_always_valid`` holds just
+    below a collision radius of that distance and fails just above it."""
+    m = 1
+    ring = np.zeros((m, 3, n))
+    ring[0, 0, 0], ring[0, 0, 1] = j, -j  # body 0 forward, body 1 back: closest
+    ring[0, 1] = -j
+    ring[0, 2] = 0.3 * j
+    draws = (None, None, np.array([0.4]), ring, np.ones((m, n, 3)), np.zeros((m, n)))
+    base = make_config("unicycle" if planar else "sync", n_agents=n, graph="ring", init="ring",
+                       init_radius=radius, init_jitter=j, collisions=True, offsets="circle",
+                       collision_radius=0.01, avoidance_radius=0.02)
+    assert base.planar is planar
+    p, _ = _build(base, draws, None)
+    d = np.linalg.norm(p[0, 0] - p[0, 1])
+    bound = _ring_bound(n, radius, j)
+    assert d == pytest.approx(bound, rel=1e-12)
+    for r, ok in ((bound * 0.999, True), (bound * 1.001, False)):
+        cfg = dataclasses.replace(base, collision_radius=r, avoidance_radius=2 * r)
+        assert start_always_valid(cfg) is ok
+        assert (pose_problem(cfg, p[0], np.tile(np.eye(3), (n, 1, 1))) is None) is ok
+
+
+@pytest.mark.parametrize("where", ["outside", "inside", "above"])
+def test_the_obstacle_bound_of_start_always_valid_is_the_annulus_distance(where):
+    """An obstacle whose surface is just more (less) than r from the ring's solid annulus of
+    radii ``R (1 +- j)`` and heights ``+- j R`` passes (fails)."""
+    radius, j, r, rho = 3.0, 0.2, 0.1, 0.5
+    gap = rho + r
+    centre = {"outside": (radius * (1 + j) + gap, 0.0, 0.0),
+              "inside": (radius * (1 - j) - gap, 0.0, 0.0),
+              "above": (radius, 0.0, j * radius + gap)}[where]
+    direction = np.array({"outside": (1, 0, 0), "inside": (-1, 0, 0), "above": (0, 0, 1)}[where],
+                         float)
+    for shift, ok in ((1e-6, True), (-1e-6, False)):
+        c = np.array(centre) + shift * direction
+        cfg = make_config("sync", n_agents=5, graph="ring", init="ring", init_radius=radius,
+                          init_jitter=j,
+                          collision_radius=r, avoidance_radius=2 * r,
+                          obstacles=[(*c.tolist(), rho)])
+        assert start_always_valid(cfg) is ok
+
+
+def test_starts_of_a_config_that_is_always_valid_are_never_retried():
+    """Where ``start_always_valid`` holds by a hair, 4,000 drawn starts all pass their first
+    check (no retry), and where it fails by a hair some are retried: the bound is sufficient and
+    near-tight."""
+    n, radius, j = 6, 1.0, 0.45
+    bound = _ring_bound(n, radius, j)
+    checks = []
+    for r, always in ((bound * 0.99, True), (bound * 3.0, False)):
+        cfg = make_config("sync", n_agents=n, graph="ring", init="ring", init_radius=radius,
+                          init_jitter=j, collisions=True, offsets="circle", formation_spacing=2.0,
+                          collision_radius=r, avoidance_radius=2 * r)
+        assert start_always_valid(cfg) is always
+        calls = []
+
+        def check(idx, P, R, cfg=cfg, calls=calls):
+            calls.append(len(idx))
+            return np.array([pose_problem(cfg, P[k], R[k]) is None for k in range(len(idx))])
+
+        try:
+            sample_starts(cfg, [seeded_rng(s) for s in range(4000)], check=check)
+        except ValueError:
+            pass  # some env found no start at all: it was retried
+        checks.append(calls)
+    assert checks[0] == [4000]
+    assert len(checks[1]) > 1

@@ -315,3 +315,94 @@ def test_supersuit_recipe_runs_on_the_parallel_env():
         obs, rew, dones, infos = venv.step(np.zeros((8, 6), np.float32))
     assert dones.all() and "terminal_observation" in infos[0]
     PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1).learn(64)
+
+
+#: a ring start that validates but often cannot be drawn: bodies 0.74 apart at most ~0.77
+_FRAGILE = dict(n_agents=8, graph="ring", collisions=True, collision_radius=0.74,
+                avoidance_radius=1.48, offsets="circle", formation_spacing=1.48, init="ring",
+                init_radius=1.0, init_jitter=0.3, max_steps=3)
+
+
+def _vec_state(v):
+    """Everything a step or a restart may change, copied."""
+    kept = [a.copy() for a in v.sim._state_arrays()]
+    kept += [v._returns.copy(), v._min_clear.copy(), v._first_sync.copy(),
+             getattr(v, "_waiting", np.zeros(1, bool)).copy()]
+    return kept, [g.bit_generator.state for g in v._rngs]
+
+
+@pytest.mark.parametrize("make", ["sb3", "gymnasium next_step", "gymnasium same_step"])
+def test_a_step_whose_auto_reset_cannot_draw_a_start_raises_and_changes_nothing(make):
+    """An env's restart that finds no valid start in 100 tries raises from ``step``; the step is
+    undone (every env's state, the episode records and the generators), so the same step fails
+    again the same way instead of leaving envs stepped, or ended and never restarted."""
+    from gymnasium.vector import AutoresetMode
+
+    from training import make_gym_vec_env
+
+    def build(seed):
+        if make == "sb3":
+            v = make_vec_env("sync", 3, seed=seed, **_FRAGILE)
+            v.reset()
+            return v, lambda a: v.step(a)
+        mode = AutoresetMode.NEXT_STEP if "next" in make else AutoresetMode.SAME_STEP
+        v = make_gym_vec_env("sync", 3, seed=seed, autoreset_mode=mode, **_FRAGILE)
+        v.reset(seed=seed)
+        return v, lambda a: v.step(a)
+
+    failed = 0
+    for seed in range(40):
+        try:
+            v, step = build(seed)
+        except ValueError:
+            continue  # the first reset found no start: not the case under test
+        zero = np.zeros((v.num_envs, v.action_size))
+        for _ in range(8):
+            before = _vec_state(v)
+            try:
+                step(zero)
+            except ValueError as err:
+                assert "could not draw valid initial poses" in str(err)
+                after = _vec_state(v)
+                assert after[1] == before[1]  # the generators
+                assert all(np.array_equal(a, b) for a, b in zip(after[0], before[0]))
+                with pytest.raises(ValueError, match="could not draw"):
+                    step(zero)  # the same draws again
+                failed += 1
+                break
+    assert failed >= 3  # the config fails often enough for this to test something
+
+
+@pytest.mark.parametrize("make", ["sb3", "gymnasium"])
+def test_a_seeded_reset_that_cannot_draw_a_start_changes_nothing(make):
+    """``reset`` with a new seed whose starts cannot be drawn raises and keeps the batch, each
+    env's stream and the base seed as they were (SB3's ``seed()`` stays pending, as set)."""
+    from training import make_gym_vec_env
+
+    v = make_vec_env("sync", 3, seed=0, **_FRAGILE) if make == "sb3" else \
+        make_gym_vec_env("sync", 3, seed=0, **_FRAGILE)
+
+    def reset(seed):
+        if make == "sb3":
+            v.seed(seed)
+            v.reset()
+        else:
+            v.reset(seed=seed)
+
+    works = []
+    for seed in range(60):  # which seeds' resets work
+        try:
+            reset(seed)
+            works.append(True)
+        except ValueError:
+            works.append(False)
+        v._pending_seed = None  # SB3 keeps a seed set by seed() for the next reset: drop it
+    assert works.count(True) >= 1 and works.count(False) >= 1
+    reset(works.index(True))
+    bad = works.index(False)
+    before = _vec_state(v), v._base_seed
+    with pytest.raises(ValueError, match="could not draw"):
+        reset(bad)
+    after = _vec_state(v), v._base_seed
+    assert after[0][1] == before[0][1] and after[1] == before[1]
+    assert all(np.array_equal(a, b) for a, b in zip(after[0][0], before[0][0]))

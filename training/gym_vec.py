@@ -20,7 +20,10 @@ E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is 
   ``infos["final_obs"]`` (an object array, ``None`` elsewhere) holds each ended slot's last one and
   ``infos["final_info"]`` its step info (the episode infos below), batched as Gymnasium's
   ``SyncVectorEnv`` does (``VectorEnv._add_info``, with ``_final_obs`` / ``_final_info`` masks).
-  Either way the starts are the same: each env's next draw from its own stream.
+  Either way the starts are the same: each env's next draw from its own stream. A restart that
+  finds no valid start in 100 tries (only a ring start crowded past
+  :func:`envs.core.initial.start_always_valid` can) raises ``ValueError`` from ``step`` with
+  the step undone: the vec env is as it was before it.
 - episode infos, in the step where env ``e`` ends (batched by ``VectorEnv._add_info``, its
   ``_key`` masks marking the slots):
   ``episode`` (``r`` the body's return, ``l`` the length, ``t`` seconds since the env was built,
@@ -83,12 +86,12 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
         stream without ``seed``. Returns ``(observations (slots, D), {})``."""
         if seed is not None:
             check_seed(seed, "reset")
-            self._pending_seed = int(seed)
         if options:
             raise ValueError(f"reset: options are not supported by the vector env (set starts "
                              f"through the ParallelEnv's reset options), got {options!r}")
+        obs = self._reset_slots(None if seed is None else int(seed))
         self._waiting[:] = False
-        return self._reset_slots(), {}
+        return obs, {}
 
     def step(self, actions):
         ended = self._step_slots(actions)

@@ -32,7 +32,8 @@ from numba import njit, prange
 
 from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
-from .initial import ROTATION_TOL, lattice_sites, pose_problem, sample_starts, start_problem
+from .initial import (ROTATION_TOL, lattice_sites, pose_problem, sample_starts,
+                      start_always_valid, start_problem)
 from .layout import ObservationLayout
 from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
                       errors_positions, errors_workspace_jit)
@@ -542,6 +543,8 @@ class BatchSim:
                                    k_near, self.metrics_every)
         self._sites = lattice_sites(cfg) if cfg.init == "lattice" else None
         self._start_problem = start_problem(cfg, self._sites)
+        #: every start drawn is valid (never retried, a reset of sampled starts never fails)
+        self.start_always_valid = self._start_problem is None and start_always_valid(cfg)
         self._no_active = np.zeros(E, dtype=np.bool_)
         self.p = np.zeros((E, n, 3))
         self.R = np.tile(np.eye(3), (E, n, 1, 1))
@@ -567,10 +570,12 @@ class BatchSim:
         apart). :func:`seeded_rng` gives the generator ``ParallelEnv.reset(seed=s)`` uses, so an
         env reset from ``seeded_rng(s)`` starts as that env does. Given ``positions`` (n, 3) /
         ``rotations`` (n, 3, 3) apply to every reset env and are validated first (``ValueError``
-        names the body; nothing changes on error; a rotation within ``ROTATION_TOL`` of SO(3)
-        is replaced by its nearest rotation). A missing one is sampled: every env's draws
-        come first (as :func:`envs.core.initial.sample_poses` makes them), then one array pass
-        builds the starts, one compiled call validates them and one senses the reset envs.
+        names the body; a rotation within ``ROTATION_TOL`` of SO(3) is replaced by its nearest
+        rotation). A missing one is sampled: every env's draws come first (as
+        :func:`envs.core.initial.sample_poses` makes them), then one array pass builds the
+        starts, one compiled call validates them and one senses the reset envs. On a
+        ``ValueError`` (a bad pose, or no valid start in 100 tries) nothing changes, the
+        generators' states included.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         if ids.dtype.kind not in "iu" or ids.ndim != 1 or \
@@ -612,17 +617,26 @@ class BatchSim:
                 self._run(True, active, False, sensed)
                 return ~sensed[6][idx].any(axis=1)
 
-            with self._compiling():
-                P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
-            if fixed_p is not None or fixed_R is not None:
-                for e in range(m):  # validate every env before writing any
-                    problem = pose_problem(self.cfg, P[e] if fixed_p is None else fixed_p,
-                                           Rs[e] if fixed_R is None else fixed_R)
-                    if problem is not None:
-                        raise ValueError(f"reset options: {problem}")
-                P = P if fixed_p is None else fixed_p
-                Rs = Rs if fixed_R is None else fixed_R
-                sensed = None
+            # a draw that may fail keeps the generators' states to put back
+            fallible = not self.start_always_valid or fixed_p is not None or fixed_R is not None
+            saved = [(g, g.bit_generator.state) for g in {id(g): g for g in rngs}.values()] \
+                if fallible else ()
+            try:
+                with self._compiling():
+                    P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
+                if fixed_p is not None or fixed_R is not None:
+                    for e in range(m):  # validate every env before writing any
+                        problem = pose_problem(self.cfg, P[e] if fixed_p is None else fixed_p,
+                                               Rs[e] if fixed_R is None else fixed_R)
+                        if problem is not None:
+                            raise ValueError(f"reset options: {problem}")
+                    P = P if fixed_p is None else fixed_p
+                    Rs = Rs if fixed_R is None else fixed_R
+                    sensed = None
+            except ValueError:
+                for g, state in saved:  # no start: nothing drawn either
+                    g.bit_generator.state = state
+                raise
         self.twist[ids] = 0.0
         self.t[ids] = 0
         self.collisions[ids] = 0

@@ -55,6 +55,34 @@ def start_problem(cfg, sites=None):
     return None
 
 
+def start_always_valid(cfg) -> bool:
+    """Whether every start drawn for ``cfg`` is valid, so that no draw is ever retried (the
+    vector envs then keep no undo of a step for a failed auto-reset).
+
+    A lattice start always is (sites ``init_spacing (1 - 2 init_jitter) > r`` apart, and more
+    than ``r + init_spacing`` from an obstacle: the jitter moves a body by less). A ring start
+    is when its worst case is: neighbours' angles at least ``(2 pi / n)(1 - 2 j)`` apart at
+    radii at least ``rho = init_radius (1 - j)`` are at least ``2 rho sin(pi (1 - 2 j) / n)``
+    apart, which must exceed ``r`` (with collisions on); and the solid annulus of radii
+    ``init_radius (1 +- j)`` and heights within ``j init_radius`` (planar: 0) around
+    ``init_center`` must stay more than ``r`` from every obstacle's surface."""
+    if cfg.init == "lattice":
+        return True
+    n, j, r, big = cfg.n_agents, cfg.init_jitter, cfg.collision_radius, cfg.init_radius
+    margin = 1.0 + 1e-9  # float rounding of the drawn positions
+    if cfg.collisions and n > 1 and \
+            2.0 * big * (1.0 - j) * math.sin(math.pi * (1.0 - 2.0 * j) / n) <= r * margin:
+        return False
+    if len(cfg.obstacle_radii):
+        rel = cfg.obstacle_centres - np.asarray(cfg.init_center, dtype=float)
+        flat = np.hypot(rel[:, 0], rel[:, 1])
+        dr = np.maximum(0.0, np.maximum(big * (1.0 - j) - flat, flat - big * (1.0 + j)))
+        dz = np.maximum(0.0, np.abs(rel[:, 2]) - (0.0 if cfg.planar else j * big))
+        if (np.hypot(dr, dz) <= (cfg.obstacle_radii + r) * margin).any():
+            return False
+    return True
+
+
 def lattice_sites(cfg):
     """The lattice's sites clear of every obstacle (k, 3), or a message naming the fields when
     fewer than ``n_agents`` remain within :data:`SITE_LIMIT` sites.
