@@ -24,25 +24,30 @@ class GainError(ValueError):
     """A gain is not a value its law allows: bad input, not a policy that does not fit the env."""
 
 
+#: largest gain of any law: gain x error (errors up to the world limit, 1e9) stays far from
+#: float overflow (a gain of 1e154 overflowed |u| in a saturation to inf, then NaN or 0)
+MAX_GAIN = 1e12
+
+
 class GainRange(NamedTuple):
     """The values a gain may take: a finite real number from ``low`` (excluded if ``open_low``)
     to ``high``, a whole number if ``integer``; ``why`` says where the bound comes from."""
 
     low: float = 0.0
     open_low: bool = False
-    high: float = math.inf
+    high: float = MAX_GAIN
     integer: bool = False
     why: str = ""
 
     def text(self) -> str:
         kind = "an integer" if self.integer else "a finite real number"
         bound = f"{'>' if self.open_low else '>='} {self.low:g}"
-        if self.high < math.inf:
-            bound += f" and <= {self.high:g}"
+        bound += f" and <= {self.high:g}"
         return f"{kind} {bound}" + (f" ({self.why})" if self.why else "")
 
 
-#: a gain not in :attr:`Policy.gain_ranges`: SPEC 5 bounds it nowhere, so it is only kept >= 0
+#: a gain not in :attr:`Policy.gain_ranges`: SPEC 5 bounds it nowhere, so it is only kept in
+#: [0, MAX_GAIN]
 ANY_GAIN = GainRange()
 
 
@@ -174,9 +179,13 @@ def require_holonomic(policy, spec: str) -> None:
     the assumption of ``spec`` (SPEC 5.1, 5.4)."""
     m = policy.action_model.m
     if policy.config.planar or np.any(m != 0):
+        bad = np.flatnonzero(m != 0)
+        # the first body named, not every m_i: one line at any n
+        which = "" if not bad.size else \
+            f" for {bad.size} of {m.size} bodies (first {policy.agents[bad[0]]}, m = {m[bad[0]]})"
         raise ValueError(
             f"{policy.name}: {spec} assumes holonomic bodies (m_i = 0 for every body, 3D); this "
-            f"env has constraints m = {m.tolist()}"
+            f"env has constraints m_i != 0{which}"
             + (" (planar variant)" if policy.config.planar else ""))
 
 

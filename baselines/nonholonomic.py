@@ -94,10 +94,11 @@ class LocalSwitch:
 
     Body ``i`` sees, over its graph neighbours, ``e_i = max_j |R_i^T (z_j - z_i)|`` and
     ``m_i = |a_i| / sum_j w_ij``, its distance to their weighted mean. It enters step 2 after
-    ``e_i <= switch_off`` and ``m_i < switch_on`` held for ``dwell`` consecutive calls, and returns
-    to step 1 when ``e_i > switch_off`` (a neighbour still in step 1 may move). ``m_i`` rather than
-    ``e_i`` decides entry because a body whose neighbours are frozen at slightly different points
-    stops at their mean with ``e_i > 0``: an entry rule on ``e_i`` alone deadlocks there.
+    ``e_i <= switch_off`` and ``m_i < switch_on`` held for ``dwell >= 1`` consecutive calls, and
+    returns to step 1 when ``e_i > switch_off`` (a neighbour still in step 1 may move). ``m_i``
+    rather than ``e_i`` decides entry because a body whose neighbours are frozen at slightly
+    different points stops at their mean with ``e_i > 0``: an entry rule on ``e_i`` alone
+    deadlocks there.
 
     When every body is in step 2 nothing moves and every edge is at most ``switch_off``, so
     ``e_p <= diam(G) * switch_off``. Hence the defaults (``None``) are design constants from the
@@ -107,7 +108,8 @@ class LocalSwitch:
     """
 
     GAINS = {"switch_on": None, "switch_off": None, "dwell": 10}
-    RANGES = {"dwell": GainRange(integer=True, why="consecutive calls")}
+    RANGES = {"dwell": GainRange(low=1, integer=True, why="consecutive calls the entry "
+                                 "condition holds")}
 
     def __init__(self, config, gains: dict):
         diam = graph_diameter(config.graph)

@@ -439,6 +439,9 @@ def test_act_for_100_bodies(name, overrides):
      ["SPEC 5.5", "symmetric", "SA2/SA3"]),
     ("unicycle", dict(scenario="nonholonomic"), ["SPEC 5.3", "planar"]),
     ("nonholonomic", dict(scenario="nonholonomic", v_c=(0.1, 0.0, 0.0)), ["SPEC 5.2", "v_c"]),
+    # one line at any n: the first non-holonomic body named, not every m_i
+    ("passivity", dict(scenario="sync", n_agents=3000, graph="ring", constraints=[0] * 2999 + [1]),
+     ["SPEC 5.1", "for 1 of 3000 bodies (first body_2999, m = 1)"]),
 ])
 def test_policies_refuse_envs_that_break_their_assumptions(name, kw, words):
     env = rigid_body_sync_v0.parallel_env(**kw)
@@ -446,6 +449,7 @@ def test_policies_refuse_envs_that_break_their_assumptions(name, kw, words):
         baselines.make(name, env)
     for w in words:
         assert w in str(err.value), (w, str(err.value))
+    assert len(str(err.value)) < 400
 
 
 # ------------------------------------------------------------------ gains
@@ -458,27 +462,32 @@ def _every_gain():
 @pytest.mark.parametrize("name, gain, default", list(_every_gain()))
 def test_bad_gains_are_refused_at_construction_naming_policy_gain_and_range(name, gain,
                                                                             default):
-    from baselines.base import GainError
+    from baselines.base import ANY_GAIN, MAX_GAIN, GainError
 
+    rule = baselines.POLICIES[name].gain_ranges.get(gain, ANY_GAIN)
     env = rigid_body_sync_v0.parallel_env(**MATCHING[name])
     bad = [float("nan"), float("inf"), -float("inf"), 1e400, 10**400, -1, -1e-12, "abc", "1",
-           True, np.True_, 1j, [1.0], np.array([1.0, 2.0])]
+           True, np.True_, 1j, [1.0], np.array([1.0, 2.0]), MAX_GAIN * 1.01, rule.low - 1e-9]
     bad += [None] if default is not None else []
-    bad += [0, 0.0] if gain == "k" else []  # SPEC 5.4: K = k I positive definite
-    bad += [2.5] if gain == "dwell" else []
+    bad += [rule.low] if rule.open_low else []  # k: SPEC 5.4, K = k I positive definite
+    bad += [2.5] if rule.integer else []
     for value in bad:
         with pytest.raises(GainError) as err:
             baselines.make(name, env, **{gain: value})
         text = str(err.value)
         assert text.startswith(f"{name}: gain {gain} must be ") and "got " in text, text
-        assert (" > 0" if gain == "k" else " >= 0") in text, text
-    # the edge of the range and numpy scalars are taken, and act() stays finite
-    good = [np.float32(0.5) if gain == "k" else 0, 3, np.int64(2)]
+        assert f"{'>' if rule.open_low else '>='} {rule.low:g} and <= {MAX_GAIN:g}" in text, text
+    # the edges of the range and numpy scalars are taken, and act() stays finite (a gain of
+    # 1e154 overflowed a saturation's |u|)
+    good = [np.float32(0.5) if rule.open_low else rule.low, 3, np.int64(2), MAX_GAIN]
     for value in good:
         pol = baselines.make(name, env, **{gain: value})
         obs, infos = env.reset(seed=0)
-        for a in pol.act(obs, infos).values():
-            assert np.isfinite(a).all()
+        for _ in range(3):
+            acts = pol.act(obs, infos)
+            for a in acts.values():
+                assert np.isfinite(a).all(), (value, a)
+            obs, *_, infos = env.step(acts)
     if default is None:
         assert baselines.make(name, env, **{gain: None}).gains[gain] is None
 

@@ -716,8 +716,8 @@ def test_bad_seeds_are_a_valueerror_naming_the_seed(seeds):
 @pytest.mark.parametrize("gain, words", [
     ("k_p=abc", "--gain k_p: expected a real number, got 'abc'"),
     ("k_p=True", "--gain k_p: expected a real number, got 'True'"),
-    ("k_p=1e400", "passivity: gain k_p must be a finite real number >= 0, got inf"),
-    ("k_p=-1", "passivity: gain k_p must be a finite real number >= 0, got -1"),
+    ("k_p=1e400", "passivity: gain k_p must be a finite real number >= 0 and <= 1e+12, got inf"),
+    ("k_p=-1", "passivity: gain k_p must be a finite real number >= 0 and <= 1e+12, got -1"),
 ])
 def test_a_bad_gain_exits_2_naming_it_before_any_episode(gain, words, tmp_path, capsys):
     out = tmp_path / "out"
