@@ -46,13 +46,16 @@ the other modes pay almost nothing for the last factor of ten of precision); sca
 Seeded from `np_random` (`reset(seed=...)`, an integer >= 0; anything else is a `ValueError`):
 `lattice` (jittered lattice sites) or `ring` (a wide
 jittered circle) positions, attitudes within `init_attitude` of the identity. Or given:
-`reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated (a rotation within 1e-6
-of SO(3) starts as its nearest rotation).
+`reset(options={"positions": (n, 3), "rotations": (n, 3, 3)})`, validated: a matrix whose
+defect (`max |R^T R - I|`, `|det R - 1|`) is at most 1e-6 starts as its nearest rotation, and in
+the planar variant a start within 1e-9 of the plane (`|z|` and the tilt entries of `R`) starts
+exactly in it.
 
 ## Episode end
 Termination for every body at the first collision (body-body when `collisions`, body-obstacle
-always). Truncation at `max_steps` (alias `max_cycles`). Then `agents` is empty; `step` raises until
-`reset`.
+always). Truncation at `max_steps` (alias `max_cycles`). Then `agents` is empty; the parallel
+env's `step` raises until `reset` (the AEC env's, PettingZoo's order-enforcing wrapper, warns and
+does nothing, as for any AEC env).
 
 ## Arguments
 `scenario` (one of `envs.SCENARIOS`), `render_mode` (`None`, `"human"`, `"rgb_array"`), and any
@@ -84,11 +87,10 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from .config import check_names, real_array
-from .core.batch import BatchSim, thread_count
+from .core.batch import REAL_KINDS, BatchSim, thread_count
 from .scenarios import make_config
 
 _OPTION_KEYS = ("positions", "rotations")
-_REAL_KINDS = "fiub"  # numpy dtype kinds taken as real numbers: float, (unsigned) int, bool
 
 
 def _pose_option(options: dict, key: str, shape: tuple):
@@ -96,16 +98,12 @@ def _pose_option(options: dict, key: str, shape: tuple):
     value = options.get(key)
     if value is None:
         return None
-    arr = _real_array(value)
+    arr = real_array(value, REAL_KINDS)
     if arr is None:
         raise ValueError(f"reset options: {key!r} must be a real array of shape {shape}, got "
                          f"{value!r}")
     return arr.astype(np.float64)
 
-
-def _real_array(value):
-    """``value`` as a numpy array of real numbers (booleans too), or ``None``."""
-    return real_array(value, _REAL_KINDS)
 
 
 def check_seed(seed, where: str = "reset", allow_none: bool = True):
@@ -304,7 +302,7 @@ class raw_env(ParallelEnv):
                 arr = None
             k = self._sizes[0]
             # dtype kind check: a float64 cast would accept "0.5" and drop imaginary parts
-            if arr is not None and arr.shape == (n, k) and arr.dtype.kind in _REAL_KINDS:
+            if arr is not None and arr.shape == (n, k) and arr.dtype.kind in REAL_KINDS:
                 if np.isfinite(arr).all():
                     out[:, :k] = arr
                     return out
@@ -321,7 +319,7 @@ class raw_env(ParallelEnv):
 
     @staticmethod
     def _one_action(agent, act, size):
-        x = _real_array(act)
+        x = real_array(act, REAL_KINDS)
         if x is None:
             raise ValueError(f"step: action of {agent} must be real numbers, shape ({size},); "
                              f"got {act!r}")

@@ -390,6 +390,46 @@ def test_non_planar_start_in_the_planar_variant_is_rejected(mutate, words):
                    ValueError, words)
 
 
+def test_a_planar_start_within_tolerance_starts_exactly_in_the_plane():
+    """Planar: a given start within PLANAR_TOL of the plane (z, tilt) starts with z = 0 and a
+    rotation exactly about z, and stays there; an exact one keeps its bits; one just beyond the
+    tolerance is refused, naming the body and by how much it is off."""
+    from envs.core.initial import PLANAR_TOL
+    from envs.core.so3 import rotation_defect
+
+    env = make("planar", steps=0)
+    p, R = _start("planar")
+    near_p, near_R = p.copy(), R.copy()
+    near_p[1, 2] = 1e-12
+    near_R[2, 2, 0] = near_R[2, 0, 2] = 2e-10  # a tilt of 2e-10 rad
+    env.reset(options={"positions": near_p, "rotations": near_R})
+    for _ in range(30):
+        q, Q = env.poses()
+        assert (q[:, 2] == 0).all() and (Q[:, 2, :2] == 0).all() and (Q[:, :2, 2] == 0).all()
+        assert (Q[:, 2, 2] == 1).all() and rotation_defect(Q).max() < 1e-13
+        env.step({a: np.full(env.action_space(a).shape, 0.7) for a in env.agents})
+    env.reset(options={"positions": p, "rotations": R})
+    assert np.array_equal(env.poses()[0], p) and np.array_equal(env.poses()[1], R)
+    off = p.copy()
+    off[2, 2] = 2 * PLANAR_TOL
+    twin = make("planar", steps=0)
+    twin.reset(options={"positions": p, "rotations": R})
+    check_rejected(env, twin, lambda e: e.reset(options={"positions": off, "rotations": R}),
+                   ValueError, ["body_2 is not planar", "within 1e-09", "off by 2e-09"])
+
+
+def test_a_rotation_just_beyond_the_tolerance_says_by_how_much():
+    """The defect is shown with the digits that put it above ROTATION_TOL: at 3, a matrix
+    2.5e-13 beyond it read "1e-06 > 1e-06"."""
+    env, twin = make("uniform"), make("uniform")
+    p, R = env.poses()
+    bad = R.copy()
+    bad[1] = np.eye(3)
+    bad[1, 0, 0] += 5e-7
+    check_rejected(env, twin, lambda e: e.reset(options={"positions": p, "rotations": bad}),
+                   ValueError, ["body_1 is not a rotation matrix", "= 1.0000003e-06 > 1e-06"])
+
+
 @pytest.mark.parametrize("options", [[1, 2], "positions", 5])
 def test_options_that_are_not_a_dict_are_rejected(options):
     env, twin = make(), make()

@@ -406,3 +406,44 @@ def test_a_seeded_reset_that_cannot_draw_a_start_changes_nothing(make):
     after = _vec_state(v), v._base_seed
     assert after[0][1] == before[0][1] and after[1] == before[1]
     assert all(np.array_equal(a, b) for a, b in zip(after[0][0], before[0][0]))
+
+
+def test_rewards_beyond_float32_saturate_instead_of_becoming_inf():
+    """SB3 keeps float32 rewards: one of -6e38 (weights and a world at their config bounds) is
+    -3.4e38 there, not -inf."""
+    over = dict(n_agents=2, graph="complete", graph_weight=1e9, reward_scale=1e9, dt=1000.0,
+                v_max=1e-3, w_max=1.0, max_steps=10, init="ring", init_radius=6e8)
+    env = rigid_body_sync_v0.parallel_env("sync", **over)
+    env.reset(seed=0)
+    _, r, *_ = env.step({a: np.zeros(6) for a in env.agents})
+    assert min(r.values()) < -np.finfo(np.float32).max  # the case: beyond float32
+    v = make_vec_env("sync", 1, seed=0, **over)
+    v.reset()
+    _, rew, _, _ = v.step(np.zeros((2, 6), np.float32))
+    assert rew.dtype == np.float32 and np.isfinite(rew).all()
+    assert rew.min() == -np.finfo(np.float32).max
+
+
+@pytest.mark.parametrize("make", ["sb3", "gymnasium", "core"])
+def test_bool_actions_are_zeros_and_ones_as_in_the_parallel_env(make):
+    """Every entry point takes the same dtypes: bool actions are 0/1 in each, as in the
+    ParallelEnv."""
+    from training import make_gym_vec_env
+
+    env = rigid_body_sync_v0.parallel_env("sync")
+    obs, _ = env.reset(seed=4)
+    acts = np.random.default_rng(0).uniform(size=(env.num_agents, 6)) < 0.5
+    obs, *_ = env.step(dict(zip(env.agents, acts)))
+    want = np.stack([obs[a] for a in env.possible_agents])
+    if make == "core":
+        sim = BatchSim(env.unwrapped.config, 1)
+        sim.reset(seeded_rng(4))
+        sim.step(acts[None])
+        got = sim.obs[0]
+    else:
+        v = make_vec_env("sync", 1, seed=4) if make == "sb3" else make_gym_vec_env("sync", 1,
+                                                                                   seed=4)
+        v.reset() if make == "sb3" else v.reset(seed=4)
+        out = v.step(acts)
+        got = out[0]
+    assert np.array_equal(got, want)

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from envs.config import check_names
-from envs.core.batch import BatchSim, seeded_rng
+from envs.core.batch import REAL_KINDS, BatchSim, seeded_rng
 from envs.rigid_body_sync import raw_env
 
 
@@ -129,7 +129,7 @@ class BatchSlots:
             raise ValueError("step: call reset() before the first step")
         E, n, k = self.batch_size, self.n_agents, self.action_size
         a = np.asarray(actions)
-        if a.shape != (E * n, k) or a.dtype.kind not in "fiu":
+        if a.shape != (E * n, k) or a.dtype.kind not in REAL_KINDS:
             raise ValueError(f"step: actions must be real numbers of shape ({E * n}, {k}) (one row "
                              f"per slot e * n + i), got {a.dtype} {a.shape}")
         if not np.isfinite(a).all():
@@ -162,7 +162,7 @@ class BatchSlots:
         on error): real and finite, of shape (E, n, 6)."""
         E, n = self.batch_size, self.n_agents
         a = np.asarray(out)
-        if a.shape != (E, n, 6) or a.dtype.kind not in "fiu":
+        if a.shape != (E, n, 6) or a.dtype.kind not in REAL_KINDS:
             raise ValueError(f"step: action_filter must return real numbers of shape ({E}, {n}, "
                              f"6) (padded actions), got {a.dtype} {a.shape}")
         bad = ~np.isfinite(a).all(axis=2)

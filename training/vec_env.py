@@ -42,6 +42,9 @@ from .batch_slots import BatchSlots, check_filter, check_seed
 SETTABLE = {"action_filter": check_filter}
 
 
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
 class BatchVecEnv(BatchSlots, VecEnv):
     """See the module docstring. ``num_envs`` (SB3's) is the number of slots, ``num_envs * n``;
     ``batch_size`` is the number of simulated envs."""
@@ -80,7 +83,9 @@ class BatchVecEnv(BatchSlots, VecEnv):
         ended = self._step_slots(self._actions)
         sim, n = self.sim, self.n_agents
         obs = sim.obs.reshape(self.slots, -1).copy()
-        rewards = sim.rewards.reshape(self.slots).astype(np.float32)
+        # SB3 keeps rewards in float32: one beyond its range (only near the config's bounds)
+        # saturates there instead of becoming inf
+        rewards = np.clip(sim.rewards.reshape(self.slots), -_F32_MAX, _F32_MAX).astype(np.float32)
         dones = np.repeat(ended, n)
         infos = [{} for _ in range(self.slots)]
         if ended.any():

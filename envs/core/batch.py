@@ -32,7 +32,7 @@ from numba import njit, prange
 
 from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
-from .initial import (ROTATION_TOL, lattice_sites, pose_problem, sample_starts,
+from .initial import (ROTATION_TOL, lattice_sites, planar_exact, pose_problem, sample_starts,
                       start_always_valid, start_problem)
 from .layout import ObservationLayout
 from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
@@ -505,6 +505,11 @@ if not SMALL_BODIES < min(GRID_MIN_BODIES, SPLIT_MIN_BODIES):
     raise ImportError("envs.core.batch: the few-bodies kernel would skip the grid it must use")
 
 
+#: numpy dtype kinds taken as real numbers in actions (at every entry point) and given poses:
+#: float, (unsigned) int, bool
+REAL_KINDS = "fiub"
+
+
 def seeded_rng(seed: int) -> np.random.Generator:
     """The generator of ``gymnasium.utils.seeding.np_random(seed)`` (PCG64 on
     ``SeedSequence(seed)``), without Gymnasium: what ``ParallelEnv.reset(seed=seed)`` draws from."""
@@ -644,6 +649,8 @@ class BatchSim:
         self.truncated[ids] = False
         self.rewards[ids] = 0.0
         if sensed is None:
+            if self.cfg.planar:  # a given start, planar within PLANAR_TOL: made exactly planar
+                P, Rs = planar_exact(P, Rs)
             self.p[ids] = P
             self.R[ids] = Rs
             mask = np.zeros(self.num_envs, dtype=np.bool_)
@@ -700,7 +707,7 @@ class BatchSim:
         a = actions
         if not isinstance(a, np.ndarray) or a.dtype != np.float64 or not a.flags.c_contiguous:
             a = np.asarray(a)
-            if a.dtype.kind not in "fiu":
+            if a.dtype.kind not in REAL_KINDS:
                 raise ValueError(f"BatchSim.step: actions must be real numbers of shape "
                                  f"({E}, {n}, 6), got dtype {a.dtype}")
             a = np.ascontiguousarray(a, dtype=np.float64)

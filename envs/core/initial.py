@@ -27,6 +27,9 @@ from .start_draws import draw_starts
 
 #: largest rotation defect (so3.rotation_defect) a given start may have; it is then projected
 ROTATION_TOL = 1e-6
+#: planar variant: largest |z| + |tilt entries of R| + |R_33 - 1| a given start may have; it is
+#: then made exactly planar (:func:`planar_exact`)
+PLANAR_TOL = 1e-9
 #: largest coordinate or length accepted anywhere: keeps V_c, observations and rewards finite
 WORLD_LIMIT = 1e9
 #: most lattice sites considered (beyond twice the ``ceil(n / init_fill)`` asked for)
@@ -198,6 +201,20 @@ def _retry(cfg, rng, sites, check, e):
     raise ValueError(_failure(cfg, p[0], R[0]))
 
 
+def planar_exact(p, R):
+    """Copies of a planar start ``p`` (n, 3), ``R`` (n, 3, 3) that :func:`pose_problem` accepted
+    (within :data:`PLANAR_TOL` of the plane) with ``z = 0``, ``R_33 = 1`` and the tilt entries
+    ``R_31, R_32, R_13, R_23`` zero: the in-plane block is then orthonormal to rounding (its
+    columns' norms change by under 1e-18), and an exactly planar start keeps its bits."""
+    p = np.array(p, dtype=float)
+    R = np.array(R, dtype=float)
+    p[..., 2] = 0.0
+    R[..., 2, :2] = 0.0
+    R[..., :2, 2] = 0.0
+    R[..., 2, 2] = 1.0
+    return p, R
+
+
 def _failure(cfg, p, R):
     why = pose_problem(cfg, p, R) or "a body starts in a collision"
     if cfg.init == "ring":
@@ -260,17 +277,19 @@ def pose_problem(cfg, p, R):
     defect = rotation_defect(R)
     if (defect > ROTATION_TOL).any():
         i = int(np.argmax(defect))
+        # as many digits as show it above the tolerance: at 3, 1.00000025e-06 read "1e-06 > 1e-06"
+        k = next((k for k in range(3, 17) if float(f"{defect[i]:.{k}g}") > ROTATION_TOL), 17)
         return (f"'rotations' of body_{i} is not a rotation matrix (|R^T R - I|, |det R - 1| = "
-                f"{defect[i]:.3g} > {ROTATION_TOL})")
+                f"{defect[i]:.{k}g} > {ROTATION_TOL})")
     if cfg.planar:
         # R[2, 2] = 1 too: diag(1, -1, -1) (pi about x) has a zero third row and column off the
         # diagonal but is no rotation about z
         flat = np.abs(p[:, 2]) + np.abs(R[:, 2, :2]).sum(1) + np.abs(R[:, :2, 2]).sum(1) \
             + np.abs(R[:, 2, 2] - 1.0)
-        if (flat > 1e-9).any():
+        if (flat > PLANAR_TOL).any():
             i = int(np.argmax(flat))
             return (f"body_{i} is not planar: the planar variant needs z = 0 and a rotation "
-                    "about z")
+                    f"about z (within {PLANAR_TOL:g}), off by {flat[i]:.3g}")
     r = cfg.collision_radius
     if cfg.collisions:
         i, j, d2 = closest_pair(np.ascontiguousarray(p, dtype=float), 2.0 * r)
