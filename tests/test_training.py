@@ -87,6 +87,7 @@ _THREADS = numba.config.NUMBA_NUM_THREADS
     (_SYNC + ["--set", "policy.log_std_init=abc"], "policy.log_std_init", "finite number"),
     (_SYNC + ["--set", "policy.log_std_init=1e400"], "policy.log_std_init", "finite number"),
     (_SYNC + ["--set", "policy.net_arch=[]"], "policy.net_arch", "non-empty list"),
+    (_SYNC + ["--num-envs", "70000"], "num_envs", "in [1, 65536]"),
 ])
 def test_bad_settings_exit_2_naming_the_key_before_any_output(argv, key, expect, tmp_path,
                                                               capsys):
@@ -130,6 +131,7 @@ def test_every_shipped_config_passes_the_checks_made_before_output():
     (None, ["cannot be read", "directory"]),
     ("ppo: {n_steps: 16\n", ["not valid YAML", "line 2", "from line 1"]),
     (b"\xff\xfe\x00", ["cannot be read"]),
+    ("", ["is empty"]),  # not the defaults' 20M-step run
 ])
 def test_an_unreadable_or_malformed_config_file_exits_2_naming_it(contents, words, tmp_path,
                                                                   capsys):
@@ -238,6 +240,80 @@ def test_out_folder_is_checked_first_and_resume_continues(tiny_run, tmp_path, ca
     assert info["timesteps"] >= 2048 and len(info["segments"]) == 2
     after = open(os.path.join(tiny_run, "curve.csv")).read().splitlines()
     assert after[:len(before)] == before and len(after) > len(before)
+
+
+def _tiny(out, *extra):
+    return train_main(["--scenario", "sync", "--out", str(out), "--timesteps", "1024",
+                       "--override", "max_steps=40"] + TINY + list(extra))
+
+
+def _files(out):
+    return {p: open(os.path.join(out, p), "rb").read() for p in ("config.yaml", "curve.csv",
+                                                                 "train_info.json")}
+
+
+def test_a_resume_keeps_the_runs_own_settings_and_refuses_others(tmp_path, capsys):
+    """--resume runs the run's config.yaml: without --timesteps it keeps the run's target (it
+    took the shipped YAML's 20M); a setting given anew that differs from the run's is refused,
+    naming it, with the run unchanged; a setting equal to the run's is taken."""
+    out = tmp_path / "run"
+    assert _tiny(out) == 0
+    done = json.load(open(out / "train_info.json"))["timesteps"]
+    before = _files(out)
+    for extra, words in ((["--num-envs", "3"], "num_envs 3 (the run: 2)"),
+                         (["--set", "ppo.learning_rate=0.5"], "ppo.learning_rate 0.5 (the run: "),
+                         (["--override", "max_steps=41"], "overrides.max_steps 41 (the run: 40)")):
+        rc = train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY + extra)
+        err = capsys.readouterr().err
+        assert rc == 2 and words in err and err.count("\n") == 1, err
+        assert _files(out) == before
+    rc = train_main(["--scenario", "crowd", "--out", str(out), "--resume", "--no-progress"])
+    assert rc == 2 and "scenario 'crowd' (the run: 'sync')" in capsys.readouterr().err
+    rc = train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY)
+    assert rc == 0
+    info = json.load(open(out / "train_info.json"))
+    assert info["timesteps"] == done and len(info["segments"]) == 2  # the run's 1024, met
+    assert "evaluation on seeds 0..1:" in capsys.readouterr().out  # the run's eval_seeds=2
+
+
+def test_a_resume_from_an_earlier_checkpoint_moves_the_later_curve_rows_aside(tmp_path):
+    """Rows of curve.csv beyond the checkpoint a resume starts from (training redone now) go to
+    curve_discarded.csv, so timesteps only rise in curve.csv and wall_s goes on from its last
+    row kept instead of from 0."""
+    out = tmp_path / "run"
+    assert _tiny(out, "--set", "checkpoint_every=256") == 0
+    ckpts = sorted(int(f[6:-4]) for f in os.listdir(out / "checkpoints") if f.endswith(".zip"))
+    back = ckpts[0]
+    for f in os.listdir(out / "checkpoints"):  # an interruption just after the first one
+        if not f.endswith(f"_{back}.zip") and not f.endswith(f"_{back}.pkl"):
+            os.remove(out / "checkpoints" / f)
+    rows = open(out / "curve.csv").read().splitlines()
+    beyond = [r for r in rows[1:] if int(r.split(",")[0]) > back]
+    assert beyond  # the case: rows the checkpoint does not hold
+    assert train_main(["--scenario", "sync", "--out", str(out), "--resume", "--timesteps",
+                       "1024"] + TINY + ["--set", "checkpoint_every=256"]) == 0
+    steps = [int(r.split(",")[0]) for r in open(out / "curve.csv").read().splitlines()[1:]]
+    wall = [float(r.split(",")[1]) for r in open(out / "curve.csv").read().splitlines()[1:]]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps) and steps[-1] >= 1024
+    assert wall == sorted(wall)
+    moved = open(out / "curve_discarded.csv").read().splitlines()
+    assert moved[0] == rows[0] and moved[1:] == beyond
+
+
+def test_an_interrupted_training_says_so_in_one_line_and_a_key_error_is_unquoted(
+        tmp_path, capsys, monkeypatch):
+    import training.train as tt
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tt, "train", interrupted)
+    assert train_main(["--scenario", "sync", "--out", str(tmp_path / "r")] + TINY) == 130
+    err = capsys.readouterr().err
+    assert err.startswith("interrupted: ") and "--resume" in err and err.count("\n") == 1
+    assert train_main(["--scenario", "nosuch", "--out", str(tmp_path / "s")] + TINY) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and not err.startswith("error: \"") and "nosuch" in err
 
 
 def test_export_refuses_a_directory_or_a_missing_folder_naming_the_users_path(

@@ -155,7 +155,8 @@ RULES: dict = {
     "algo": _one_of(ALGOS),
     "timesteps": _integer(1),
     "max_minutes": _real(0, open_lo=True, null=True),
-    "num_envs": _integer(1),
+    # a bound on the batch's memory (100M envs failed in numpy with a traceback)
+    "num_envs": _integer(1, 1 << 16),
     # SB3 seeds numpy's legacy generator, which takes seeds below 2**32
     "seed": _integer(0, 2**32 - 1),
     "torch_threads": _integer(1),
@@ -249,7 +250,10 @@ def load_config(path: str | None = None, *, sets=None, overrides: dict | None = 
     (those that are not ``None``); validated."""
     cfg = copy.deepcopy(DEFAULTS)
     if path is not None:
-        data = read_yaml(path) or {}
+        data = read_yaml(path)
+        if data is None:  # not the defaults' 20M-step run: a config file says what to train
+            raise ValueError(f"training config {path!r} is empty; give its settings, or "
+                             "--scenario for a shipped one")
         if not isinstance(data, dict):
             raise ValueError(f"training config {path}: expected a mapping at the top level")
         _check_keys(data, DEFAULTS, "")

@@ -16,7 +16,9 @@ torch-free ``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command
 versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. eval_seeds - 1``,
 which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
 least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
-newest checkpoint up to ``timesteps``) or ``--overwrite`` (clear what this tool wrote there).
+newest checkpoint, with the run's own ``config.yaml``: only :data:`RESUME_MAY_CHANGE` may be
+given anew, ``--timesteps`` a new target; curve rows beyond the checkpoint move to
+``curve_discarded.csv``) or ``--overwrite`` (clear what this tool wrote there).
 Every setting is checked (:data:`training.config.RULES`, then against the env and this machine)
 before ``--out`` is made.
 
@@ -35,11 +37,11 @@ import time
 
 import numpy as np
 
-from .config import config_path, dump, learning_rate, load_config
+from .config import RULES, config_path, dump, learning_rate, load_config
 
 #: what this tool writes into --out (all that --overwrite may clear)
-OUTPUTS = ("config.yaml", "curve.csv", "tb", "checkpoints", "model.zip", "vecnormalize.pkl",
-           "policy.npz", "train_info.json", "eval.json")
+OUTPUTS = ("config.yaml", "curve.csv", "curve_discarded.csv", "tb", "checkpoints", "model.zip",
+           "vecnormalize.pkl", "policy.npz", "train_info.json", "eval.json")
 #: the file names under those (checkpoints/, tb/) that --overwrite deletes
 _OUTPUT_PATTERNS = tuple(o for o in OUTPUTS if "." in o) + (
     "model_*.zip", "vecnormalize_*.pkl", "events.out.tfevents.*", "*.tmp")
@@ -62,6 +64,88 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
             raise ValueError(f"--overwrite: {out!r} holds files this tool did not write "
                              f"({', '.join(foreign[:5])}); choose another --out")
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
+
+
+#: the settings a --resume may give anew; every other one is the run's (its config.yaml): the
+#: model, the normaliser and the envs' streams are the run's
+RESUME_MAY_CHANGE = ("timesteps", "max_minutes", "torch_threads", "env_threads")
+_MISSING = object()
+
+
+def resumed_config(saved: dict, cfg: dict, given=None) -> dict:
+    """The config a resume runs: the run's ``saved`` one, with the settings of
+    :data:`RESUME_MAY_CHANGE` that ``given`` names (dotted keys; ``None``: every setting)
+    taken from ``cfg``. ``ValueError`` naming every other given setting (and the scenario)
+    whose value in ``cfg`` differs from the run's: it would be ignored."""
+    keys = set(RULES) | {"overrides"} if given is None else set(given) | {"scenario"}
+    differ = []
+    for key in sorted(keys - set(RESUME_MAY_CHANGE)):
+        new, old = _at(cfg, key), _at(saved, key)
+        if new is not old and not (new is not _MISSING and old is not _MISSING and new == old):
+            shown = "unset" if old is _MISSING else repr(old)
+            differ.append(f"{key} {'unset' if new is _MISSING else repr(new)} (the run: {shown})")
+    if differ:
+        raise ValueError(f"--resume continues the run as its config.yaml says; given settings "
+                         f"differ from it: {'; '.join(differ)}. Drop them (only "
+                         f"{', '.join(RESUME_MAY_CHANGE)} may change), or start a new run in "
+                         "another --out")
+    out = dict(saved)
+    for key in RESUME_MAY_CHANGE:
+        if given is None or key in given:
+            out[key] = cfg[key]
+    return out
+
+
+def _at(cfg: dict, key: str):
+    """The value of the dotted ``key`` in ``cfg``, or :data:`_MISSING`."""
+    node = cfg
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return _MISSING
+        node = node[part]
+    return node
+
+
+def given_keys(sets: dict, overrides: dict, top: dict) -> list:
+    """The dotted keys a command line sets: ``--set`` (nested ``sets``), ``--override``
+    (``overrides.<field>``) and the top-level flags of ``top`` that are not ``None``."""
+    keys = []
+
+    def walk(d, prefix):
+        for k, v in d.items():
+            key = prefix + k
+            if key == "overrides" and isinstance(v, dict):  # --set overrides.<field>=...
+                keys.extend(f"overrides.{f}" for f in v)
+            elif isinstance(v, dict):
+                walk(v, key + ".")
+            else:
+                keys.append(key)
+
+    walk(sets, "")
+    return keys + [f"overrides.{k}" for k in overrides] + [k for k, v in top.items()
+                                                           if v is not None]
+
+
+def _rewind_curve(out: str, steps: int) -> float:
+    """Before a resume from the checkpoint at ``steps``: the rows of ``curve.csv`` beyond it (a
+    stretch of training the checkpoint does not hold, done again now) move to the end of
+    ``curve_discarded.csv``, so the curve does not fold back; returns the ``wall_s`` the curve
+    goes on from (that of its last row kept)."""
+    from baselines.output import append_csv_row, read_csv_rows, write_atomic
+
+    path = os.path.join(out, "curve.csv")
+    if not os.path.exists(path):
+        return 0.0
+    rows = read_csv_rows(path, CURVE_FIELDS)
+    keep = [r for r in rows if int(r["timesteps"]) <= steps]
+    drop = [r for r in rows if int(r["timesteps"]) > steps]
+    for r in drop:
+        append_csv_row(os.path.join(out, "curve_discarded.csv"), CURVE_FIELDS, r)
+    if drop:
+        text = ",".join(CURVE_FIELDS) + "\n" + "".join(
+            ",".join(r[k] for k in CURVE_FIELDS) + "\n" for r in keep)
+        write_atomic(path, text)
+    return float(keep[-1]["wall_s"]) if keep and keep[-1]["wall_s"] else 0.0
 
 
 def check_env_config(cfg: dict) -> None:
@@ -145,8 +229,10 @@ def action_filter(cfg: dict, venv):
     return composed
 
 
-def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None):
-    """The training callback (built here: SB3's ``BaseCallback`` needs torch)."""
+def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None,
+                   wall0: float = 0.0):
+    """The training callback (built here: SB3's ``BaseCallback`` needs torch); ``wall_s`` of
+    the curve counts from ``wall0`` (a resumed run's wall time so far)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class TrainingCallback(BaseCallback):
@@ -201,7 +287,8 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
             now, steps = time.time(), self.model.num_timesteps
             rate = (steps - self.last[1]) / max(now - self.last[0], 1e-9)
             self.last = (now, steps)
-            row = {"timesteps": steps, "wall_s": round(now - t_start, 2), "episodes": len(eps),
+            row = {"timesteps": steps, "wall_s": round(wall0 + now - t_start, 2),
+                   "episodes": len(eps),
                    "agent_steps_per_s": round(rate)}
             if eps:
                 def med(key):
@@ -249,16 +336,18 @@ def policy_meta(cfg: dict, venv, timesteps: int) -> dict:
 
 
 def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
-          progress_bar: bool = True, verbose: int = 0, command: str | None = None) -> dict:
+          progress_bar: bool = True, verbose: int = 0, command: str | None = None,
+          given=None) -> dict:
     """Run the training ``cfg`` (from :func:`training.config.load_config`) into ``out``;
-    returns the ``train_info`` dict (see the module docstring for the files)."""
+    returns the ``train_info`` dict (see the module docstring for the files). ``resume``: the
+    run's own config, as :func:`resumed_config` makes it of ``cfg`` and ``given`` (the dotted
+    keys the caller set; ``None``: all of ``cfg``)."""
     check_env_config(cfg)
-    prepare_out(out, resume=resume, overwrite=overwrite)
-    if resume:
-        saved = load_config(os.path.join(out, "config.yaml"))
-        saved["timesteps"] = cfg["timesteps"]  # the one setting a resume may change
-        cfg = saved
+    if resume and not overwrite and os.path.exists(os.path.join(out, "config.yaml")):
+        # before any change to out: a refused resume leaves the run as it was
+        cfg = resumed_config(load_config(os.path.join(out, "config.yaml")), cfg, given)
         check_env_config(cfg)  # the run may come from another machine (env_threads)
+    prepare_out(out, resume=resume, overwrite=overwrite)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -279,9 +368,11 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     ckpt = latest_checkpoint(out) if resume else None
     if resume and ckpt is None:
         raise ValueError(f"--resume: {out!r} has no checkpoint to resume from")
+    wall0 = 0.0
     if ckpt is not None:
         norm = VecNormalize.load(ckpt[2], venv)
         model = PPO.load(ckpt[1], env=norm, device="cpu")
+        wall0 = _rewind_curve(out, model.num_timesteps)
     else:
         norm = VecNormalize(venv, gamma=ppo["gamma"], **cfg["vec_normalize"])
         pol = cfg["policy"]
@@ -295,7 +386,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
     t0 = time.time()
     start = model.num_timesteps
-    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"])
+    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0)
     remaining = max(cfg["timesteps"] - start, 0)
     model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=False)
@@ -306,6 +397,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     export_policy(model, norm, policy_meta(cfg, venv, model.num_timesteps),
                   os.path.join(out, "policy.npz"), overwrite=True)
     info = _train_info(cfg, out, command, start, model.num_timesteps, wall)
+    info["eval_seeds"] = cfg["eval_seeds"]
     info["stopped_by_max_minutes"] = bool(callback.stopped_early)
     write_info(out, info)  # before the evaluation: a failure there must not lose the record
     venv.close()
@@ -405,9 +497,10 @@ def main(argv=None) -> int:
 
         path = config_path(args.scenario) if args.scenario else args.config
         overrides = dotted(args.override, "--override")
-        cfg = load_config(path, sets=args.set, overrides=overrides, algo=args.algo,
-                          timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
-                          residual=args.residual, safety_filter=args.safety_filter)
+        top = dict(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs,
+                   seed=args.seed, residual=args.residual, safety_filter=args.safety_filter)
+        cfg = load_config(path, sets=args.set, overrides=overrides, **top)
+        given = given_keys(dotted(args.set), overrides, top)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
         check_env_config(cfg)  # before either backend makes --out
         if args.backend == "rllib":
@@ -420,14 +513,19 @@ def main(argv=None) -> int:
             raise ValueError("--ray-address and --env-runners need --backend rllib")
         else:
             info = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite,
-                         progress_bar=not args.no_progress, command=command)
+                         progress_bar=not args.no_progress, command=command, given=given)
     except (KeyError, ValueError, FileNotFoundError, FileExistsError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        # a KeyError's str() is its message quoted
+        print(f"error: {err.args[0] if isinstance(err, KeyError) else err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: the checkpoints and curve in {args.out} are kept (continue with "
+              "--resume)", file=sys.stderr)
+        return 130
     summary = info.get("eval")
     print(f"trained {info['timesteps']} agent-steps in {info['wall_s']:.0f} s -> {args.out}")
     if summary:
-        print(f"evaluation on seeds 0..{cfg['eval_seeds'] - 1}: success "
+        print(f"evaluation on seeds 0..{info['eval_seeds'] - 1}: success "
               f"{summary['success_rate']:.0%}, collisions {summary['collision_rate']:.0%}, "
               f"median time to sync {summary['time_to_sync_median']:.3g} s")
     return 0
