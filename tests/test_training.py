@@ -339,6 +339,10 @@ def test_export_refuses_a_directory_or_a_missing_folder_naming_the_users_path(
     assert "exists" in capsys.readouterr().err
     assert export_main([tiny_run, "--out", str(path), "--overwrite"]) == 0
     assert sorted(os.listdir(tmp_path)) == ["existing", "p.npz"]
+    if os.path.isdir("/proc"):  # a folder that takes no new file
+        assert export_main([tiny_run, "--out", "/proc/p.npz"]) == 2
+        err = capsys.readouterr().err
+        assert "cannot write '/proc/p.npz'" in err and ".tmp" not in err and err.count("\n") == 1
 
 
 def test_a_failed_export_write_leaves_no_temp_file_and_the_old_file_intact(tmp_path,

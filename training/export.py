@@ -73,7 +73,10 @@ def write_policy_file(path: str, layers: list, norm: dict | None, activation: st
 
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    write_atomic(path, buf.getvalue())  # a reader never sees half a file; no temp file stays
+    try:
+        write_atomic(path, buf.getvalue())  # a reader never sees half a file; no temp file stays
+    except OSError as err:  # named by the user's path, not the temp file's
+        raise OSError(err.errno, f"export: cannot write {path!r}: {err.strerror}") from None
     return path
 
 
@@ -134,8 +137,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         path = export_checkpoint(args.run, args.out, args.steps, overwrite=args.overwrite)
-    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    except (OSError, KeyError, ValueError) as err:
+        text = err.args[0] if isinstance(err, KeyError) else \
+            err.strerror if isinstance(err, OSError) and err.strerror else err
+        print(f"error: {text}", file=sys.stderr)
         return 2
     print(f"wrote {path}")
     return 0
