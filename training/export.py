@@ -76,7 +76,8 @@ def write_policy_file(path: str, layers: list, norm: dict | None, activation: st
     try:
         write_atomic(path, buf.getvalue())  # a reader never sees half a file; no temp file stays
     except OSError as err:  # named by the user's path, not the temp file's
-        raise OSError(err.errno, f"export: cannot write {path!r}: {err.strerror}") from None
+        raise OSError(err.errno, f"export: cannot write {path!r}: {err.strerror or err}") \
+            from None
     return path
 
 
