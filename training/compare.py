@@ -6,8 +6,9 @@ harness, same SPEC 7 metrics. Needs numpy (and matplotlib for plots), not torch.
     python -m training.compare --policy nonholonomic_m2 --n-agents 4 8 12
 
 For each shipped policy (:func:`training.shipped.shipped_policies`) on its scenario and config
-overrides, over seeds ``seed .. seed + episodes - 1`` (training starts from seeds of at least
-1,000,000, so these were never trained on): the learned policy; the learned policy behind the
+overrides, over seeds ``seed .. seed + episodes - 1`` (refused where they overlap a policy's
+training starts, seeds ``seed .. seed + num_envs - 1`` of its ``config.yaml``: 1,000,000 ..
+1,000,031 for every shipped one): the learned policy; the learned policy behind the
 safety filter (:class:`baselines.safety.SafetyFilter`) where bodies can collide; every scripted
 baseline that accepts the env (``baselines.POLICIES``), and the shipped baseline behind the filter
 too. One table per policy (success, first time synchronized, time to sync, share of time
@@ -20,7 +21,8 @@ as they finish (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). 
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
 count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
 4 bodies, so select others with ``--policy`` or ``--scenario``); all checked before anything
-runs.
+runs. ``--resume`` and ``--overwrite`` need ``--out``. Ctrl-C stops with one line (exit 130):
+the episodes already written to ``--out`` stay, and ``--resume`` continues from them.
 """
 from __future__ import annotations
 
@@ -86,6 +88,39 @@ def check_n_agents(names: list, counts: list) -> None:
                     f"--n-agents {k}: shipped policy {name!r} cannot run at n_agents = {k}: its "
                     f"scenario {scenario!r} has {own} bodies and refuses {k} ({err}); select "
                     "policies whose scenario takes it with --policy or --scenario") from None
+
+
+def _span(lo: int, hi: int) -> str:
+    """Seeds ``lo .. hi`` (inclusive), compactly: ``"7"`` or ``"7..9"``."""
+    return str(lo) if lo == hi else f"{lo}..{hi}"
+
+
+def check_unseen_seeds(names: list, seeds: range) -> None:
+    """``ValueError`` if ``seeds`` overlap the training starts of a shipped policy of ``names``:
+    its run (``config.yaml``: ``seed`` T, ``num_envs`` E) started env ``e`` from
+    ``reset(seed=T + e)``, so evaluation seeds ``T .. T + E - 1`` replay training episodes."""
+    from .config import load_config
+
+    for name in names:
+        path = os.path.join(shipped_policies()[name][2], "config.yaml")
+        try:
+            cfg = load_config(path)
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"shipped policy {name!r}: {_message(err)}") from None
+        first, count = cfg["seed"], cfg["num_envs"]
+        lo, hi = max(seeds.start, first), min(seeds.stop, first + count) - 1
+        if lo <= hi:
+            raise ValueError(
+                f"--seed {seeds.start} --episodes {len(seeds)}: seeds "
+                f"{_span(seeds.start, seeds.stop - 1)} overlap the training seeds of shipped "
+                f"policy {name!r}, {_span(first, first + count - 1)} (seed {first}, num_envs "
+                f"{count}), at {_span(lo, hi)}; evaluate on seeds below {first} or from "
+                f"{first + count} on")
+
+
+def _message(err: Exception) -> str:
+    """``err``'s text as one line for ``error: ...`` (a ``KeyError``'s without its quotes)."""
+    return str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
 
 
 def entries(name: str) -> list:
@@ -280,6 +315,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except KeyboardInterrupt:  # as baselines.evaluate: one line, not a traceback
+        if args.out is not None and os.path.isdir(args.out):
+            print(f"interrupted: finished episodes are in {args.out} (continue with --resume)",
+                  file=sys.stderr)
+        return 130
+
+
+def run(args) -> int:
+    """:func:`main` on parsed ``args``; returns the exit status."""
     shipped = shipped_policies()
     if not shipped:
         print("error: no shipped policies under training/policies/", file=sys.stderr)
@@ -300,18 +346,22 @@ def main(argv=None) -> int:
     if args.episodes < 1 or args.seed < 0:
         print("error: --episodes must be >= 1 and --seed >= 0", file=sys.stderr)
         return 2
+    if (args.resume or args.overwrite) and args.out is None:
+        print("error: --resume and --overwrite need --out", file=sys.stderr)
+        return 2
     counts = args.n_agents or []
+    seeds = range(args.seed, args.seed + args.episodes)
     try:  # every argument, then --out, before any episode runs
         check_n_agents(names, counts)
+        check_unseen_seeds(names, seeds)
         if args.out is not None:
             from baselines.episode_log import open_run_dir
 
             open_run_dir(args.out, {"tool": TOOL, "policies": names, "n_agents": counts},
                          out_layout(), overwrite=args.overwrite, resume=args.resume)
-    except ValueError as err:  # OutputError is a ValueError
-        print(f"error: {err}", file=sys.stderr)
+    except (KeyError, ValueError) as err:  # OutputError is a ValueError
+        print(f"error: {_message(err)}", file=sys.stderr)
         return 2
-    seeds = range(args.seed, args.seed + args.episodes)
     md = []
     for name in names:
         extras = [None] + [{"n_agents": n} for n in counts]
@@ -326,7 +376,7 @@ def main(argv=None) -> int:
                                       args.out if extra is None else
                                       os.path.join(args.out, f"n{extra['n_agents']}")))
             except (KeyError, ValueError) as err:  # OutputError is a ValueError
-                print(f"error: {err}", file=sys.stderr)
+                print(f"error: {_message(err)}", file=sys.stderr)
                 return 2
             text = table(name, res, extra)
             print(text)
