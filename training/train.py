@@ -525,7 +525,9 @@ def main(argv=None) -> int:
     summary = info.get("eval")
     print(f"trained {info['timesteps']} agent-steps in {info['wall_s']:.0f} s -> {args.out}")
     if summary:
-        print(f"evaluation on seeds 0..{info['eval_seeds'] - 1}: success "
+        # a resumed run's own eval_seeds (the rllib backend, which cannot resume, adds none)
+        seeds = info.get("eval_seeds", cfg["eval_seeds"])
+        print(f"evaluation on seeds 0..{seeds - 1}: success "
               f"{summary['success_rate']:.0%}, collisions {summary['collision_rate']:.0%}, "
               f"median time to sync {summary['time_to_sync_median']:.3g} s")
     return 0
