@@ -37,8 +37,14 @@ def open_run_dir(path: str, identity: dict, layout: tuple = RUN_LAYOUT, *, overw
         prepare_out_dir(path, resume=resume)
     run_file = os.path.join(path, "run.json")
     if os.path.exists(run_file):
-        with open(run_file, encoding="utf-8") as f:
-            held = json.load(f)
+        try:
+            with open(run_file, encoding="utf-8") as f:
+                held = json.load(f)
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise OutputError(f"{run_file!r} cannot be read as a run record: {err}") from None
+        if not isinstance(held, dict):
+            raise OutputError(f"{run_file!r} is not a run record (a JSON object), got "
+                              f"{type(held).__name__}")
         for key in identity:
             if held.get(key) != identity[key]:
                 raise OutputError(f"{path!r} holds another run ({key} {held.get(key)!r}, this run "

@@ -215,7 +215,12 @@ def resolve_policy(policy, env, gains: dict | None = None):
 
         return make(policy, env, **gains)
     if isinstance(policy, type) or (callable(policy) and not hasattr(policy, "act")):
-        return policy(env, **gains)
+        built = policy(env, **gains)
+        if not callable(getattr(built, "act", None)):
+            raise TypeError(f"evaluate: policy factory {_key(policy)!r} returned a "
+                            f"{type(built).__name__}, not an object with act(observations, "
+                            "infos)")
+        return built
     if hasattr(policy, "act"):
         if gains:
             raise ValueError("evaluate: gains apply to a policy name or factory, not to a "
@@ -230,6 +235,8 @@ def load_object(spec: str):
     import importlib
 
     module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise KeyError(f"policy {spec!r}: expected 'pkg.module:attr'")
     try:
         obj = importlib.import_module(module)
     except ImportError as err:
@@ -458,7 +465,8 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
     policies = policy_names() if not policies or "all" in policies else list(policies)
     seeds = checked_seeds(range(seed, seed + episodes))
     check_policies(policies, gains or {})
-    if out is not None:
+    if out is not None:  # every name and override, before run.json marks out as this table's
+        _check_pairs(scenarios, policies, overrides or {}, gains or {})
         identity = json.loads(json.dumps(jsonable({
             "tool": TABLE_TOOL, "scenarios": scenarios, "policies": [_key(p) for p in policies],
             "overrides": overrides or {}, "gains": gains or {}}), allow_nan=False))
@@ -509,6 +517,27 @@ def check_policies(policies, gains: dict) -> None:
         cls = baselines.POLICIES[p] if isinstance(p, str) and ":" not in p else p
         if isinstance(cls, type) and hasattr(cls, "check_gains"):
             cls.check_gains(gains)
+
+
+def _check_pairs(scenarios, policies, overrides: dict, gains: dict) -> None:
+    """Build each scenario's env with ``overrides`` and each policy on it, as a table will:
+    an unknown scenario, a bad override or a factory that builds no policy raises
+    (``KeyError``, ``ValueError``, ``TypeError``) before any output; a pair whose policy does
+    not fit its env is a row of the table, not an error."""
+    from envs import rigid_body_sync_v0
+
+    for sc in scenarios:
+        env = rigid_body_sync_v0.parallel_env(sc, **overrides)
+        try:
+            for p in policies:
+                try:
+                    resolve_policy(p, env, gains)
+                except GainError:
+                    raise
+                except ValueError:  # not applicable here: the table says so
+                    pass
+        finally:
+            env.close()
 
 
 def _key(policy) -> str:
@@ -601,16 +630,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: most episodes a command line runs (a range beyond sys.maxsize has no len())
+MAX_EPISODES = 10**9
+
+
 def _usage_error(args) -> str | None:
     """The first thing wrong with parsed ``args`` that needs no simulation, or ``None``."""
-    if args.episodes < 1:
-        return f"--episodes must be >= 1, got {args.episodes}"
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        return f"--episodes must be in [1, {MAX_EPISODES}], got {args.episodes}"
     if args.seed < 0:
         return f"--seed must be an integer >= 0, got {args.seed}"
     if args.resume and args.overwrite:
         return "give --resume or --overwrite, not both"
     if (args.resume or args.overwrite) and args.out is None:
         return "--resume and --overwrite need --out"
+    if args.gif and args.out is None:
+        return "--gif needs --out (the GIF is written there)"
     if not args.policy and not args.table:
         return "give --policy NAME (or 'all'), or --table"
     if args.workers is not None and args.workers < 1:

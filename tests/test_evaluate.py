@@ -731,8 +731,10 @@ def test_a_bad_gain_exits_2_naming_it_before_any_episode(gain, words, tmp_path, 
 @pytest.mark.parametrize("argv, words", [
     (["--seed", "-3"], "--seed must be an integer >= 0, got -3"),
     (["--seed", "1.5"], "argument --seed: invalid int value: '1.5'"),
-    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--episodes", "0"], "--episodes must be in [1, 1000000000], got 0"),
+    (["--episodes", "99999999999999999999"], "--episodes must be in [1, 1000000000]"),
     (["--resume"], "need --out"),
+    (["--gif"], "--gif needs --out"),
     (["--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_bad_cli_arguments_exit_2_with_one_line(argv, words, capsys, registry):
@@ -788,3 +790,35 @@ def test_trajectory_plot_has_one_scale_a_legend_and_the_target_formation(tmp_pat
         box = np.asarray(ax.get_box_aspect())
         np.testing.assert_allclose(spans / box, spans[0] / box[0], rtol=1e-9)  # one scale
         assert ax.get_zlabel() == "z" and len(ax.get_zticks()) <= 5
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--table", "--scenario", "sync", "--scenario", "nope", "--policy", "toward"],
+     "unknown scenario 'nope'"),
+    (["--table", "--scenario", "sync", "--policy", "toward", "--override", "foo=1"],
+     "unknown config field 'foo'"),
+    (["--table", "--scenario", "sync", "--policy", "builtins:str"],
+     "policy factory 'str' returned a str, not an object with act"),
+    (["--scenario", "sync", "--policy", "builtins:str"], "returned a str"),
+    (["--scenario", "sync", "--policy", ":x"], "policy ':x': expected 'pkg.module:attr'"),
+])
+def test_bad_names_exit_2_before_anything_is_written(argv, words, tmp_path, capsys, registry):
+    """A table checks every scenario, override and policy before its run.json marks --out (a
+    bad name after the first scenario used to come after that scenario's results, leaving a
+    folder that only --overwrite could reuse); a factory that builds no policy is bad input."""
+    out = tmp_path / "out"
+    assert ev.main([*argv, "--episodes", "1", "--out", str(out), "--quiet"]) == 2
+    assert words in _err_line(capsys)
+    assert not out.exists() or os.listdir(out) == []
+
+
+@pytest.mark.parametrize("held", ["[1, 2]", "not json"])
+def test_a_run_json_that_is_no_run_record_is_refused_naming_it(held, tmp_path, capsys, registry):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text(held)
+    assert ev.main(["--scenario", "sync", "--policy", "toward", "--episodes", "1", "--out",
+                    str(out), "--resume", "--quiet"]) == 2
+    err = _err_line(capsys)
+    assert str(out / "run.json") in err and "run record" in err
+    assert (out / "run.json").read_text() == held
