@@ -5,11 +5,18 @@
 Each row of ``curve.csv`` is one PPO rollout: the SPEC 7 figures of the episodes that ended in
 it (stochastic policy, training starts), against agent-steps and wall time. Plotted: success
 rate, collision rate, and the median final ``e_p`` and ``e_R`` with their thresholds.
+
+The tool writes exactly ``curve_<name>.png`` for each shipped policy, so ``--out`` may be a shared
+folder (e.g. ``docs/img``): other files there are never touched. Before anything is drawn it
+checks every ``curve.csv`` and refuses (exit 2, one line) if one of its PNGs is already there,
+unless ``--overwrite``. Each PNG is written whole through a temporary file: an old one is replaced
+only by a complete new one, and nothing is deleted. Ctrl-C stops with one line (exit 130).
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import io
 import os
 import sys
 
@@ -17,13 +24,47 @@ import numpy as np
 
 from .shipped import shipped_policies
 
+COLUMNS = ("timesteps", "wall_s", "episodes", "success_rate", "collision_rate", "e_p_median",
+           "e_R_median")
+
+
+class CurveError(ValueError):
+    """A ``curve.csv`` that cannot be plotted (the CLI prints it as one line, exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (the usage is in ``--help``)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see --help)\n")
+
 
 def read_curve(path: str) -> dict:
-    """Columns of ``curve.csv`` as float arrays (empty cells NaN), rows with episodes only."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = [r for r in csv.DictReader(f) if r["episodes"] not in ("", "0")]
-    return {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rows])
-            for k in (rows[0].keys() if rows else ())}
+    """Columns of ``curve.csv`` as float arrays (empty cells NaN), rows with episodes only.
+
+    ``CurveError`` naming ``path`` if it cannot be read, lacks one of :data:`COLUMNS`, holds a
+    cell that is not a number, or has no row with episodes."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            fields = reader.fieldnames or []
+            missing = [k for k in COLUMNS if k not in fields]
+            if missing:
+                raise CurveError(f"{path}: expected a curve.csv with columns "
+                                 f"{', '.join(COLUMNS)}; missing {', '.join(missing)}")
+            rows = [r for r in reader if (r["episodes"] or "") not in ("", "0")]
+    except OSError as err:
+        raise CurveError(f"{path}: cannot read the policy's curve.csv: "
+                         f"{err.strerror or err}") from None
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise CurveError(f"{path}: expected a CSV file (curve.csv): {err}") from None
+    if not rows:
+        raise CurveError(f"{path}: expected rows with episodes > 0; it has none")
+    try:
+        return {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+                for k in fields if k is not None}
+    except ValueError as err:
+        raise CurveError(f"{path}: expected numbers in every cell: {err}") from None
 
 
 def smooth(x: np.ndarray, k: int = 9) -> np.ndarray:
@@ -37,10 +78,10 @@ def smooth(x: np.ndarray, k: int = 9) -> np.ndarray:
     return out
 
 
-def plot_policy(name: str, folder: str, path: str, eps=(0.1, 0.05)) -> None:
+def plot_policy(name: str, c: dict, eps=(0.1, 0.05)) -> bytes:
+    """The PNG (bytes) of the learning curve ``c`` (:func:`read_curve`) of policy ``name``."""
     from matplotlib.figure import Figure
 
-    c = read_curve(os.path.join(folder, "curve.csv"))
     fig = Figure(figsize=(9.0, 3.4), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
     steps = c["timesteps"] / 1e6
@@ -62,30 +103,92 @@ def plot_policy(name: str, folder: str, path: str, eps=(0.1, 0.05)) -> None:
                  f"{minutes:.0f} min wall", fontsize=10)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-    fig.savefig(path, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()
+
+
+def plan(out: str) -> list:
+    """``[(name, curve, eps, path)]`` for every shipped policy, all inputs read and checked
+    (``CurveError``), nothing written."""
+    from baselines.output import safe_component
+    from envs.scenarios import make_config
+
+    policies = shipped_policies()
+    if not policies:
+        raise CurveError("expected shipped policies in training/policies/; found none")
+    jobs, seen = [], {}
+    for name, (scenario, overrides, folder, _) in policies.items():
+        curve = read_curve(os.path.join(folder, "curve.csv"))
+        try:
+            cfg = make_config(scenario, **overrides)
+        except (KeyError, TypeError, ValueError) as err:
+            raise CurveError(f"{os.path.join(folder, 'policy.npz')}: expected a known scenario "
+                             f"and config overrides: {err}") from None
+        file = f"curve_{safe_component(name)}.png"
+        if file in seen:
+            raise CurveError(f"shipped policies {seen[file]!r} and {name!r} would both write "
+                             f"{file}")
+        seen[file] = name
+        jobs.append((name, curve, (cfg.eps_p, cfg.eps_R), os.path.join(out, file)))
+    return jobs
+
+
+def check_targets(out: str, paths: list, overwrite: bool) -> None:
+    """``OutputError`` if a path of ``paths`` is there and ``overwrite`` is not given, or is there
+    and not a regular file (which ``--overwrite`` does not replace)."""
+    from baselines.output import OutputError
+
+    held = [p for p in paths if os.path.lexists(p)]
+    odd = [os.path.basename(p) for p in held if os.path.islink(p) or not os.path.isfile(p)]
+    if odd:
+        raise OutputError(f"--out {out!r}: {', '.join(odd)} is there and is not a regular file; "
+                          "move it away or choose another directory")
+    if held and not overwrite:
+        names = ", ".join(os.path.basename(p) for p in held)
+        raise OutputError(f"--out {out!r} already holds {names} (this tool's output); give "
+                          "--overwrite to replace them (nothing else there is touched), or "
+                          "choose another directory")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m training.curves", description=__doc__.split(
-        "\n\n")[0])
-    p.add_argument("--out", required=True, help="directory for the PNGs (refused if not empty)")
+    p = _Parser(prog="python -m training.curves", description=__doc__.split("\n\n")[0],
+                epilog="Exit status: 0 done, 1 a PNG could not be written, 2 bad input or "
+                       "output directory (one line on stderr), 130 interrupted.")
+    p.add_argument("--out", required=True,
+                   help="directory for curve_<name>.png (created if missing; may hold other "
+                        "files, which stay as they are)")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace the curve_*.png this tool wrote there (nothing else)")
+                   help="replace the curve_<name>.png already there (nothing else is touched)")
     args = p.parse_args(argv)
-    from baselines.output import OutputError, prepare_out_dir
+    from baselines.output import OutputError, prepare_out_dir, write_atomic
 
+    done, jobs = 0, []
     try:
-        prepare_out_dir(args.out, overwrite=args.overwrite, patterns=("curve_*.png",))
-    except OutputError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    from envs.scenarios import make_config
-
-    for name, (scenario, overrides, folder, _) in shipped_policies().items():
-        cfg = make_config(scenario, **overrides)
-        path = os.path.join(args.out, f"curve_{name}.png")
-        plot_policy(name, folder, path, eps=(cfg.eps_p, cfg.eps_R))
-        print(f"wrote {path}")
+        try:
+            jobs = plan(args.out)
+            if os.path.exists(args.out) and not os.path.isdir(args.out):
+                raise OutputError(f"--out {args.out!r} is a file; expected a directory")
+            check_targets(args.out, [j[3] for j in jobs], args.overwrite)
+            prepare_out_dir(args.out, resume=True)  # created if missing, writable; kept as is
+        except (CurveError, OutputError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        for name, curve, eps, path in jobs:
+            data = plot_policy(name, curve, eps=eps)
+            try:
+                write_atomic(path, data)
+            except OSError as err:
+                print(f"error: cannot write {path}: {err.strerror or err} ({done} of "
+                      f"{len(jobs)} PNGs written)", file=sys.stderr)
+                return 1
+            done += 1
+            print(f"wrote {path}", flush=True)
+    except KeyboardInterrupt:
+        said = (f"{done} of {len(jobs)} PNGs written in {args.out}, the others are as they "
+                "were" if jobs else "nothing written")
+        print(f"interrupted: {said}", file=sys.stderr)
+        return 130
     return 0
 
 
