@@ -541,9 +541,10 @@ def test_a_bad_override_leaves_no_out_directory(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_the_main_command_runs_without_torch(tmp_path):
-    """``python -m training.compare`` (the README's main job) with ``torch`` made unimportable:
-    one shipped policy, one seed."""
+def test_the_main_command_runs_without_the_training_extra(tmp_path):
+    """``python -m training.compare`` (the README's main job) with what its install line
+    (core and ``render`` dependencies) leaves out made unimportable: one shipped policy, one
+    seed. (PyYAML, read by compare, was only in the training extra: a fresh install failed.)"""
     from training.shipped import shipped_policies
 
     if not shipped_policies():
@@ -552,7 +553,10 @@ def test_the_main_command_runs_without_torch(tmp_path):
     out = str(tmp_path / "cmp")
     code = f"""
 import runpy, sys
-sys.modules['torch'] = None  # any import of torch now raises ImportError
+# any import of these now raises ImportError: the training and test extras beyond the core
+# and render dependencies of pyproject.toml
+for m in ('torch', 'stable_baselines3', 'tensorboard', 'tqdm', 'rich', 'supersuit', 'ray'):
+    sys.modules[m] = None
 sys.argv = ['training.compare', '--policy', {name!r}, '--episodes', '1', '--out', {out!r},
             '--quiet']
 runpy.run_module('training.compare', run_name='__main__')
