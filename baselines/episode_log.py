@@ -90,7 +90,11 @@ class EpisodeLog:
         if not os.path.exists(path):
             raise OutputError(f"{path!r} is missing for the finished seed {seed}; resume with "
                               "the settings of the first run, or --overwrite")
-        return row, EpisodeSeries.load(path)
+        try:
+            return row, EpisodeSeries.load(path)
+        except (OSError, ValueError, KeyError, TypeError) as err:  # not a series save() wrote
+            raise OutputError(f"{path!r} (finished seed {seed}) cannot be read as an episode "
+                              f"series: {err}; delete it and its row, or --overwrite") from None
 
     def add(self, row: dict, series) -> None:
         """Record a finished episode: its series first, so that a row always has one."""

@@ -40,6 +40,9 @@ def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
         raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
     if os.path.exists(path) and not os.path.isdir(path):
         raise OutputError(f"output directory {path!r} is a file, not a directory")
+    if os.path.islink(path) and not os.path.exists(path):
+        raise OutputError(f"output directory {path!r} is a symlink to a missing "
+                          f"{os.readlink(path)!r}")
     try:
         os.makedirs(path, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):  # the one test of writability that root obeys

@@ -493,6 +493,10 @@ def test_out_that_is_a_file_or_unwritable_is_refused_before_any_episode(tmp_path
     assert Interrupting.resets == 0 and afile.read_text() == "mine\n"
     with pytest.raises(ev.OutputError, match="is a file"):
         ev.evaluate("sync", Interrupting, [0], out=str(afile))
+    dangling = tmp_path / "gone"
+    dangling.symlink_to(tmp_path / "nowhere")
+    assert ev.main(_cli(dangling)) == 2
+    assert "is a symlink to a missing" in _err_line(capsys)  # it read "File exists"
 
 
 def test_rows_are_written_as_episodes_finish_and_resume_matches_a_straight_run(
@@ -822,3 +826,14 @@ def test_a_run_json_that_is_no_run_record_is_refused_naming_it(held, tmp_path, c
     err = _err_line(capsys)
     assert str(out / "run.json") in err and "run record" in err
     assert (out / "run.json").read_text() == held
+
+
+def test_a_damaged_series_file_stops_a_resume_naming_it(tmp_path, capsys, registry):
+    registry["toward"] = TowardNeighbours
+    out = tmp_path / "run"
+    assert ev.main(_cli(out, episodes=2)) == 0
+    capsys.readouterr()
+    (out / "series" / "seed_3.npz").write_bytes(b"junk")
+    assert ev.main(_cli(out, "--resume", episodes=2)) == 2
+    err = _err_line(capsys)
+    assert str(out / "series" / "seed_3.npz") in err and "finished seed 3" in err
