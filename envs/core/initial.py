@@ -59,7 +59,8 @@ def start_problem(cfg, sites=None):
 
 
 def start_always_valid(cfg) -> bool:
-    """Whether every start drawn for ``cfg`` is valid, so that no draw is ever retried (the
+    """Whether every start drawn for ``cfg`` is valid (SPEC 4: no two bodies within ``r`` with
+    collisions on, none within ``r`` of an obstacle), so that no draw is ever retried (the
     vector envs then keep no undo of a step for a failed auto-reset).
 
     A lattice start always is (sites ``init_spacing (1 - 2 init_jitter) > r`` apart, and more
@@ -202,7 +203,8 @@ def _retry(cfg, rng, sites, check, e):
 
 
 def planar_exact(p, R):
-    """Copies of a planar start ``p`` (n, 3), ``R`` (n, 3, 3) that :func:`pose_problem` accepted
+    """Copies of a planar start (SPEC 4's planar variant: ``z = 0``, rotations about z) ``p``
+    (n, 3), ``R`` (n, 3, 3) that :func:`pose_problem` accepted
     (within :data:`PLANAR_TOL` of the plane) with ``z = 0``, ``R_33 = 1`` and the tilt entries
     ``R_31, R_32, R_13, R_23`` zero: the in-plane block is then orthonormal to rounding (its
     columns' norms change by under 1e-18), and an exactly planar start keeps its bits."""
