@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import GainError
+from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
 from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401
@@ -595,7 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate policies on rigid_body_sync_v0 scenarios (SPEC 7 metrics).",
         epilog=f"scenarios: {', '.join(SCENARIOS)}. policies: {', '.join(policy_names())}, "
                "or pkg.module:factory. Exit status: 0 done, 1 policy not applicable, 2 bad "
-               "arguments or output directory (one line on stderr).")
+               "arguments or output directory (one line on stderr), 130 interrupted, 141 the "
+               "reader of stdout went away (| head).")
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help="scenario name (repeatable; default: sync, with --table: all)")
     p.add_argument("--policy", action="append", metavar="NAME",
@@ -684,15 +686,16 @@ def main(argv=None) -> int:
             except PolicyNotApplicable as err:
                 print(f"{scenarios[0]} / {policies[0]}: not applicable: {err}")
                 return 1
-            print(res.table())
-            if args.out is not None:
+            if args.out is not None:  # all written before stdout, whose reader may go
                 res.save(args.out, plots=not args.no_plots)
-                print(f"wrote {args.out}")
                 if args.gif:
                     try:
                         res.gif(os.path.join(args.out, "episode.gif"))
                     except RuntimeError as err:
                         print(f"gif skipped: {err}", file=sys.stderr)
+            print(res.table())
+            if args.out is not None:
+                print(f"wrote {args.out}")
             return 0
         md, _ = results_table(scenarios, policies, episodes=args.episodes, seed=args.seed,
                               overrides=overrides, gains=gains, plots=not args.no_plots,
@@ -709,6 +712,8 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # the disk failed mid-run: finished episodes are in episodes.csv
+        if reader_gone(err):  # not the disk: run_main ends quietly
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -727,6 +732,6 @@ class _CallableModule(type(sys)):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))
 else:
     sys.modules[__name__].__class__ = _CallableModule

@@ -21,8 +21,9 @@ as they finish (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). 
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
 count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
 4 bodies, so select others with ``--policy`` or ``--scenario``); all checked before anything
-runs. ``--resume`` and ``--overwrite`` need ``--out``. Ctrl-C stops with one line (exit 130):
-the episodes already written to ``--out`` stay, and ``--resume`` continues from them.
+runs. ``--resume`` and ``--overwrite`` need ``--out``. Ctrl-C stops with one line (exit 130),
+a reader of stdout that goes away (``| head``) with none (exit 141): the episodes already written
+to ``--out`` stay, and ``--resume`` continues from them.
 """
 from __future__ import annotations
 
@@ -390,4 +391,6 @@ def run(args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from baselines.cli import run_main
+
+    sys.exit(run_main(main))

@@ -154,7 +154,8 @@ def check_targets(out: str, paths: list, overwrite: bool) -> None:
 def main(argv=None) -> int:
     p = _Parser(prog="python -m training.curves", description=__doc__.split("\n\n")[0],
                 epilog="Exit status: 0 done, 1 a PNG could not be written, 2 bad input or "
-                       "output directory (one line on stderr), 130 interrupted.")
+                       "output directory (one line on stderr), 130 interrupted, 141 the reader "
+                       "of stdout went away (| head).")
     p.add_argument("--out", required=True,
                    help="directory for curve_<name>.png (created if missing; may hold other "
                         "files, which stay as they are)")
@@ -193,4 +194,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from baselines.cli import run_main
+
+    sys.exit(run_main(main))

@@ -150,4 +150,6 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     import sys
 
-    sys.exit(main())
+    from baselines.cli import run_main
+
+    sys.exit(run_main(main))
