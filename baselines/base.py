@@ -101,6 +101,16 @@ class Policy:
         return dict(defaults, **gains)
 
     # -------------------------------------------------------------- to override
+    #: the methods a policy class overrides at least one of: ``act`` ends in ``act_array``, which
+    #: ends in ``twists``, which this class leaves unimplemented
+    ACT_METHODS: ClassVar[tuple] = ("twists", "act_array", "act")
+
+    @classmethod
+    def implements_act(cls) -> bool:
+        """Whether ``act`` computes actions: ``cls`` overrides one of :attr:`ACT_METHODS`
+        (else it ends in this class's ``twists``, ``NotImplementedError``)."""
+        return any(getattr(cls, m) is not getattr(Policy, m) for m in cls.ACT_METHODS)
+
     @classmethod
     def default_gains(cls) -> dict:
         return {}

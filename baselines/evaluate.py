@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .base import GainError
+from .base import GainError, Policy
 from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
@@ -207,28 +207,44 @@ def resolve_policy(policy, env, gains: dict | None = None):
     (a :class:`baselines.base.Policy` subclass is one), an object with ``act`` (and optionally
     ``reset``), or a
     ``"pkg.module:attr"`` string naming a factory or object (how the CLI reaches policies outside
-    the registry, e.g. learned ones)."""
+    the registry, e.g. learned ones). ``TypeError`` for a factory that builds no policy and for a
+    :class:`baselines.base.Policy` that does not implement ``act`` (the base class itself)."""
     gains = dict(gains or {})
+    spec = policy
     if isinstance(policy, str) and ":" in policy:
         policy = load_object(policy)
     elif isinstance(policy, str):
         from . import make  # lazily: the registry lives in baselines/__init__.py
 
         return make(policy, env, **gains)
+    if isinstance(policy, type):
+        _refuse_abstract(spec, policy)  # before building: not "not applicable" from check_env
     if isinstance(policy, type) or (callable(policy) and not hasattr(policy, "act")):
         built = policy(env, **gains)
         if not callable(getattr(built, "act", None)):
             raise TypeError(f"evaluate: policy factory {_key(policy)!r} returned a "
                             f"{type(built).__name__}, not an object with act(observations, "
                             "infos)")
+        _refuse_abstract(spec, type(built))
         return built
     if hasattr(policy, "act"):
         if gains:
             raise ValueError("evaluate: gains apply to a policy name or factory, not to a "
                              f"built policy object; got gains {sorted(gains)}")
+        _refuse_abstract(spec, type(policy))
         return policy
     raise TypeError(f"evaluate: policy must be a name, a factory env -> policy, or an object "
                     f"with act(observations, infos); got {type(policy).__name__}")
+
+
+def _refuse_abstract(spec, cls) -> None:
+    """``TypeError`` naming ``spec`` if ``cls`` is a :class:`baselines.base.Policy` whose ``act``
+    computes nothing (:meth:`~baselines.base.Policy.implements_act`): refused when resolved, not
+    at its first step."""
+    if issubclass(cls, Policy) and not cls.implements_act():
+        raise TypeError(f"evaluate: policy {_key(spec)!r} is abstract: {cls.__module__}."
+                        f"{cls.__qualname__} does not implement act (a baselines.base.Policy "
+                        f"must override one of {', '.join(cls.ACT_METHODS)})")
 
 
 def load_object(spec: str):

@@ -377,6 +377,34 @@ def test_cli_single_and_all(tmp_path, registry, capsys):
     assert ev.main(["--policy", "refuses", "--quiet"]) == 1
 
 
+class Abstract(Policy):
+    """Overrides none of twists, act_array, act: its act would raise NotImplementedError."""
+
+    name = "abstract"
+
+    def check_env(self):
+        raise ValueError("abstract: fits no env (test)")
+
+
+class ActsOnly(Abstract):
+    check_env = Policy.check_env
+
+    def act(self, observations, infos=None):
+        return {a: np.zeros(6, dtype=np.float32) for a in observations}
+
+
+def test_a_policy_that_implements_no_act_is_refused_when_resolved():
+    env = rigid_body_sync_v0.parallel_env("sync")
+    built = ActsOnly(env)  # overrides act only: a policy
+    assert ev.resolve_policy(built, env) is built
+    for spec in (Abstract, lambda env: Policy(env), Policy(env)):
+        with pytest.raises(TypeError, match="is abstract: .* does not implement act"):
+            ev.resolve_policy(spec, env)
+    # the class is refused before it is built: not "not applicable" from its check_env
+    with pytest.raises(TypeError, match="'abstract' is abstract: test_evaluate.Abstract does not"):
+        ev.evaluate("sync", Abstract, [0])
+
+
 def test_cli_as_a_module_with_a_factory_path(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([HERE, ROOT]))
     cmd = [sys.executable, "-m", "baselines.evaluate", "--scenario", "sync", "--policy",
@@ -796,6 +824,11 @@ def test_trajectory_plot_has_one_scale_a_legend_and_the_target_formation(tmp_pat
         assert ax.get_zlabel() == "z" and len(ax.get_zticks()) <= 5
 
 
+_ABSTRACT = ("policy 'baselines.base:Policy' is abstract: baselines.base.Policy does not "
+             "implement act (a baselines.base.Policy must override one of twists, act_array, "
+             "act)")
+
+
 @pytest.mark.parametrize("argv, words", [
     (["--table", "--scenario", "sync", "--scenario", "nope", "--policy", "toward"],
      "unknown scenario 'nope'"),
@@ -805,11 +838,14 @@ def test_trajectory_plot_has_one_scale_a_legend_and_the_target_formation(tmp_pat
      "policy factory 'str' returned a str, not an object with act"),
     (["--scenario", "sync", "--policy", "builtins:str"], "returned a str"),
     (["--scenario", "sync", "--policy", ":x"], "policy ':x': expected 'pkg.module:attr'"),
+    (["--scenario", "sync", "--policy", "baselines.base:Policy"], _ABSTRACT),
+    (["--table", "--scenario", "sync", "--policy", "baselines.base:Policy"], _ABSTRACT),
 ])
 def test_bad_names_exit_2_before_anything_is_written(argv, words, tmp_path, capsys, registry):
     """A table checks every scenario, override and policy before its run.json marks --out (a
     bad name after the first scenario used to come after that scenario's results, leaving a
-    folder that only --overwrite could reuse); a factory that builds no policy is bad input."""
+    folder that only --overwrite could reuse); a factory that builds no policy is bad input, and
+    so is the abstract base class (it used to run, to a NotImplementedError at the first step)."""
     out = tmp_path / "out"
     assert ev.main([*argv, "--episodes", "1", "--out", str(out), "--quiet"]) == 2
     assert words in _err_line(capsys)
