@@ -8,7 +8,7 @@ import os
 
 from .episode_metrics import ROW_FIELDS, EpisodeSeries, row_from_strings
 from .output import OutputError, append_csv_row, clear_run, prepare_out_dir, read_csv_rows
-from .report import jsonable, seed_text, write_text
+from .report import seed_text, strict_json, write_text
 
 #: the files of one run, relative to its directory: all that ``--overwrite`` may find there
 RUN_LAYOUT = ("run.json", "summary.json", "episodes.csv", "series.npz", "series/seed_*.npz",
@@ -21,7 +21,7 @@ def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> di
     give equal rows."""
     ident = {"tool": "baselines.evaluate", "scenario": scenario, "policy": policy,
              "overrides": overrides, "gains": gains}
-    return json.loads(json.dumps(jsonable(ident), allow_nan=False))
+    return json.loads(strict_json(ident))
 
 
 def open_run_dir(path: str, identity: dict, layout: tuple = RUN_LAYOUT, *, overwrite: bool,
@@ -52,7 +52,7 @@ def open_run_dir(path: str, identity: dict, layout: tuple = RUN_LAYOUT, *, overw
     elif os.listdir(path) and not overwrite:
         raise OutputError(f"{path!r} has no run.json: it holds no run of this tool to resume; "
                           "choose another directory or --overwrite")
-    write_text(run_file, json.dumps(identity, indent=2) + "\n")
+    write_text(run_file, strict_json(identity, indent=2) + "\n")
 
 
 class EpisodeLog:

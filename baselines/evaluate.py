@@ -51,8 +51,8 @@ from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
 from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401
-from .report import (NotApplicable, jsonable, markdown_table, plain, progress_line, seed_text,
-                     summary_lines, write_text)
+from .report import (NotApplicable, markdown_table, plain, progress_line, seed_text,
+                     strict_json, summary_lines, write_text)
 
 #: what ``run.json`` of a table (``--table``, several pairs) names as its tool
 TABLE_TOOL = "baselines.evaluate --table"
@@ -95,7 +95,7 @@ class EvalResult:
 
     def to_json(self, path: str | None = None) -> str:
         """The result (without series) as strict JSON (NaN and inf become null)."""
-        text = json.dumps(jsonable(self.to_dict()), indent=2, allow_nan=False)
+        text = strict_json(self.to_dict(), indent=2)
         if path is not None:
             write_text(path, text + "\n")
         return text
@@ -484,9 +484,9 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
     check_policies(policies, gains or {})
     if out is not None:  # every name and override, before run.json marks out as this table's
         _check_pairs(scenarios, policies, overrides or {}, gains or {})
-        identity = json.loads(json.dumps(jsonable({
+        identity = json.loads(strict_json({
             "tool": TABLE_TOOL, "scenarios": scenarios, "policies": [_key(p) for p in policies],
-            "overrides": overrides or {}, "gains": gains or {}}), allow_nan=False))
+            "overrides": overrides or {}, "gains": gains or {}}))
         open_run_dir(out, identity, TABLE_LAYOUT, overwrite=overwrite, resume=resume)
     used = set()  # pair directories taken, so that two equal safe names do not share one
     results = []
@@ -518,7 +518,7 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
         write_text(os.path.join(out, "results.md"), md)
         data = [r.to_dict() if isinstance(r, EvalResult) else vars(r) for r in results]
         write_text(os.path.join(out, "results.json"),
-                   json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
+                   strict_json(data, indent=2) + "\n")
     return md, results
 
 

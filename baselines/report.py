@@ -2,6 +2,7 @@
 values and files. No simulation here; :mod:`baselines.evaluate` produces what this formats."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -139,6 +140,8 @@ def plain(v):
 
 
 def jsonable(x):
+    """``x`` in plain Python for JSON: keys as strings, numpy values and graphs as plain ones,
+    NaN and inf as ``None``."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -149,6 +152,13 @@ def jsonable(x):
     if isinstance(x, (list, tuple)):
         return jsonable(x)
     return x
+
+
+def strict_json(x, **kwargs) -> str:
+    """``x`` as strict JSON, which has no NaN or inf: those become ``null`` (:func:`jsonable`);
+    ``kwargs`` go to :func:`json.dumps`. Every JSON file of baselines and training is written
+    through it."""
+    return json.dumps(jsonable(x), allow_nan=False, **kwargs)
 
 
 def write_text(path: str, text: str) -> None:

@@ -177,7 +177,9 @@ class BatchSlots:
         """The record of env ``e``'s episode that just ended: ``truncated`` (the time limit, not a
         collision), ``success`` (synchronized at the end without a collision, SPEC 7),
         ``length``, ``returns`` (n,) per body, and ``metrics`` (the SPEC 7 figures, for
-        logging)."""
+        logging). ``metrics["first_sync_time"]`` (s) is NaN if the bodies never synchronized:
+        floats for numeric users (medians skip it); JSON has no NaN, so the writers make it (and
+        any aggregate that is NaN) ``null`` (:func:`baselines.report.strict_json`)."""
         sim, cfg, n = self.sim, self.config, self.n_agents
         synced = bool(sim.synchronized[e])
         # a Python bool: Gymnasium's _add_info batches an np.bool_ into an object array

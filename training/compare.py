@@ -28,7 +28,6 @@ to ``--out`` stay, and ``--resume`` continues from them.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -222,18 +221,16 @@ def table(name: str, results: list, extra: dict | None = None) -> str:
 
 def write_comparison(name: str, results: list, out: str, plots: bool = True) -> list:
     """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths."""
-    from baselines.report import NotApplicable, jsonable
-
     from baselines.output import safe_component, write_atomic
+    from baselines.report import NotApplicable, strict_json
 
     folder = os.path.join(out, safe_component(name))
     os.makedirs(folder, exist_ok=True)
     written = [os.path.join(folder, "results.md"), os.path.join(folder, "results.json")]
     write_atomic(written[0], table(name, results))
     ok = [r for r in results if not isinstance(r, NotApplicable)]
-    write_atomic(written[1], json.dumps(jsonable({"policy": name,
-                                                  "results": [r.to_dict() for r in ok]}),
-                                        indent=1, allow_nan=False))
+    write_atomic(written[1], strict_json({"policy": name, "results": [r.to_dict() for r in ok]},
+                                         indent=1))
     if plots and ok and ok[0].series:
         # the learned entries and the shipped baseline; every entry stays in the table
         baseline = shipped_policies()[name][3]

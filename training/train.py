@@ -408,9 +408,13 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
 
 
 def write_info(out: str, info: dict) -> None:
+    """``out/train_info.json``, strict JSON: a NaN of its ``eval`` summary (no episode
+    synchronized) is ``null`` (:func:`baselines.report.strict_json`)."""
+    from baselines.report import strict_json
+
     tmp = os.path.join(out, "train_info.json.tmp")
     with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(info, f, indent=2, default=str)
+        f.write(strict_json(info, indent=2, default=str))
     os.replace(tmp, os.path.join(out, "train_info.json"))
 
 
