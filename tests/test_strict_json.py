@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,3 +68,14 @@ def test_evaluate_and_compare_write_nan_as_null(tmp_path):
     write_comparison("sync", results, str(tmp_path / "cmp"), plots=False)
     held = _strict((tmp_path / "cmp" / "sync" / "results.json").read_text())
     assert held["results"][0]["summary"]["first_sync_time_median"] is None
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("folder", ["training/policies", "docs/results"])
+def test_every_shipped_json_file_is_strict(folder):
+    files = sorted((ROOT / folder).rglob("*.json"))
+    assert files, f"no JSON files under {folder}"
+    for f in files:
+        _strict(f.read_text())  # raises naming the constant
