@@ -410,12 +410,10 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
 def write_info(out: str, info: dict) -> None:
     """``out/train_info.json``, strict JSON: a NaN of its ``eval`` summary (no episode
     synchronized) is ``null`` (:func:`baselines.report.strict_json`)."""
+    from baselines.output import write_atomic
     from baselines.report import strict_json
 
-    tmp = os.path.join(out, "train_info.json.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(strict_json(info, indent=2, default=str))
-    os.replace(tmp, os.path.join(out, "train_info.json"))
+    write_atomic(os.path.join(out, "train_info.json"), strict_json(info, indent=2, default=str))
 
 
 def _train_info(cfg, out, command, start, end, wall) -> dict:
@@ -446,6 +444,7 @@ def quick_eval(cfg: dict, out: str) -> dict:
     numpy policy as it was trained (behind the safety filter if it trained through it); summary
     into ``eval.json``."""
     from baselines.evaluate import evaluate
+    from baselines.output import write_atomic
     from baselines.safety import SafetyFilter
 
     from .policy import load_policy
@@ -456,8 +455,7 @@ def quick_eval(cfg: dict, out: str) -> dict:
 
     res = evaluate(cfg["scenario"], factory, range(cfg["eval_seeds"]),
                    overrides=cfg["overrides"], record=False)
-    with open(os.path.join(out, "eval.json"), "w", encoding="utf-8") as f:
-        f.write(res.to_json())
+    write_atomic(os.path.join(out, "eval.json"), res.to_json())  # whole, or the old one
     return res.summary
 
 
