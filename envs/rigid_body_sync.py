@@ -93,6 +93,31 @@ from .scenarios import make_config
 _OPTION_KEYS = ("positions", "rotations")
 
 
+def pose_options(options, n: int, where: str = "reset", stacklevel: int = 2):
+    """``(positions, rotations)`` of reset ``options`` (``None`` or a dict) for ``n`` bodies,
+    each a float64 array or ``None`` (then sampled); their values are the sim's check. A key close
+    to a known one is a ``KeyError`` (a misspelt pose must not silently become a random start);
+    other unknown keys are ignored with a warning (``pettingzoo.test`` passes ``{"options": 1}``),
+    ``stacklevel`` counted from the caller (2: its caller's line).
+    """
+    if options is None:
+        options = {}
+    elif not isinstance(options, dict):
+        raise ValueError(f"{where}: options must be a dict with keys {list(_OPTION_KEYS)}, "
+                         f"got {type(options).__name__}")
+    unknown = [k for k in options if k not in _OPTION_KEYS]
+    for k in unknown:
+        close = difflib.get_close_matches(str(k), _OPTION_KEYS, n=1, cutoff=0.8)
+        if close:
+            raise KeyError(f"{where}: unknown option {k!r}; did you mean {close[0]!r}? Known: "
+                           f"{list(_OPTION_KEYS)}")
+    if unknown:
+        warnings.warn(f"{where}: ignoring unknown options {unknown}; known: "
+                      f"{list(_OPTION_KEYS)}", stacklevel=stacklevel + 1)
+    return (_pose_option(options, "positions", (n, 3)),
+            _pose_option(options, "rotations", (n, 3, 3)))
+
+
 def _pose_option(options: dict, key: str, shape: tuple):
     """``options[key]`` as a float64 array, or ``None``; shape and values are the sim's check."""
     value = options.get(key)
@@ -224,24 +249,7 @@ class raw_env(ParallelEnv):
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
         seed = check_seed(seed)
-        if options is None:
-            options = {}
-        elif not isinstance(options, dict):
-            raise ValueError(f"reset: options must be a dict with keys {list(_OPTION_KEYS)}, "
-                             f"got {type(options).__name__}")
-        unknown = [k for k in options if k not in _OPTION_KEYS]
-        for k in unknown:
-            close = difflib.get_close_matches(str(k), _OPTION_KEYS, n=1, cutoff=0.8)
-            if close:  # a misspelt pose must not silently become a random start
-                raise KeyError(f"reset: unknown option {k!r}; did you mean {close[0]!r}? Known: "
-                               f"{list(_OPTION_KEYS)}")
-        if unknown:
-            # pettingzoo.test passes {"options": 1}: other names are ignored, with a warning
-            warnings.warn(f"reset: ignoring unknown options {unknown}; known: "
-                          f"{list(_OPTION_KEYS)}", stacklevel=2)
-        n = self.config.n_agents
-        positions = _pose_option(options, "positions", (n, 3))
-        rotations = _pose_option(options, "rotations", (n, 3, 3))
+        positions, rotations = pose_options(options, self.config.n_agents)
         if seed is not None:
             rng, seed_used = seeding.np_random(seed)
         else:

@@ -139,6 +139,7 @@ def test_same_step_infos_are_gymnasium_sync_vector_envs_over_the_bodies(monkeypa
     from training.batch_slots import BatchSlots
 
     monkeypatch.setattr(BatchSlots, "_elapsed", lambda self: 0.25)  # episode["t"] is wall time
+    monkeypatch.setattr(BatchSlots, "_episode_seconds", lambda self, e: 0.25)
     E, seed, kw = 2, 3, dict(max_steps=12)
     g = make_gym_vec_env("formation_obstacles", E, seed=seed,
                          autoreset_mode=AutoresetMode.SAME_STEP, **kw)
@@ -266,8 +267,12 @@ def test_bad_reset_and_step_arguments_raise_and_change_nothing():
     p0 = env.sim.p.copy()
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=-3)
-    with pytest.raises(ValueError, match="options"):
-        env.reset(options={"positions": p0[0]})
+    with pytest.raises(ValueError, match="reset options"):  # not rotations
+        env.reset(options={"rotations": np.zeros((4, 3, 3))})
+    with pytest.raises(ValueError, match="options must be a dict"):
+        env.reset(options=[{"positions": p0[0]}])
+    with pytest.raises(ValueError, match="a list of seeds is not supported"):
+        env.reset(seed=[1, 2])
     bad = np.zeros((8, 6))
     bad[5, 1] = np.inf
     with pytest.raises(ValueError, match=r"slot 5 \(env 1, body_1\)"):
@@ -284,3 +289,78 @@ def test_render_gives_one_frame_per_simulated_env():
     frames = env.render()
     assert len(frames) == 2 and frames[0].ndim == 3 and frames[0].shape[2] == 3
     env.close()
+
+
+def test_reset_options_give_every_env_that_start():
+    E, seed = 2, 5
+    env = make_gym_vec_env("formation_obstacles", E, seed=seed)
+    n = env.n_agents
+    ref = rigid_body_sync_v0.parallel_env("formation_obstacles")
+    ref.reset(seed=999)
+    P = ref.unwrapped._sim.p[0].copy()
+    obs, _ = env.reset(seed=seed, options={"positions": P})
+    for e in range(E):
+        r, _ = ref.reset(seed=seed + e, options={"positions": P})
+        np.testing.assert_array_equal(obs[e * n:(e + 1) * n],
+                                      np.stack([r[a] for a in ref.possible_agents]))
+
+
+def test_call_get_attr_and_set_attr_act_on_the_shared_batched_env():
+    env = make_gym_vec_env("sync", 2)
+    N = env.num_envs
+    assert env.get_attr("n_agents") == (4,) * N
+    assert env.call("n_agents") == (4,) * N
+    env.reset(seed=0)
+    f = (lambda obs, a: a)
+    env.set_attr("action_filter", f)
+    assert env.action_filter is f
+    env.set_attr("action_filter", [None] * N)
+    assert env.action_filter is None
+    with pytest.raises(ValueError, match="every slot shares one batched env"):
+        env.set_attr("action_filter", [f] + [None] * (N - 1))
+    with pytest.raises(AttributeError, match="fixed when the vec env is built"):
+        env.set_attr("n_agents", 3)
+    with pytest.raises(TypeError, match="action_filter must be a callable"):
+        env.set_attr("action_filter", 3)
+
+
+def test_episode_t_is_the_episodes_own_seconds_as_record_episode_statistics():
+    import time
+
+    env = make_gym_vec_env("sync", 1, max_steps=3, autoreset_mode=AutoresetMode.SAME_STEP)
+    time.sleep(0.3)  # the env's age is not the episode's time
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        *_, infos = env.step(np.zeros((env.num_envs, env.action_size)))
+    took = time.perf_counter() - t0
+    assert infos["_episode"].all()
+    assert (infos["episode"]["t"] <= took + 1e-6).all()
+
+
+def test_next_step_ignores_the_actions_of_slots_that_restart_and_checks_the_others():
+    env = make_gym_vec_env("sync", 2, max_steps=2)
+    n = env.n_agents
+    env.reset(seed=0)
+    zero = np.zeros((env.num_envs, env.action_size))
+    env.step(zero)
+    *_, trunc, _ = env.step(zero)
+    assert trunc.all()
+    bad = zero.copy()
+    bad[1, 0] = bad[n, 3] = np.nan  # both envs restart on this step: their actions are not used
+    obs, rew, *_ = env.step(bad)
+    assert np.isfinite(obs).all() and (rew == 0).all()
+    bad = zero.copy()
+    bad[n, 0] = np.inf  # both step now
+    with pytest.raises(ValueError, match=rf"slot {n} \(env 1, body_0\)"):
+        env.step(bad)
+
+
+def test_np_random_follows_the_reset_seed_and_threads_default_to_one():
+    env = make_gym_vec_env("sync", 2)
+    assert env.sim.threads == 1
+    env.reset(seed=5)
+    assert env.np_random_seed == 5
+    a = env.np_random.random()
+    env.reset(seed=5)
+    assert env.np_random.random() == a

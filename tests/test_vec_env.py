@@ -131,7 +131,14 @@ def test_attribute_access_acts_on_the_shared_batched_env():
     assert v.get_attr("config") == [v.config] * N
     assert v.get_attr("n_agents", indices=[0, 3]) == [4, 4]
     assert v.env_is_wrapped(object) == [False] * N
-    assert v.env_method("seed", 5, indices=[1]) == [v.seed(5)]
+    assert v.env_method("seed", 5) == [v.seed(5)] * N
+    assert v.env_method("get_attr", "n_agents", indices=[1]) == [[4] * N]  # reads: any slots
+    for name in ("seed", "reset"):  # for some slots it would act on every env: refused
+        t = v.sim.t.copy()
+        with pytest.raises(ValueError, match=f"env_method: every slot shares one batched env; "
+                                             f"call '{name}' for all slots"):
+            v.env_method(name, indices=[1])
+        np.testing.assert_array_equal(v.sim.t, t)
     v.set_attr("action_filter", None)
     with pytest.raises(ValueError, match="every slot"):
         v.set_attr("action_filter", None, indices=[0])
@@ -447,3 +454,90 @@ def test_bool_actions_are_zeros_and_ones_as_in_the_parallel_env(make):
         out = v.step(acts)
         got = out[0]
     assert np.array_equal(got, want)
+
+
+def _pose(v):
+    """A valid start of ``formation_obstacles`` (a ring), not the one the seeds draw."""
+    env = rigid_body_sync_v0.parallel_env(v.scenario)
+    env.reset(seed=12345)
+    return env.unwrapped._sim.p[0].copy(), env.unwrapped._sim.R[0].copy()
+
+
+def test_set_options_gives_every_env_that_start_once_as_the_parallel_env_does():
+    E, seed = 3, 7
+    v = make_vec_env("formation_obstacles", E, seed=seed)
+    n = v.n_agents
+    P, R = _pose(v)
+    v.set_options({"positions": P})  # rotations drawn from each env's stream
+    obs = v.reset()
+    for e in range(E):
+        env = rigid_body_sync_v0.parallel_env("formation_obstacles")
+        ref, _ = env.reset(seed=seed + e, options={"positions": P})
+        np.testing.assert_array_equal(obs[e * n:(e + 1) * n],
+                                      np.stack([ref[a] for a in env.possible_agents]))
+        np.testing.assert_array_equal(v.sim.p[e], P)
+    v.reset()  # used once: the next start is drawn again
+    assert not np.array_equal(v.sim.p[0], P)
+    # one per env, as a list over the slots: env 1 posed, the others drawn
+    v.seed(seed)
+    v.set_options([{} for _ in range(n)] + [{"positions": P, "rotations": R}] * n
+                  + [{} for _ in range(n)])
+    v.reset()
+    np.testing.assert_array_equal(v.sim.p[1], P)
+    np.testing.assert_array_equal(v.sim.R[1], R)
+    w = make_vec_env("formation_obstacles", E, seed=seed)
+    w.reset()
+    np.testing.assert_array_equal(v.sim.p[[0, 2]], w.sim.p[[0, 2]])
+
+
+def test_bad_set_options_raise_and_change_nothing():
+    E = 2
+    v = make_vec_env("formation_obstacles", E, seed=3)
+    n = v.n_agents
+    v.reset()
+    P, _ = _pose(v)
+    kept = [a.copy() for a in v.sim._state_arrays()]
+    inside = P.copy()
+    inside[2] = v.config.obstacles[0][:3]  # body 2 at an obstacle's centre
+    bad = [({"positions": inside}, "reset options"),
+           ({"positons": P}, "did you mean 'positions'"),
+           ([{"positions": P}] * (n - 1) + [{"positions": P.copy()}] + [{}] * n,
+            "the options of env 0's slots 0..5 differ"),
+           # env 0's pose is valid and applied first, env 1's is not: both put back
+           ([{"positions": P}] * n + [{"positions": inside}] * n, "reset options")]
+    for options, match in bad:
+        v.set_options(options)
+        with pytest.raises((ValueError, KeyError), match=match):
+            v.reset()
+        for mine, old in zip(v.sim._state_arrays(), kept):
+            np.testing.assert_array_equal(mine, old)
+    v.set_options(None)
+    v.reset()  # the streams were not advanced by the failed resets
+    w = make_vec_env("formation_obstacles", E, seed=3)
+    w.reset()
+    w.reset()
+    np.testing.assert_array_equal(v.sim.p, w.sim.p)
+
+
+def test_vec_env_defaults_to_one_thread_and_names_itself_in_thread_errors():
+    assert make_vec_env("sync", 2).sim.threads == 1
+    assert make_vec_env("sync", 2, threads=None).sim.threads >= 1
+    with pytest.raises(ValueError, match="^make_vec_env: threads"):
+        make_vec_env("sync", 2, threads=10**6)
+
+
+def test_step_wait_without_step_async_says_so():
+    v = make_vec_env("sync", 2)
+    v.reset()
+    with pytest.raises(ValueError, match="call step_async"):
+        v.step_wait()
+    v.step_async(np.zeros((v.num_envs, v.action_size)))
+    v.step_wait()
+    with pytest.raises(ValueError, match="call step_async"):  # actions are used once
+        v.step_wait()
+
+
+def test_metadata_carries_the_render_fps():
+    v = make_vec_env("sync", 1)
+    env = rigid_body_sync_v0.parallel_env("sync")
+    assert v.metadata["render_fps"] == env.metadata["render_fps"]

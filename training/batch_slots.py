@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from envs.config import check_names
-from envs.core.batch import REAL_KINDS, BatchSim, seeded_rng
-from envs.rigid_body_sync import raw_env
+from envs.core.batch import REAL_KINDS, BatchSim, seeded_rng, thread_count
+from envs.rigid_body_sync import pose_options, raw_env
 
 
 class BatchSlots:
@@ -36,6 +36,7 @@ class BatchSlots:
             raise ValueError(f"{who}: render_mode must be None or 'rgb_array', got "
                              f"{render_mode!r}")
         check_filter(action_filter, who)
+        thread_count(threads, f"{who}")  # named as this constructor's argument, not BatchSim's
         # a misspelt argument of the constructor is named as one, not as a config field
         own = [a for a, prm in inspect.signature(type(self).__init__).parameters.items()
                if a != "self" and prm.kind is not prm.VAR_KEYWORD]
@@ -73,30 +74,83 @@ class BatchSlots:
         self._undo = None if self.sim.start_always_valid else \
             [np.empty_like(a) for a in self.sim._state_arrays() + (self._returns,)]
         self._t0 = time.time()
+        self._ep_start = np.full(E, time.perf_counter())  # each env's episode, for gym_vec's "t"
         self._renderers = None
         self._started = False
         return template
 
     # ------------------------------------------------------------------ seeding and reset
-    def _reset_slots(self, seed=None) -> np.ndarray:
+    def _reset_slots(self, seed=None, options=None) -> np.ndarray:
         """Reset every env: env ``e`` from ``seeded_rng(seed + e)`` (``seed``: given, else the
         pending one if set), else continuing each env's stream; returns the (slots, D)
-        observations (a copy). If a start cannot be drawn, the ``ValueError`` leaves everything
-        as it was, the pending seed included."""
+        observations (a copy). ``options``: the ParallelEnv's reset options (``positions`` (n, 3),
+        ``rotations`` (n, 3, 3); a missing one is drawn from the env's stream), one dict for every
+        env, or a list of ``batch_size`` (a dict or ``None`` each). If a start cannot be drawn
+        or a pose is invalid, the ``ValueError`` leaves everything as it was, the pending seed
+        included."""
         seed = self._pending_seed if seed is None else seed
         rngs = self._rngs if seed is None else \
             [seeded_rng(seed + e) for e in range(self.batch_size)]
-        self.sim.reset(rngs)  # on error, the batch and its generators are as they were
+        groups = self._pose_groups(options)
+        if not groups:
+            self.sim.reset(rngs)  # on error, the batch and its generators are as they were
+        else:
+            self._reset_posed(rngs, groups)
         if seed is not None:
             self._base_seed, self._rngs, self._pending_seed = seed, rngs, None
         self._returns[:] = 0.0
         self._min_clear[:] = self.sim.clearance.min(axis=1)
         self._first_sync[:] = np.where(self.sim.synchronized, 0, -1)
+        self._ep_start[:] = time.perf_counter()
         self._started = True
         if self._renderers is not None:
             for e, r in enumerate(self._renderers):
                 r.reset(self.sim.p[e])
         return self.sim.obs.reshape(self.slots, -1).copy()
+
+    def _pose_groups(self, options) -> list:
+        """``[(env ids, positions, rotations)]`` of the envs that ``options`` (see
+        :meth:`_reset_slots`) gives poses, one entry per options dict, each parsed as the
+        ParallelEnv parses its own; ``[]`` if none does."""
+        E, where = self.batch_size, f"{self._who}: reset"
+        if options is None or isinstance(options, dict):
+            options = [options] * E
+        elif not isinstance(options, (list, tuple)) or len(options) != E:
+            raise ValueError(f"{where}: options must be a dict (every env) or a list of "
+                             f"{E} (one per simulated env), got {options!r}")
+        groups = {}
+        for e, opt in enumerate(options):
+            if opt:
+                groups.setdefault(id(opt), (opt, []))[1].append(e)
+        out = []
+        for opt, ids in groups.values():
+            positions, rotations = pose_options(opt, self.n_agents, where, stacklevel=4)
+            if positions is not None or rotations is not None:
+                out.append((np.array(ids), positions, rotations))
+        return out
+
+    def _reset_posed(self, rngs, groups) -> None:
+        """Every env reset from its stream, those of ``groups`` (:meth:`_pose_groups`) to their
+        poses; on a ``ValueError`` the batch and the generators are put back as they were (a
+        later group may fail after an earlier one was written)."""
+        sim = self.sim
+        kept = [a.copy() for a in sim._state_arrays()]
+        states = [g.bit_generator.state for g in rngs]
+        posed = np.zeros(self.batch_size, np.bool_)
+        try:
+            for ids, positions, rotations in groups:
+                posed[ids] = True
+                sim.reset([rngs[e] for e in ids], env_ids=ids, positions=positions,
+                          rotations=rotations)
+            rest = np.flatnonzero(~posed)
+            if rest.size:
+                sim.reset([rngs[e] for e in rest], env_ids=rest)
+        except ValueError:
+            for mine, old in zip(sim._state_arrays(), kept):
+                mine[...] = old
+            for g, state in zip(rngs, states):
+                g.bit_generator.state = state
+            raise
 
     def _restart(self, ids) -> None:
         """Start the next episode of the envs ``ids`` from their own streams. If a start cannot
@@ -113,11 +167,12 @@ class BatchSlots:
                 self._returns[:] = returns
                 self._min_clear, self._first_sync = self._kept
             raise
-        for e in ids:
-            self._returns[e * n:(e + 1) * n] = 0.0
-            self._min_clear[e] = sim.clearance[e].min()
-            self._first_sync[e] = 0 if sim.synchronized[e] else -1
-            if self._renderers is not None:
+        self._returns.reshape(-1, n)[ids] = 0.0
+        self._min_clear[ids] = sim.clearance[ids].min(axis=1)
+        self._first_sync[ids] = np.where(sim.synchronized[ids], 0, -1)
+        self._ep_start[ids] = time.perf_counter()
+        if self._renderers is not None:
+            for e in ids:
                 self._renderers[e].reset(sim.p[e])
 
     # ------------------------------------------------------------------ step
@@ -132,14 +187,20 @@ class BatchSlots:
         if a.shape != (E * n, k) or a.dtype.kind not in REAL_KINDS:
             raise ValueError(f"step: actions must be real numbers of shape ({E * n}, {k}) (one row "
                              f"per slot e * n + i), got {a.dtype} {a.shape}")
-        if not np.isfinite(a).all():
-            slot = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
-            raise ValueError(f"step: action of slot {slot} (env {slot // n}, "
-                             f"{self.possible_agents[slot % n]}) must be finite, got "
-                             f"{a[slot].tolist()}")
         sim = self.sim
         waiting = sim.terminated | sim.truncated  # ended before this step: not stepped
+        if not np.isfinite(a).all():
+            # an env that waits for its restart ignores its slots' actions (gym_vec's
+            # NEXT_STEP), as SyncVectorEnv never hands them to the env
+            bad = ~np.isfinite(a).all(axis=1) & np.repeat(~waiting, n)
+            if bad.any():
+                slot = int(np.flatnonzero(bad)[0])
+                raise ValueError(f"step: action of slot {slot} (env {slot // n}, "
+                                 f"{self.possible_agents[slot % n]}) must be finite, got "
+                                 f"{a[slot].tolist()}")
         self._padded[:, :, :k] = a.reshape(E, n, k)
+        if waiting.any():
+            self._padded[waiting] = 0.0
         padded = self._padded
         if self.action_filter is not None:  # residual or safety map, from what the bodies saw
             padded = self._filtered(self.action_filter(sim.obs, padded))
@@ -205,8 +266,14 @@ class BatchSlots:
         return end["truncated"], infos
 
     def _elapsed(self) -> float:
-        """Seconds since the vector env was built (``episode["t"]``)."""
+        """Seconds since the vector env was built: the SB3 vec env's ``episode["t"]`` (SB3's
+        ``Monitor`` convention)."""
         return round(time.time() - self._t0, 6)
+
+    def _episode_seconds(self, e: int) -> float:
+        """Seconds since env ``e``'s episode began: the Gymnasium vec env's ``episode["t"]``
+        (Gymnasium's ``RecordEpisodeStatistics`` convention)."""
+        return round(time.perf_counter() - self._ep_start[e], 6)
 
     # ------------------------------------------------------------------ rendering
     def _frames(self, who: str) -> list:
@@ -239,3 +306,21 @@ def check_filter(action_filter, who: str) -> None:
     if action_filter is not None and not callable(action_filter):
         raise TypeError(f"{who}: action_filter must be a callable f(obs (E, n, D), padded "
                         f"actions (E, n, 6)) -> padded actions, or None; got {action_filter!r}")
+
+
+#: what ``set_attr`` may set, with the check the constructor applies to it
+SETTABLE = {"action_filter": check_filter}
+
+
+def set_shared(vec, attr_name: str, value, who: str = "set_attr") -> None:
+    """Set ``attr_name`` of ``vec`` (one of :data:`SETTABLE`; every slot shares the one batched
+    env); any other attribute is refused with ``AttributeError`` naming it."""
+    if attr_name not in SETTABLE:
+        if attr_name.startswith("_") or not hasattr(vec, attr_name):
+            why = f"{type(vec).__name__} has no public attribute {attr_name!r}"
+        else:
+            why = (f"{attr_name!r} is fixed when the vec env is built (the batch depends on "
+                   f"it; build another)")
+        raise AttributeError(f"{who}: {why}; settable: {sorted(SETTABLE)}")
+    SETTABLE[attr_name](value, who)
+    setattr(vec, attr_name, value)

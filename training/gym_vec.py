@@ -26,13 +26,20 @@ E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is 
   the step undone: the vec env is as it was before it.
 - episode infos, in the step where env ``e`` ends (batched by ``VectorEnv._add_info``, its
   ``_key`` masks marking the slots):
-  ``episode`` (``r`` the body's return, ``l`` the length, ``t`` seconds since the env was built,
-  as Gymnasium's ``RecordEpisodeStatistics``, so that wrapper is not needed: stacked on top, it
-  finds the key taken and raises unless given another ``stats_key``), ``is_success``
+  ``episode`` (``r`` the body's return, ``l`` the length, ``t`` the episode's seconds, as
+  Gymnasium's ``RecordEpisodeStatistics`` gives them, so that wrapper is not needed: stacked on
+  top, it finds the key taken and raises at the first episode end unless given another
+  ``stats_key``), ``is_success``
   (synchronized at the end without a collision, SPEC 7), and on slot ``e * n`` ``metrics`` (the
   SPEC 7 figures of the episode).
 - ``action_filter``: an optional ``f(obs (E, n, D), padded actions (E, n, 6)) -> padded
   actions`` applied before the step (a residual policy's base action, a safety filter).
+- ``reset(options=...)``: the ParallelEnv's reset options (``positions`` (n, 3), ``rotations``
+  (n, 3, 3)), the same start for every env, as ``SyncVectorEnv`` hands one ``options`` to each.
+- ``call``/``get_attr``/``set_attr``, as ``SyncVectorEnv``'s, on the one batched env every slot
+  shares: a method is called once and its result given for each slot; ``set_attr`` sets only
+  ``action_filter``, one value for all slots.
+- ``threads``: numba threads stepping the batch, 1 by default (as the ParallelEnv's).
 
 Bodies with different constraints (different action sizes) are refused with an error naming them.
 """
@@ -42,7 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from .batch_slots import BatchSlots, check_seed
+from .batch_slots import BatchSlots, check_seed, set_shared
 
 #: the Gymnasium id that ``gymnasium.make_vec`` builds (registered on import of ``training``'s
 #: ``make_gym_vec_env``, or of this module)
@@ -62,7 +69,7 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
     ``batch_size * n_agents``; ``batch_size`` is the number of simulated envs."""
 
     def __init__(self, scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                 render_mode: str | None = None, action_filter=None, threads=None,
+                 render_mode: str | None = None, action_filter=None, threads=1,
                  autoreset_mode=AutoresetMode.NEXT_STEP, **overrides):
         mode = next((m for m in _MODES if autoreset_mode in (m, m.value)), None)
         if mode is None:
@@ -83,15 +90,43 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """All envs to a new start: env ``e`` from ``seeded_rng(seed + e)``, or continuing its
-        stream without ``seed``. Returns ``(observations (slots, D), {})``."""
+        stream without ``seed``; ``options`` (a dict) gives every env its poses. Returns
+        ``(observations (slots, D), {})``."""
         if seed is not None:
+            if isinstance(seed, (list, tuple, np.ndarray)):
+                raise ValueError(f"reset: seed must be None or one integer >= 0 (env e starts "
+                                 f"from seed + e); a list of seeds is not supported, got "
+                                 f"{seed!r}")
             check_seed(seed, "reset")
-        if options:
-            raise ValueError(f"reset: options are not supported by the vector env (set starts "
-                             f"through the ParallelEnv's reset options), got {options!r}")
-        obs = self._reset_slots(None if seed is None else int(seed))
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"reset: options must be a dict (the same start for every env), "
+                             f"got {type(options).__name__}")
+        obs = self._reset_slots(None if seed is None else int(seed), options)
+        if seed is not None:  # the base class's np_random follows the same seed
+            super().reset(seed=int(seed))
         self._waiting[:] = False
         return obs, {}
+
+    def call(self, name: str, *args, **kwargs) -> tuple:
+        """``name`` of the one batched env every slot shares, called once if callable; its
+        result (or value) for each slot."""
+        value = getattr(self, name)
+        return (value(*args, **kwargs) if callable(value) else value,) * self.num_envs
+
+    def get_attr(self, name: str) -> tuple:
+        """The attribute ``name`` of the batched env, for each slot."""
+        return (getattr(self, name),) * self.num_envs
+
+    def set_attr(self, name: str, values) -> None:
+        """Set ``name`` (only ``action_filter``) for every slot: one value, or a list or tuple
+        of ``num_envs`` that are one and the same (every slot shares the batched env)."""
+        if isinstance(values, (list, tuple)):
+            if len(values) != self.num_envs or any(v is not values[0] for v in values):
+                raise ValueError(f"set_attr: every slot shares one batched env; give one value, "
+                                 f"or {self.num_envs} that are the same object, got "
+                                 f"{len(values)} values")
+            values = values[0]
+        set_shared(self, name, values)
 
     def step(self, actions):
         ended = self._step_slots(actions)
@@ -107,9 +142,8 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
         infos = {}
         if ended.any():
             ids = np.flatnonzero(ended)
-            elapsed = self._elapsed()
-            ends = [(int(e) * n + i, info) for e in ids
-                    for i, info in enumerate(self._slot_infos(int(e), elapsed)[1])]
+            ends = [(int(e) * n + i, info) for e in ids for i, info in
+                    enumerate(self._slot_infos(int(e), self._episode_seconds(int(e)))[1])]
             for s, info in ends:  # Gymnasium's own batching, so masks and dtypes are its
                 infos = self._add_info(infos, info, s)
             if self.autoreset_mode == AutoresetMode.SAME_STEP:
@@ -132,11 +166,12 @@ class GymVecEnv(BatchSlots, gym.vector.VectorEnv):
 
 
 def make_gym_vec_env(scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                     render_mode: str | None = None, action_filter=None, threads=None,
+                     render_mode: str | None = None, action_filter=None, threads=1,
                      autoreset_mode=AutoresetMode.NEXT_STEP, **overrides) -> GymVecEnv:
     """``num_envs`` copies of ``scenario`` (config ``overrides`` applied) as one Gymnasium
     ``VectorEnv`` of ``num_envs * n`` slots; see :mod:`training.gym_vec`. ``threads``: numba
-    threads stepping the batch (``BatchSim``'s default: ``NUMBA_NUM_THREADS``)."""
+    threads stepping the batch (1, as the ParallelEnv: beside a learner on the same cores more
+    threads thrash; ``None``: ``NUMBA_NUM_THREADS``)."""
     return GymVecEnv(scenario, num_envs, seed=seed, render_mode=render_mode,
                      action_filter=action_filter, threads=threads,
                      autoreset_mode=autoreset_mode, **overrides)

@@ -20,13 +20,18 @@ call steps every env. Semantics are those of SB3's own vector envs:
   stream: training is reproducible and independent of ``num_envs`` per env.
 - ``action_filter``: an optional ``f(obs (E, n, D), padded actions (E, n, 6)) -> padded
   actions`` applied before the step (a residual policy's base action, a safety filter).
+- ``set_options``: the ParallelEnv's reset options (``positions`` (n, 3), ``rotations``
+  (n, 3, 3)), used at the next ``reset()`` only, as SB3's vec envs use them.
 - ``get_attr``/``set_attr``/``env_method``/``env_is_wrapped``: every slot shares the one batched
   env, so they act on it (``get_attr("config")``); an index outside ``-num_envs .. num_envs - 1``
-  raises ``IndexError`` (as ``DummyVecEnv``'s list does). ``set_attr`` sets only
-  :data:`SETTABLE` (``action_filter``), for all slots at once: every other attribute
-  (``batch_size``, ``n_agents``, ``config``, ``num_envs``, the spaces, ...) shapes the batch and
-  is fixed when the vec env is built. ``get_images()`` renders each env
+  raises ``IndexError`` (as ``DummyVecEnv``'s list does). ``set_attr``, and ``env_method`` of a
+  method in :data:`WHOLE_BATCH`, act on all slots at once (``indices`` naming fewer is refused:
+  ``env_method("reset", indices=[0])`` would reset every env); ``set_attr`` sets only
+  :data:`SETTABLE` (``action_filter``):
+  every other attribute (``batch_size``, ``n_agents``, ``config``, ``num_envs``, the spaces, ...)
+  shapes the batch and is fixed when the vec env is built. ``get_images()`` renders each env
   (``render_mode="rgb_array"``).
+- ``threads``: numba threads stepping the batch, 1 by default (as the ParallelEnv's).
 
 Parameter sharing needs one action space: bodies with different constraints (different action
 sizes) are refused with an error naming them.
@@ -36,10 +41,13 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .batch_slots import BatchSlots, check_filter, check_seed
+from .batch_slots import SETTABLE, BatchSlots, check_seed, set_shared
 
-#: what ``set_attr`` may set, with the check the constructor applies to it
-SETTABLE = {"action_filter": check_filter}
+__all__ = ["SETTABLE", "WHOLE_BATCH", "BatchVecEnv", "make_vec_env"]
+
+#: the methods that change the batch: ``env_method`` calls them only for all slots
+WHOLE_BATCH = ("reset", "seed", "set_options", "step", "step_async", "step_wait", "set_attr",
+               "close")
 
 
 _F32_MAX = float(np.finfo(np.float32).max)
@@ -50,12 +58,13 @@ class BatchVecEnv(BatchSlots, VecEnv):
     ``batch_size`` is the number of simulated envs."""
 
     def __init__(self, scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                 render_mode: str | None = None, action_filter=None, threads=None,
+                 render_mode: str | None = None, action_filter=None, threads=1,
                  **overrides):
         template = self._init_slots("make_vec_env", scenario, num_envs, seed, render_mode,
                                     action_filter, threads, overrides)
         super().__init__(self.slots, template.observation_space(self.possible_agents[0]),
                          template.action_space(self.possible_agents[0]))
+        self.metadata = dict(self.metadata, render_fps=template.metadata["render_fps"])
         self._actions = None
 
     # ------------------------------------------------------------------ seeding and reset
@@ -71,16 +80,43 @@ class BatchVecEnv(BatchSlots, VecEnv):
         return [seed + e for e in range(self.batch_size) for _ in range(self.n_agents)]
 
     def reset(self) -> np.ndarray:
-        obs = self._reset_slots()
+        """Every env to a new start (see the module docstring's seeding). Options from
+        ``set_options`` (the ParallelEnv's ``positions``/``rotations``) are used once, as SB3's
+        vec envs use them: a dict gives every env that start; in a list (one per slot), the
+        ``n`` slots of env ``e`` must hold one and the same dict (the env has one start)."""
+        obs = self._reset_slots(options=self._env_options())
+        self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return obs
+
+    def _env_options(self):
+        """The options of each simulated env from SB3's per-slot ``_options``, or ``None``."""
+        opts, n = self._options, self.n_agents
+        if not any(opts):
+            return None
+        if len(opts) != self.num_envs:
+            raise ValueError(f"reset: set_options needs one dict or a list of {self.num_envs} "
+                             f"(one per slot), got {len(opts)}")
+        per_env = []
+        for e in range(self.batch_size):
+            block = opts[e * n:(e + 1) * n]
+            if any(block) and any(o is not block[0] for o in block[1:]):
+                raise ValueError(f"reset: the options of env {e}'s slots {e * n}..{e * n + n - 1} "
+                                 f"differ; its bodies share one start, so give its {n} slots one "
+                                 f"and the same dict (set_options(dict) gives every env that "
+                                 f"start)")
+            per_env.append(block[0] or None)
+        return per_env
 
     # ------------------------------------------------------------------ step
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 
     def step_wait(self):
-        ended = self._step_slots(self._actions)
+        if self._actions is None:
+            raise ValueError("step_wait: call step_async(actions) first")
+        actions, self._actions = self._actions, None
+        ended = self._step_slots(actions)
         sim, n = self.sim, self.n_agents
         obs = sim.obs.reshape(self.slots, -1).copy()
         # SB3 keeps rewards in float32: one beyond its range (only near the config's bounds)
@@ -135,24 +171,27 @@ class BatchVecEnv(BatchSlots, VecEnv):
     def set_attr(self, attr_name: str, value, indices=None) -> None:
         """Set ``attr_name`` (one of :data:`SETTABLE`) for every slot (``indices`` all of
         them); any other attribute is refused with ``AttributeError`` naming it."""
-        idx = self._get_indices(indices, "set_attr")
-        if sorted(idx) != list(range(self.num_envs)):
-            raise ValueError("set_attr: every slot shares one batched env; set an attribute for "
-                             "all slots (indices=None)")
-        if attr_name not in SETTABLE:
-            if attr_name.startswith("_") or not hasattr(self, attr_name):
-                why = f"{type(self).__name__} has no public attribute {attr_name!r}"
-            else:
-                why = (f"{attr_name!r} is fixed when the vec env is built (the batch depends on "
-                       f"it; build another with make_vec_env)")
-            raise AttributeError(f"set_attr: {why}; settable: {sorted(SETTABLE)}")
-        SETTABLE[attr_name](value, "set_attr")
-        setattr(self, attr_name, value)
+        self._all_slots(indices, "set_attr", "set an attribute")
+        set_shared(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
-        idx = self._get_indices(indices, "env_method")
+        """``method_name`` of the one batched env, called once, its result for each slot of
+        ``indices``; one of :data:`WHOLE_BATCH` only for every slot (for some it would act on
+        every env)."""
+        if method_name in WHOLE_BATCH:
+            idx = self._all_slots(indices, "env_method", f"call {method_name!r}")
+        else:
+            idx = self._get_indices(indices, "env_method")
         result = getattr(self, method_name)(*method_args, **method_kwargs)
         return [result] * len(idx)
+
+    def _all_slots(self, indices, who: str, what: str) -> list:
+        """:meth:`_get_indices`, refused with ``ValueError`` unless it names every slot."""
+        idx = self._get_indices(indices, who)
+        if sorted(idx) != list(range(self.num_envs)):
+            raise ValueError(f"{who}: every slot shares one batched env; {what} for all slots "
+                             f"(indices=None), not for {len(idx)} of {self.num_envs}")
+        return idx
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list:
         return [False] * len(self._get_indices(indices, "env_is_wrapped"))
@@ -167,10 +206,11 @@ class BatchVecEnv(BatchSlots, VecEnv):
 
 
 def make_vec_env(scenario: str = "sync", num_envs: int = 8, seed: int = 0,
-                 render_mode: str | None = None, action_filter=None, threads=None,
+                 render_mode: str | None = None, action_filter=None, threads=1,
                  **overrides) -> BatchVecEnv:
     """``num_envs`` copies of ``scenario`` (config ``overrides`` applied) as one SB3 ``VecEnv``
     of ``num_envs * n`` slots; see :mod:`training.vec_env`. ``threads``: numba threads stepping
-    the batch (``BatchSim``'s default: ``NUMBA_NUM_THREADS``)."""
+    the batch (1, as the ParallelEnv: beside a learner on the same cores more threads thrash;
+    ``None``: ``NUMBA_NUM_THREADS``)."""
     return BatchVecEnv(scenario, num_envs, seed=seed, render_mode=render_mode,
                        action_filter=action_filter, threads=threads, **overrides)
