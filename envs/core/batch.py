@@ -743,7 +743,7 @@ class BatchSim:
         from .warm import start
 
         kind = "small" if self._small else "full"
-        return compile_notice(key, seconds=15 if self._small else 25, on_slow=lambda: start(kind))
+        return compile_notice(key, seconds=20 if self._small else 30, on_slow=lambda: start(kind))
 
     def _run(self, sense_only, active, auto, state, actions=None):
         """One kernel call on ``state`` (:meth:`_state_arrays`), serial or over threads."""
