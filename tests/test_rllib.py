@@ -78,13 +78,14 @@ def test_evaluation_on_two_ray_workers_equals_the_serial_run_bit_for_bit(ray_loc
 
 
 @pytest.mark.rllib
-def test_rllib_trains_and_its_checkpoint_runs_in_the_harness(ray_local, tmp_path):
+def test_rllib_trains_and_its_checkpoint_runs_in_the_harness(ray_local, tmp_path, monkeypatch):
     from baselines.evaluate import evaluate
     from training import load_policy
     from training.train import main
 
+    monkeypatch.chdir(tmp_path)  # a relative --out, as the docs' (RLlib takes only absolute)
     out = tmp_path / "run"
-    assert main(["--backend", "rllib", "--scenario", "sync", "--out", str(out), "--timesteps",
+    assert main(["--backend", "rllib", "--scenario", "sync", "--out", "run", "--timesteps",
                  "2048", "--num-envs", "4", "--set", "ppo.n_steps=32", "--set",
                  "ppo.batch_size=512", "--set", "ppo.n_epochs=1", "--set", "eval_seeds=2",
                  "--set", "checkpoint_every=1024", "--no-progress"]) == 0

@@ -250,7 +250,7 @@ def train(cfg: dict, out: str, *, env_runners: int = 1, ray_address: str | None 
 
     def save(tag: str, steps: int) -> str:
         folder = os.path.join(out, "checkpoints", tag)
-        algo.save_to_path(folder)
+        algo.save_to_path(os.path.abspath(folder))  # RLlib reads a relative path as a bad URI
         export_rllib_policy(algo, policy_meta(cfg, probe, steps),
                             os.path.join(folder, "policy.npz"), cfg["policy"]["activation"])
         return folder
