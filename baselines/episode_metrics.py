@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,6 +110,26 @@ def obstacle_clearance(p, obstacles, r: float) -> tuple:
 
 
 # ---------------------------------------------------------------------- series
+def padded(arrays: list, hold: bool = False) -> np.ndarray:
+    """Stack 1-D arrays of different lengths into (E, T_max): after each one's end NaN, or with
+    ``hold`` its last value (numpy only: no result needs matplotlib)."""
+    T = max(len(a) for a in arrays)
+    out = np.full((len(arrays), T), np.nan)
+    for k, a in enumerate(arrays):
+        out[k, : len(a)] = a
+        if hold and 0 < len(a) < T:
+            out[k, len(a):] = a[-1]
+    return out
+
+
+def band(values: np.ndarray) -> tuple:
+    """(median, 25th, 75th percentile) over axis 0, ignoring NaN."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+        q25, q50, q75 = np.nanpercentile(values, [25, 50, 75], axis=0)
+    return q50, q25, q75
+
+
 @dataclass
 class EpisodeSeries:
     """Samples of one episode. Length ``T + 1`` (``t_k``, k = 0..T): ``e_p``, ``e_R``,

@@ -49,7 +49,7 @@ import numpy as np
 from .base import GainError, Policy
 from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
-from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, summarize
+from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, padded, summarize
 from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401
 from .report import (NotApplicable, markdown_table, plain, progress_line, seed_text,
                      strict_json, summary_lines, write_text)
@@ -123,9 +123,7 @@ class EvalResult:
 
     def series_arrays(self, hold: bool = False) -> dict:
         """Time series of all recorded episodes as (E, T_max + 1) arrays; after an episode's
-        end NaN, or with ``hold`` its last value (see :func:`baselines.plots.padded`)."""
-        from .plots import padded
-
+        end NaN, or with ``hold`` its last value (see :func:`baselines.episode_metrics.padded`)."""
         if not self.series:
             raise ValueError("series_arrays: the result was computed with record=False")
         body = bool(self.config["collisions"])

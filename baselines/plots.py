@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
 
 import numpy as np
 from matplotlib.figure import Figure
+
+from .episode_metrics import band, padded  # noqa: F401  (re-exported: their old home)
 
 #: series key -> (file stem, y label, log scale)
 TIME_PLOTS = {
@@ -20,26 +21,6 @@ TIME_PLOTS = {
     "clearance": ("clearance", "smallest clearance $\\min d - r$", False),
     "potential": ("potential", "$V_c$", True),
 }
-
-
-def padded(arrays: list, hold: bool = False) -> np.ndarray:
-    """Stack 1-D arrays of different lengths into (E, T_max): after each one's end NaN, or with
-    ``hold`` its last value."""
-    T = max(len(a) for a in arrays)
-    out = np.full((len(arrays), T), np.nan)
-    for k, a in enumerate(arrays):
-        out[k, : len(a)] = a
-        if hold and 0 < len(a) < T:
-            out[k, len(a):] = a[-1]
-    return out
-
-
-def band(values: np.ndarray) -> tuple:
-    """(median, 25th, 75th percentile) over axis 0, ignoring NaN."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
-        q25, q50, q75 = np.nanpercentile(values, [25, 50, 75], axis=0)
-    return q50, q25, q75
 
 
 def plot_time(t, values: np.ndarray, path: str, ylabel: str, *, log: bool, title: str = "",

@@ -568,6 +568,33 @@ runpy.run_module('training.compare', run_name='__main__')
     assert os.path.exists(os.path.join(out, name, "results.md"))
 
 
+@pytest.mark.parametrize("module, args", [
+    ("baselines.evaluate", ["--scenario", "sync", "--policy", "passivity", "--episodes", "1"]),
+    ("training.compare", ["--episodes", "1", "--quiet"])])
+def test_results_need_no_matplotlib_without_plots(module, args, tmp_path):
+    """``--out DIR --no-plots`` writes every result with matplotlib unimportable (the rllib
+    extra alone has none: the series' padding lived beside the plots)."""
+    from training.shipped import shipped_policies
+
+    if module == "training.compare":
+        if not shipped_policies():
+            pytest.skip("no shipped policies yet")
+        args = args + ["--policy", sorted(shipped_policies())[0]]
+    out = str(tmp_path / "out")
+    code = f"""
+import runpy, sys
+for m in ('matplotlib', 'torch', 'stable_baselines3'):
+    sys.modules[m] = None
+sys.argv = [{module!r}] + {args!r} + ['--out', {out!r}, '--no-plots']
+runpy.run_module({module!r}, run_name='__main__')
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 0, proc.stderr
+    assert any(f.endswith(("summary.json", "results.json")) for _, _, fs in os.walk(out)
+               for f in fs)
+
+
 def test_every_shipped_policy_loads_on_its_scenario_and_acts_in_its_action_space():
     from envs import rigid_body_sync_v0
     from training import load_policy

@@ -244,7 +244,7 @@ def overlay_plots(results: list, folder: str, title: str) -> list:
     policy of ``results``, on shared axes."""
     from matplotlib.figure import Figure
 
-    from baselines.plots import band
+    from baselines.episode_metrics import band
 
     cfg = results[0].config
     keys = [("e_p", "position spread $e_p$ (m)", True, cfg["eps_p"]),
