@@ -626,3 +626,38 @@ def test_each_shipped_policy_was_trained_by_its_shipped_config():
         shipped = tc.load_config(tc.config_path(name))
         as_run = tc.load_config(os.path.join(path, "config.yaml"))
         assert shipped == as_run, name
+
+
+@pytest.mark.parametrize("backend, module", [("sb3", "torch"), ("sb3", "stable_baselines3"),
+                                             ("rllib", "ray")])
+def test_training_without_its_extra_says_what_to_install(backend, module, tmp_path):
+    code = f"""
+import sys
+sys.modules[{module!r}] = None
+import importlib.util
+find = importlib.util.find_spec
+importlib.util.find_spec = lambda m, *a: None if m == {module!r} else find(m, *a)
+from training.train import main
+sys.exit(main(['--backend', {backend!r}, '--scenario', 'sync', '--out', {str(tmp_path / 'o')!r}]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert f"needs {module!r}, which is not installed" in proc.stderr
+    assert "pip install" in proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_make_vec_env_without_sb3_says_what_to_install():
+    code = """
+import sys
+sys.modules['stable_baselines3'] = None
+from training import load_policy  # numpy only: fine
+from training import make_vec_env
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 1
+    assert ("training.make_vec_env needs 'stable_baselines3', which is not installed; install "
+            "the training extra: pip install") in proc.stderr

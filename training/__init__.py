@@ -21,7 +21,18 @@ _LAZY = {
 
 def __getattr__(name):
     if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+        try:
+            module = importlib.import_module(_LAZY[name], __name__)
+        except ModuleNotFoundError as err:
+            if err.name is None or err.name.split(".")[0] in ("envs", "baselines", "training"):
+                raise
+            raise ModuleNotFoundError(
+                f"training.{name} needs {err.name.split('.')[0]!r}, which is not installed; "
+                f"install the "
+                f"training extra: pip install torch --index-url "
+                f"https://download.pytorch.org/whl/cpu && pip install -e '.[training]'",
+                name=err.name) from err
+        return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

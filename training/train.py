@@ -492,8 +492,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: what each backend imports, and the install line that brings it
+_TORCH_CPU = "pip install torch --index-url https://download.pytorch.org/whl/cpu"
+_EXTRAS = {"sb3": (("torch", "stable_baselines3", "tensorboard", "tqdm", "rich"),
+                   f"{_TORCH_CPU} && pip install -e '.[training]'"),
+           "rllib": (("torch", "ray"), f"{_TORCH_CPU} && pip install -e '.[rllib]'")}
+
+
+def missing_extra(backend: str):
+    """``None``, or a one-line message naming the module ``backend`` needs and lacks, with the
+    install line (a bare ``ModuleNotFoundError`` traceback before)."""
+    import importlib.util
+
+    modules, line = _EXTRAS[backend]
+    for m in modules:
+        if importlib.util.find_spec(m) is None:
+            return (f"training with --backend {backend} needs {m!r}, which is not installed; "
+                    f"install it with: {line}")
+    return None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    missing = missing_extra(args.backend)
+    if missing:
+        print(f"error: {missing}", file=sys.stderr)
+        return 2
     try:
         from .config import dotted
 
@@ -529,9 +553,12 @@ def main(argv=None) -> int:
     if summary:
         # a resumed run's own eval_seeds (the rllib backend, which cannot resume, adds none)
         seeds = info.get("eval_seeds", cfg["eval_seeds"])
+        ts = summary["time_to_sync_median"]
+        sync = f"median time to sync {ts:.3g} s" if ts is not None and math.isfinite(ts) else \
+            "no episode synchronized"
         print(f"evaluation on seeds 0..{seeds - 1}: success "
               f"{summary['success_rate']:.0%}, collisions {summary['collision_rate']:.0%}, "
-              f"median time to sync {summary['time_to_sync_median']:.3g} s")
+              f"{sync}")
     return 0
 
 
