@@ -9,8 +9,9 @@ safety_filter: true
 timesteps: 40000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
-# linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
-# exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
+# linear decay: the first m = 2 run (constant lr; nonholonomic_m2_collapsed in
+# docs/RESULTS.md) reached 53 % training success at 7.6M agent-steps, then its exploration
+# noise collapsed (std 0.03) and the policy with it (0 % at its end)
 ppo: {learning_rate: 'linear:3e-4'}
 # This is the shipped run's config. A second run with effort_weight 0.05 succeeded in 18 of 20
 # starts behind the filter, took 20 s instead of 7 s and used as much effort: see

@@ -9,11 +9,13 @@ safety_filter: true
 timesteps: 40000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
-# linear decay: the first m = 2 run reached 41 % success at 8.6M agent-steps, then its
-# exploration noise collapsed (std 0.03) and the policy with it (0 % from 11M on)
+# linear decay: the first m = 2 run (constant lr; nonholonomic_m2_collapsed in
+# docs/RESULTS.md) reached 53 % training success at 7.6M agent-steps, then its exploration
+# noise collapsed (std 0.03) and the policy with it (0 % at its end)
 ppo: {learning_rate: 'linear:3e-4'}
-# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
-# and spinning together (invisible to V, 75 % of its effort came after it synchronized)
+# first run: effort_weight 0.05 (at 0.01 the m = 1 policy, the shipped nonholonomic_m1,
+# keeps the synchronized bodies moving and spinning together: invisible to V, 75 % of
+# its effort comes after it synchronized)
 # second run: effort_weight back to 0.01 (steering a nose-only body takes turning) and
 # log_progress_c 1e-4 (at 1e-3 the attitude share of V at eps_R, 1.25e-3, barely pays); the
 # first run (effort 0.05, c 1e-3) reached 0 % success in 40M agent-steps

@@ -10,5 +10,6 @@ timesteps: 20000000
 max_minutes: 30  # the issue's budget per policy on this 2-core machine
 num_envs: 32
 ppo: {learning_rate: 'linear:3e-4'}
-# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy kept the synchronized bodies moving
-# and spinning together (invisible to V, 75 % of its effort came after it synchronized)
+# effort_weight 0.05, not 0.01: at 0.01 the m = 1 policy (the shipped nonholonomic_m1) keeps
+# the synchronized bodies moving and spinning together (invisible to V, 75 % of its effort
+# comes after it synchronized)
