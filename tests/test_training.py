@@ -661,3 +661,23 @@ from training import make_vec_env
     assert proc.returncode == 1
     assert ("training.make_vec_env needs 'stable_baselines3', which is not installed; install "
             "the training extra: pip install") in proc.stderr
+
+
+def test_the_progress_bar_counts_the_whole_rollouts_ppo_runs():
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("rich")
+    import warnings
+    from types import SimpleNamespace
+
+    from training.train import _rollout_progress_bar
+
+    bar = _rollout_progress_bar(16384)
+    bar.locals = {"total_timesteps": 16384 + 40000}  # a resume: 16,384 done, 40,000 to go
+    bar.model = SimpleNamespace(num_timesteps=16384)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tqdm.rich is experimental
+        bar._on_training_start()
+    try:
+        assert bar.pbar.total == 3 * 16384  # what PPO runs: whole rollouts
+    finally:
+        bar.pbar.close()

@@ -229,6 +229,20 @@ def action_filter(cfg: dict, venv):
     return composed
 
 
+def _rollout_progress_bar(rollout: int):
+    """SB3's progress bar with the total PPO runs: whole rollouts of ``rollout`` agent-steps
+    (``--timesteps 2000`` ran 16,384 under a bar reading 16,384/2,000). The total passed to
+    ``learn`` stays the config's: the learning-rate schedule follows it."""
+    from stable_baselines3.common import callbacks
+
+    class RolloutProgressBar(callbacks.ProgressBarCallback):
+        def _on_training_start(self) -> None:  # SB3's, with the total rounded up
+            todo = self.locals["total_timesteps"] - self.model.num_timesteps
+            self.pbar = callbacks.tqdm(total=-(-todo // rollout) * rollout)
+
+    return RolloutProgressBar()
+
+
 def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None,
                    wall0: float = 0.0):
     """The training callback (built here: SB3's ``BaseCallback`` needs torch); ``wall_s`` of
@@ -388,7 +402,9 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     start = model.num_timesteps
     callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0)
     remaining = max(cfg["timesteps"] - start, 0)
-    model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress_bar,
+    callbacks = [callback, _rollout_progress_bar(model.n_steps * venv.num_envs)] \
+        if progress_bar else callback
+    model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=False,
                 reset_num_timesteps=False)
     wall = time.time() - t0
     callback.save_checkpoint()
@@ -468,9 +484,11 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--config", help="a training config YAML file")
     p.add_argument("--out", required=True, help="output directory (refused if not empty)")
     p.add_argument("--algo", choices=["ppo"], default=None)
-    p.add_argument("--timesteps", type=int, default=None, help="total agent-steps")
+    p.add_argument("--timesteps", type=int, default=None,
+                   help="total agent-steps (PPO runs whole rollouts: n_steps x num_envs x n_agents)")
     p.add_argument("--num-envs", type=int, default=None, help="simulated envs in the batch")
-    p.add_argument("--seed", type=int, default=None, help="training seed (env e: seed + e)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (env e: seed + e; default 1,000,000, above every "
+                        "evaluation seed)")
     p.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
                    help="an envs.config field for the env (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
