@@ -24,6 +24,7 @@ close the gap in one step (checked when the filter is built).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import ClassVar
 
@@ -31,9 +32,13 @@ import numpy as np
 from numba import njit
 
 from envs.config import real_array
+from envs.core import compile_notice, noticed
 from envs.core.so3 import exp_coefficients
 
 from .base import GainRange, Policy, require_sensing, twist
+
+_NOTICE = "safety filter"  # its first-call compile notice (~5 s cold)
+_NO_NOTICE = contextlib.nullcontext()
 
 
 class SafetyFilter(Policy):
@@ -124,19 +129,23 @@ class SafetyFilter(Policy):
 
     def safe_velocity(self, obs, v, w) -> np.ndarray:
         """The filtered linear velocity (..., n, 3) for the wanted ``v`` and held ``w``."""
+        obs2 = np.ascontiguousarray(obs.reshape(-1, obs.shape[-1]), dtype=np.float64)
+        out = np.empty((obs2.shape[0], 3))
+        with _NO_NOTICE if noticed(_NOTICE) else compile_notice(
+                _NOTICE, seconds=10, what="the safety filter's kernel"):
+            self._kernel(obs2, v, w, out)
+        return out.reshape(v.shape)
+
+    def _kernel(self, obs2, v, w, out) -> None:
         L, c, g = self.layout, self.config, self.gains
         n = c.n_agents
-        shape = v.shape
-        obs2 = np.ascontiguousarray(obs.reshape(-1, obs.shape[-1]), dtype=np.float64)
         near, obst = L.block("nearby"), L.block("obstacles")
-        out = np.empty((obs2.shape[0], 3))
         _filter_kernel(obs2, np.ascontiguousarray(v.reshape(-1, 3), dtype=np.float64),
                        np.ascontiguousarray(w.reshape(-1, 3), dtype=np.float64), n,
                        np.ascontiguousarray(self.action_model.projector), near.offset,
                        near.slots if c.collisions else 0, obst.offset, obst.slots,
                        self._body_unseen, self._obst_unseen, self.r_s, float(g["rate"]),
                        self.dt, int(g["rounds"]), out)
-        return out.reshape(shape)
 
 
 @njit(cache=True)

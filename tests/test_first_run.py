@@ -150,3 +150,21 @@ def test_the_compile_helper_runs_and_is_skipped_when_asked(monkeypatch):
     if warm._cores() >= 2:
         assert proc.wait(timeout=300) == 0
         assert warm.start("small") is None  # once per process
+
+
+def test_the_safety_filters_cold_compile_is_announced(tmp_path):
+    """Its kernel compiles on the first filtered step (~5 s cold, silent before)."""
+    code = """
+import baselines
+from baselines.safety import SafetyFilter
+from envs import rigid_body_sync_v0
+env = rigid_body_sync_v0.parallel_env("formation_obstacles")
+pol = SafetyFilter(env, baselines.make("avoidance", env))
+obs, infos = env.reset(seed=0)
+pol.act(obs, infos)
+"""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))  # cold: nothing cached
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("compiling the safety filter's kernel with numba") == 1

@@ -135,10 +135,12 @@ def noticed(key) -> bool:
 
 
 @contextmanager
-def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_slow=None):
+def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_slow=None,
+                   what: str = "the simulation kernels"):
     """Run the body; if this is the first body run under ``key`` in the process and it takes
-    longer than ``delay`` seconds (numba compiling, not loading its cache), say so on stderr,
-    with ``seconds`` as the expected compile time, and call ``on_slow()`` (from a timer thread)."""
+    longer than ``delay`` seconds (numba compiling ``what``, not loading its cache), say so on
+    stderr, with ``seconds`` as the expected compile time, and call ``on_slow()`` (from a timer
+    thread)."""
     with _notice_lock:
         first = key not in _noticed
         _noticed.add(key)
@@ -147,7 +149,7 @@ def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_
         return
 
     def say():
-        print(f"{_APP}: compiling the simulation kernels with numba (first run only, up to "
+        print(f"{_APP}: compiling {what} with numba (first run only, up to "
               f"about {seconds} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
         if on_slow is not None:
             on_slow()
