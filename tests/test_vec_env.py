@@ -130,7 +130,7 @@ def test_attribute_access_acts_on_the_shared_batched_env():
     N = v.num_envs
     assert v.get_attr("config") == [v.config] * N
     assert v.get_attr("n_agents", indices=[0, 3]) == [4, 4]
-    assert v.env_is_wrapped(object) == [False] * N
+    assert v.env_is_wrapped(object) == [True] * N  # Monitor's base classes: Monitor is one
     assert v.env_method("seed", 5) == [v.seed(5)] * N
     assert v.env_method("get_attr", "n_agents", indices=[1]) == [[4] * N]  # reads: any slots
     for name in ("seed", "reset"):  # for some slots it would act on every env: refused
@@ -541,3 +541,26 @@ def test_metadata_carries_the_render_fps():
     v = make_vec_env("sync", 1)
     env = rigid_body_sync_v0.parallel_env("sync")
     assert v.metadata["render_fps"] == env.metadata["render_fps"]
+
+
+def test_evaluate_policy_counts_episodes_from_the_monitor_records_without_warning():
+    import warnings
+
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    v = make_vec_env("sync", 2, seed=0, max_steps=5)
+    assert v.env_is_wrapped(Monitor) == [True] * v.num_envs
+    assert v.env_is_wrapped(BatchSim) == [False] * v.num_envs
+
+    class Zero:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), v.action_size), np.float32), None
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "not wrapped with a Monitor" would raise
+        rewards, lengths = evaluate_policy(Zero(), v, n_eval_episodes=v.num_envs,
+                                           return_episode_rewards=True)
+    assert lengths == [5] * v.num_envs
+    ref = parallel_rollout("sync", 0, np.zeros((5, 4, v.action_size)), max_steps=5)[1]
+    np.testing.assert_allclose(sorted(rewards[:4]), sorted(ref.sum(axis=0)), rtol=1e-6)

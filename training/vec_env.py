@@ -194,7 +194,12 @@ class BatchVecEnv(BatchSlots, VecEnv):
         return idx
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list:
-        return [False] * len(self._get_indices(indices, "env_is_wrapped"))
+        """True for SB3's ``Monitor`` only: every ended slot's info carries its ``episode``
+        record (so ``evaluate_policy`` counts episodes from them, without its warning)."""
+        from stable_baselines3.common.monitor import Monitor
+
+        wrapped = isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
+        return [wrapped] * len(self._get_indices(indices, "env_is_wrapped"))
 
     # ------------------------------------------------------------------ rendering
     def get_images(self) -> list:
