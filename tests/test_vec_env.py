@@ -423,7 +423,7 @@ def test_rewards_beyond_float32_saturate_instead_of_becoming_inf():
     env = rigid_body_sync_v0.parallel_env("sync", **over)
     env.reset(seed=0)
     _, r, *_ = env.step({a: np.zeros(6) for a in env.agents})
-    assert min(r.values()) < -np.finfo(np.float32).max  # the case: beyond float32
+    assert min(r.values()) < -float(np.finfo(np.float32).max)  # the case: beyond float32
     v = make_vec_env("sync", 1, seed=0, **over)
     v.reset()
     _, rew, _, _ = v.step(np.zeros((2, 6), np.float32))
