@@ -1,9 +1,14 @@
 """Failure measurements quoted in docs/BASELINES.md that the results table does not show.
 
-Run from the repository root: ``python docs/results/analysis.py [--episodes 50] [--out FILE]``.
+Run from the repository root::
+
+    python docs/results/analysis.py [--episodes 50] [--out FILE] [--overwrite]
+
 Uses the public harness (:func:`baselines.evaluate.run_episode`), the env's poses and (item 4) the
-policy's own 5.4 velocity and switch state; prints a summary and writes
-``docs/results/analysis.json``. Seeds 0 .. episodes - 1, preset configs.
+policy's own 5.4 velocity and switch state; writes ``--out`` (default
+``docs/results/analysis.json``, the committed copy) as strict JSON, whole or not at all, then
+prints it. An existing ``--out`` is refused before any episode runs (exit 2, one line) unless
+``--overwrite``. Seeds 0 .. episodes - 1, preset configs, except where an item pins one.
 
 1. SPEC 5.2 twisted equilibria: for every failing seed of the two-step laws (:data:`TWISTED_CASES`),
    the final relative angles on the graph's edges, how parallel the edges' world-frame rotation
@@ -11,25 +16,33 @@ policy's own 5.4 velocity and switch state; prints a summary and writes
 2. SPEC 5.3 spinning after rendezvous: effort before and after the time to sync, the mean yaw
    rate |w| over the last 10 s, and |delta| (e_p) there.
 3. The ``nearby`` slot cap: in ``crowd`` under ``avoidance``, the largest number of other bodies
-   within the avoidance radius R of one body, against ``n_nearby``.
+   within the avoidance radius R of one body, against ``n_nearby``, run with ``n_nearby`` pinned
+   (:data:`NEARBY_CAPS`: the former default 6, which docs/BASELINES.md section 3.8 describes, and
+   the current 12), so the figures do not move with the default.
 4. SPEC 5.5 at m = 2 on ``formation_obstacles``: the non-stalled failures (a body held at an
    obstacle by balanced attraction and repulsion, spinning; see :func:`balance_spin`).
-5. SPEC 5.4 V_c rises at the preset dt (``avoidance`` on ``formation_obstacles`` and ``crowd``):
-   the step of the largest rise, its size relative to V_c(0) and the clearance then.
+5. SPEC 5.4 V_c rises at the preset dt (``avoidance`` on ``formation_obstacles`` and ``crowd``,
+   and on ``crowd`` with the former six ``nearby`` slots): the step of the largest rise, its size
+   relative to V_c(0) and the clearance then.
+
+Every item run on ``crowd`` records the ``n_nearby`` it ran with.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
+import sys
 
 import numpy as np
 
 import baselines
 from baselines.base import consensus_term
+from baselines.cli import run_main
 from baselines.episode_metrics import summarize, time_to_sync
 from baselines.evaluate import run_episode
+from baselines.output import OutputError, prepare_out_dir, write_atomic
+from baselines.report import strict_json
 from envs import rigid_body_sync_v0
 from envs.core.so3 import log_so3, rotation_angle
 
@@ -84,7 +97,7 @@ def twisted(seeds):
             "e_R_at_switch_above_pi/2": {k: f"{sum(x > math.pi / 2 for x in v)}/{len(v)}"
                                          for k, v in (("synced", at_switch[True]),
                                                       ("failed", at_switch[False]))},
-            "seeds": fails}
+            "n_nearby": cfg.n_nearby, "seeds": fails}
     return out
 
 
@@ -110,11 +123,18 @@ def unicycle_spin(seeds):
                 [r["effort_per_body_after_sync"] / r["effort_per_body"] for r in rows]))}
 
 
-def nearby_cap(seeds):
+#: the ``n_nearby`` values item 3 runs ``crowd`` with: 6, the former default ``min(n - 1, 6)``
+#: (docs/BASELINES.md section 3.8 quotes it), and 12, the default since (``min(n - 1, 12)``)
+NEARBY_CAPS = (6, 12)
+NEARBY_NOTE = ("n_nearby pinned, not the default: 6 is the former default min(n - 1, 6), which "
+               "docs/BASELINES.md section 3.8 quotes; 12 is the default since, min(n - 1, 12)")
+
+
+def nearby_cap(seeds, n_nearby):
     worst, over_eps, over_steps, steps, last = 0, 0, 0, 0, 0.0
-    cap = None
-    for cfg, s in episodes("crowd", "avoidance", seeds):
-        cap = cfg.n_nearby
+    cap = n_nearby
+    for cfg, s in episodes("crowd", "avoidance", seeds, n_nearby=n_nearby):
+        assert cfg.n_nearby == cap, (cfg.n_nearby, cap)
         P = s.positions
         d = np.linalg.norm(P[:, :, None] - P[:, None], axis=-1)
         within = ((d < cfg.avoidance_radius).sum(axis=-1) - 1).max(axis=-1)  # (T + 1,)
@@ -164,11 +184,16 @@ def balance_spin(seeds, scenario="formation_obstacles", m=2):
             "avoidance_radius": cfg.avoidance_radius, "bodies": rows}
 
 
+#: item 5's runs: (key in the JSON, scenario, overrides)
+RISE_CASES = (("formation_obstacles", "formation_obstacles", {}), ("crowd", "crowd", {}),
+              ("crowd n_nearby=6", "crowd", {"n_nearby": 6}))
+
+
 def potential_rises(seeds):
     out = {}
-    for sc in ("formation_obstacles", "crowd"):
+    for key, sc, overrides in RISE_CASES:
         rises = []
-        for cfg, s in episodes(sc, "avoidance", seeds):
+        for cfg, s in episodes(sc, "avoidance", seeds, **overrides):
             dV = np.diff(s.potential)
             k = int(np.argmax(dV))
             if dV[k] <= 1e-9 * s.potential[0]:
@@ -182,27 +207,53 @@ def potential_rises(seeds):
                           "clearance_then": float(min(bc, oc)),
                           "nearest": "obstacle" if oc < bc else "body",
                           "success": row["success"]})
-        out[sc] = {"episodes_rising": len(rises), "episodes": len(seeds), "rises": rises}
+        out[key] = {"episodes_rising": len(rises), "episodes": len(seeds),
+                    "n_nearby": cfg.n_nearby, "rises": rises}
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "analysis.json"))
+def check_out(path: str, overwrite: bool) -> None:
+    """Refuse ``path`` before any work: a directory, an existing file without ``overwrite``, or a
+    folder that cannot be written (``OutputError``, one line)."""
+    if os.path.isdir(path):
+        raise OutputError(f"--out {path!r} is a directory; give a file")
+    if os.path.lexists(path) and not overwrite:
+        raise OutputError(f"--out {path!r} exists; give --overwrite to replace it, or another "
+                          "--out")
+    prepare_out_dir(os.path.dirname(os.path.abspath(path)), resume=True)  # created, writable
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python docs/results/analysis.py",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=50, help="seeds 0 .. N - 1 (default 50)")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "analysis.json"),
+                    help="the JSON file to write (default: the committed docs/results/"
+                         "analysis.json); refused if it exists, unless --overwrite")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = ap.parse_args(argv)
+    try:
+        if args.episodes < 1:
+            raise OutputError(f"--episodes must be at least 1, not {args.episodes}")
+        check_out(args.out, args.overwrite)
+    except OutputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     seeds = range(args.episodes)
-    res = {"seeds": f"0..{args.episodes - 1}", "twisted": twisted(seeds),
-           "balance_spin": balance_spin(seeds),
-           "unicycle_spin": unicycle_spin(seeds), "nearby_cap": nearby_cap(seeds),
-           "potential_rises": potential_rises(seeds)}
-    text = json.dumps(res, indent=1, allow_nan=False,
-                      default=lambda x: None if isinstance(x, float) and not math.isfinite(x)
-                      else x)
-    with open(args.out, "w", encoding="utf-8") as f:
-        f.write(text + "\n")
+    try:
+        res = {"seeds": f"0..{args.episodes - 1}", "twisted": twisted(seeds),
+               "balance_spin": balance_spin(seeds), "unicycle_spin": unicycle_spin(seeds),
+               "nearby_cap": {"note": NEARBY_NOTE,
+                              **{f"n_nearby={k}": nearby_cap(seeds, k) for k in NEARBY_CAPS}},
+               "potential_rises": potential_rises(seeds)}
+    except KeyboardInterrupt:
+        print(f"interrupted: nothing written, {args.out} is as it was", file=sys.stderr)
+        return 130
+    text = strict_json(res, indent=1)
+    write_atomic(args.out, text + "\n")
     print(text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))
