@@ -146,3 +146,38 @@ def test_a_missing_path_is_still_file_not_found(env, tmp_path):
         load_policy(str(tmp_path), env)  # a folder without policy.npz
     with pytest.raises(FileNotFoundError, match="no policy file"):
         load_policy(str(tmp_path / "nothing.npz"), env)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_the_mlp_sums_in_input_order_whatever_blas_the_cpu_picks(activation):
+    """Each output is ``((x_0 w_0 + x_1 w_1) + ...) + b`` in IEEE double, then the activation
+    (libm's tanh): a pure-Python evaluation in that order gives the same bits. numpy's ``@``
+    went through BLAS, whose kernel (chosen by CPU) rounds the sums otherwise."""
+    import math
+
+    from training.policy import MLP
+
+    rng = np.random.default_rng(3)
+    sizes = (23, 16, 16, 6)
+    data = {"activation": np.array(activation), "norm_obs": np.array(True),
+            "obs_mean": rng.normal(size=23), "obs_var": rng.uniform(0.1, 2, 23),
+            "epsilon": np.array(1e-8), "clip_obs": np.array(10.0)}
+    for k in range(3):
+        data[f"w{k}"] = rng.normal(size=(sizes[k + 1], sizes[k])) / 3
+        data[f"b{k}"] = rng.normal(size=sizes[k + 1]) / 3
+    mlp = MLP(data)
+    obs = rng.normal(size=(2, 3, 23)) * 3
+    got = mlp(obs)
+    act = math.tanh if activation == "tanh" else (lambda y: y if y > 0.0 else 0.0)
+    for idx in np.ndindex(obs.shape[:-1]):
+        x = [float(v) for v in mlp.normalize(obs[idx])]
+        for k in range(3):
+            W, b = data[f"w{k}"], data[f"b{k}"]
+            y = []
+            for j in range(W.shape[0]):
+                acc = 0.0
+                for i in range(W.shape[1]):
+                    acc += x[i] * float(W[j, i])
+                y.append(acc + float(b[j]))
+            x = [act(v) for v in y] if k < 2 else [min(1.0, max(-1.0, v)) for v in y]
+        assert got[idx].tolist() == x

@@ -23,12 +23,42 @@ import re
 import zipfile
 
 import numpy as np
+from numba import njit
 
 import baselines
 from baselines.base import Policy
 from envs.core.layout import ObservationLayout
 
-_ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
+#: the hidden layers' activations, by their code in :func:`_dense`
+_ACTIVATIONS = {"tanh": 1, "relu": 2}
+
+
+@njit(cache=True, nogil=True)
+def _dense(x, WT, b, activation):
+    """``act(x @ WT + b)`` for rows ``x`` (m, k), ``WT`` (k, o): each output's sum in input
+    order, then ``+ b``, then ``tanh`` (1, libm's) or ``max(0, .)`` (2) or nothing (0). Written
+    out rather than numpy's ``@``: BLAS picks its kernel by CPU (OpenBLAS's SkylakeX and Haswell
+    kernels round the sums differently, and numpy's tanh differs by SIMD level), which moved the
+    filtered crowd policy's median time to sync from 5.75 to 5.85 s between two machines; these
+    sums give the same bits on any CPU."""
+    m, k = x.shape
+    o = WT.shape[1]
+    out = np.empty((m, o))
+    for r in range(m):
+        for j in range(o):
+            out[r, j] = 0.0
+        for i in range(k):  # the chains run side by side over j, each in order of i
+            xi = x[r, i]
+            for j in range(o):
+                out[r, j] += xi * WT[i, j]
+        for j in range(o):
+            y = out[r, j] + b[j]
+            if activation == 1:
+                y = math.tanh(y)
+            elif activation == 2:
+                y = y if y > 0.0 else 0.0
+            out[r, j] = y
+    return out
 
 #: the arrays of a policy file besides the layers ``w0, b0, ..., wK, bK``
 FIXED_ARRAYS = ("obs_mean", "obs_var", "clip_obs", "epsilon", "norm_obs", "activation", "meta")
@@ -38,13 +68,16 @@ META_KEYS = ("scenario", "overrides", "layout", "obs_size", "action_size", "resi
 
 
 class MLP:
-    """The exported actor: ``obs -> clip(mean action, -1, 1)`` in float64 numpy, from the
-    arrays of a policy file that :func:`read_policy_file` has checked."""
+    """The exported actor: ``obs -> clip(mean action, -1, 1)`` in float64, from the arrays of a
+    policy file that :func:`read_policy_file` has checked; the same bits on any CPU
+    (:func:`_dense`)."""
 
     def __init__(self, data):
         self.weights = [(np.asarray(data[f"w{k}"], dtype=np.float64),
                          np.asarray(data[f"b{k}"], dtype=np.float64))
                         for k in range(_n_layers(data))]
+        self._layers = [(np.ascontiguousarray(W.T), np.ascontiguousarray(b))
+                        for W, b in self.weights]
         self.activation = str(data["activation"])
         self.norm_obs = bool(data["norm_obs"])
         self.obs_mean = np.asarray(data["obs_mean"], dtype=np.float64)
@@ -64,11 +97,12 @@ class MLP:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (..., action_size) in [-1, 1] from raw observations (..., D)."""
         x = self.normalize(obs)
+        lead = x.shape[:-1]
+        x = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
         act = _ACTIVATIONS[self.activation]
-        for W, b in self.weights[:-1]:
-            x = act(x @ W.T + b)
-        W, b = self.weights[-1]
-        return np.clip(x @ W.T + b, -1.0, 1.0)
+        for k, (WT, b) in enumerate(self._layers):
+            x = _dense(x, WT, b, act if k < len(self._layers) - 1 else 0)
+        return np.clip(x, -1.0, 1.0).reshape(lead + (x.shape[-1],))
 
 
 class PolicyFileError(ValueError):
