@@ -336,11 +336,15 @@ POSE_CASES = {f.__name__[1:]: f for f in (
 
 @pytest.mark.parametrize("case", list(POSE_CASES))
 def test_bad_initial_poses_are_rejected_naming_the_body(case):
+    import warnings
+
     env, twin = make("formation_obstacles"), make("formation_obstacles")
     p, R = _start("formation_obstacles")
     options, words = POSE_CASES[case](p.copy(), R.copy(), env.config)
-    check_rejected(env, twin, lambda e: e.reset(options=options), ValueError,
-                   ["reset options"] + words)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # the error, and no numpy warning beside
+        check_rejected(env, twin, lambda e: e.reset(options=options), ValueError,
+                       ["reset options"] + words)
     # the same call with a seed is rejected too, and also leaves the env alone
     check_rejected(env, twin, lambda e: e.reset(seed=1, options=options), ValueError, words)
 

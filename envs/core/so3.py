@@ -241,7 +241,9 @@ def rotation_defect(R: np.ndarray) -> np.ndarray:
     """``max |R^T R - I|`` and ``|det R - 1|`` combined, per matrix: 0 for a rotation."""
     R = np.asarray(R, dtype=float)
     orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
-    return np.maximum(orth, np.abs(np.linalg.det(R) - 1.0))
+    with np.errstate(invalid="ignore"):  # a non-finite matrix has a NaN defect, no warning
+        det = np.linalg.det(R)
+    return np.maximum(orth, np.abs(det - 1.0))
 
 
 #: defect (:func:`rotation_defect`) above which :func:`nearest_rotations` projects a matrix;
