@@ -2,6 +2,7 @@
 run goes, never silently replaced. Shared by :mod:`baselines.evaluate` and other result-writing
 CLIs.
 
+- :func:`check_out_file` is the same check for a tool that writes one file.
 - :func:`prepare_out_dir` refuses a path that is a file, cannot be created or written, or is a
   non-empty directory, unless ``overwrite`` (first deletes the files the tool writes, by name,
   and nothing else) or ``resume`` (keeps them, to continue the run they hold).
@@ -25,6 +26,18 @@ import tempfile
 
 class OutputError(ValueError):
     """The output directory cannot take this run (the CLI prints it as one line, exit 2)."""
+
+
+def check_out_file(path: str, overwrite: bool, flag: str = "--out") -> None:
+    """Refuse the one-file output ``path`` before any work (``OutputError``, one line naming
+    ``flag``): a directory, an existing file without ``overwrite``, or a folder that cannot be
+    created or written."""
+    if os.path.isdir(path):
+        raise OutputError(f"{flag} {path!r} is a directory; give a file")
+    if os.path.lexists(path) and not overwrite:
+        raise OutputError(f"{flag} {path!r} exists; give --overwrite to replace it, or another "
+                          f"{flag}")
+    prepare_out_dir(os.path.dirname(os.path.abspath(path)), resume=True)  # created, writable
 
 
 def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,

@@ -41,7 +41,7 @@ from baselines.base import consensus_term
 from baselines.cli import run_main
 from baselines.episode_metrics import summarize, time_to_sync
 from baselines.evaluate import run_episode
-from baselines.output import OutputError, prepare_out_dir, write_atomic
+from baselines.output import OutputError, check_out_file, write_atomic
 from baselines.report import strict_json
 from envs import rigid_body_sync_v0
 from envs.core.so3 import log_so3, rotation_angle
@@ -212,17 +212,6 @@ def potential_rises(seeds):
     return out
 
 
-def check_out(path: str, overwrite: bool) -> None:
-    """Refuse ``path`` before any work: a directory, an existing file without ``overwrite``, or a
-    folder that cannot be written (``OutputError``, one line)."""
-    if os.path.isdir(path):
-        raise OutputError(f"--out {path!r} is a directory; give a file")
-    if os.path.lexists(path) and not overwrite:
-        raise OutputError(f"--out {path!r} exists; give --overwrite to replace it, or another "
-                          "--out")
-    prepare_out_dir(os.path.dirname(os.path.abspath(path)), resume=True)  # created, writable
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python docs/results/analysis.py",
                                  description=__doc__.split("\n\n")[0])
@@ -235,7 +224,7 @@ def main(argv=None) -> int:
     try:
         if args.episodes < 1:
             raise OutputError(f"--episodes must be at least 1, not {args.episodes}")
-        check_out(args.out, args.overwrite)
+        check_out_file(args.out, args.overwrite)
     except OutputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

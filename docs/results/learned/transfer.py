@@ -11,7 +11,7 @@ import os
 import sys
 
 from baselines.evaluate import evaluate
-from baselines.output import write_atomic
+from baselines.output import OutputError, check_out_file, write_atomic
 from baselines.report import strict_json
 from baselines.safety import SafetyFilter
 from envs.scenarios import make_config
@@ -50,9 +50,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "transfer.json"))
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = ap.parse_args(argv)
-    if os.path.exists(args.out) and not args.overwrite:
-        print(f"error: --out {args.out!r} exists; give --overwrite to replace it, or another "
-              f"--out", file=sys.stderr)
+    try:
+        check_out_file(args.out, args.overwrite)
+    except OutputError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
     write_atomic(args.out, strict_json(measure(), indent=1))
     return 0

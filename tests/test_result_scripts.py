@@ -1,6 +1,7 @@
-"""``docs/results/analysis.py`` never silently replaces its output: an existing ``--out`` is
-refused before any episode runs (exit 2, one line naming the file and ``--overwrite``), the file
-left as it was."""
+"""The scripts behind committed results (``docs/results/analysis.py``,
+``docs/results/learned/transfer.py``) never silently replace their output: an existing ``--out``
+is refused before any episode runs (exit 2, one line naming the file and ``--overwrite``), the
+file left as it was."""
 from __future__ import annotations
 
 import importlib.util
@@ -66,3 +67,17 @@ def test_overwrite_replaces_the_file_whole(no_work, tmp_path, monkeypatch, capsy
     assert [res["nearby_cap"][f"n_nearby={k}"]["n_nearby"] for k in (6, 12)] == [6, 12]
     assert sorted(os.listdir(tmp_path)) == ["analysis.json"]  # no temporary file left
     capsys.readouterr()
+
+
+def test_the_transfer_script_refuses_an_existing_out_before_the_work(tmp_path):
+    script = os.path.join(ROOT, "docs", "results", "learned", "transfer.py")
+    out = tmp_path / "transfer.json"
+    out.write_text("kept\n")
+    for target in (out, tmp_path):  # an existing file, a directory
+        res = subprocess.run([sys.executable, script, "--out", str(target)], cwd=ROOT,
+                             check=False, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2, res.stderr
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(target) in lines[0], res.stderr
+        assert res.stdout == ""  # no episode ran (each prints its row)
+    assert out.read_text() == "kept\n"
