@@ -449,10 +449,12 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
                  "so3.se3_step_scalars", "metrics.errors_env_small_ws"):
         assert must in leaves, f"{must} counts references again"
     # the per-pair helpers are inlined by numba into their callers: LLVM (numba 0.68) inlined
-    # none of these calls between compiled functions, so each cost a call per pair or candidate
-    from envs.core import metrics, pair_distance, potentials, spread_search
-    for fn in (pair_distance._fold, metrics._fold_ratio, metrics._key, spread_search._absdot,
-               potentials.avoidance_1):
+    # none of these calls between compiled functions, so each cost a call per pair, candidate
+    # or body (the scan, the all-pairs visit and the SE(3) step)
+    from envs.core import metrics, neighbours, pair_distance, potentials, so3, spread_search
+    for fn in (pair_distance._fold, metrics._key, spread_search._absdot, potentials.avoidance_1,
+               neighbours.scan, neighbours.visit_all_pairs, so3.se3_step_scalars,
+               so3.exp_coefficients):
         assert fn.targetoptions.get("inline") == "always", f"{fn.__name__} is a call again"
     for name, disp in leaves.items():
         for sig, cres in disp.overloads.items():

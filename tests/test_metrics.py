@@ -113,6 +113,14 @@ def attitude_clouds():
     wide[0] = np.eye(3)
     yield "compact path, pairs nearly pi apart", wide
     yield "planar yaws", random_rotations(rng, 150, np.pi, planar=True)
+    # the few-bodies screen switches from |q_a . q_b| to the fold's |q_a - s q_b|^2 when the
+    # largest angle falls below ~0.028 rad: both sides, and near-ties at a large angle (pairs
+    # within 1e-13 rad of one another, far inside the dot screen's margin)
+    yield "around the few-bodies screen's switch, below", random_rotations(rng, 32, 0.0135)
+    yield "around the few-bodies screen's switch, above", random_rotations(rng, 32, 0.0200)
+    jitter = exp_so3(1e-13 * rng.normal(size=(32, 3)))
+    pair = np.stack([np.eye(3), exp_so3(np.array([0.0, 2.0, 0.0]))])
+    yield "near-ties at 2 rad", np.einsum("nab,nbc->nac", pair[np.arange(32) % 2], jitter)
 
 
 @pytest.mark.parametrize("name,R", list(attitude_clouds()), ids=[c[0] for c in attitude_clouds()])

@@ -26,7 +26,7 @@ from numba import njit, prange
 
 from . import LEAF
 from .neighbours import radix_argsort
-from .pair_distance import _EVAL, _dist, _fold, _quat
+from .pair_distance import _EVAL, _dist, _quat
 from .so3 import rotation_angle
 from .spread_search import _spread_angle, _spread_angle_threads
 
@@ -268,40 +268,82 @@ def errors_env_ws(p, R, offsets, ws):
             _diameter_ws(quat_buf, angular, rad, idx, keys, q, qt, idx2))
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _fold_ratio(x, a, b):
-    """``dm / dp`` of :func:`_fold`, the floating-point values :func:`_dist` takes the angle
-    ``4 atan2(sqrt dm, sqrt dp)`` of, which increases with it."""
-    dm, dp = _fold(x, a, b)
-    return dm / dp  # dp = 2 + 2 |q_a . q_b| >= 2 for unit quaternions
+# The attitudes' all-pairs screen (:func:`_angle_all_pairs`): by ``|q_a . q_b|`` (4 products a
+# pair, no division), whose rounding is below ~1e-15, kept within _DOT_MARGIN of the smallest; when
+# the largest angle is small (1 - min |q_a . q_b| below _DOT_CLOSE: angles under ~0.028 rad),
+# where ``1 - |q_a . q_b|`` has cancelled to a few digits and the margin would keep every pair, by
+# the fold's ``|q_a - s q_b|^2`` instead (relative precision at any angle). Either screen keeps
+# every pair that can hold the largest _dist; _DOT_CLOSE only picks the faster one.
+_DOT_MARGIN = 1e-11
+_DOT_CLOSE = 1e-4
 
 
 @njit(**LEAF)
-def _angle_all_pairs(x, n, ratios):
+def _angle_all_pairs(x, n, keys):
     """Largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
-    ``x``, any cloud: the pairs whose :func:`_fold_ratio` is within ``_EVAL`` of the largest are
-    evaluated exactly (a relative ``_EVAL`` in the ratio moves the angle by far more than
-    rounding, so no other pair can hold the maximum). ``ratios``: scratch, one per pair."""
-    best = 0.0
+    ``x``, any cloud: the pairs the screen above keeps are evaluated exactly (a pair whose
+    angle is at least the largest up to rounding, ~1e-15 relative, has ``|q_a . q_b|`` within
+    ~4e-15 of the smallest, or its ``|q_a - s q_b|^2`` within a relative ``_EVAL`` of the
+    largest). ``keys``: scratch, one per pair."""
+    smin = 2.0
     t = 0
     for a in range(n - 1):
+        x0 = x[a, 0]
+        x1 = x[a, 1]
+        x2 = x[a, 2]
+        x3 = x[a, 3]
         for b in range(a + 1, n):
-            k = _fold_ratio(x, a, b)
-            ratios[t] = k
+            s = abs(x0 * x[b, 0] + x1 * x[b, 1] + x2 * x[b, 2] + x3 * x[b, 3])
+            keys[t] = s
             t += 1
-            if k > best:
-                best = k
-    thr = (1.0 - _EVAL) * best
+            smin = s if s < smin else smin
+    spread = 1.0 - smin >= _DOT_CLOSE
+    if spread:
+        thr = smin + _DOT_MARGIN
+    else:
+        best = 0.0
+        t = 0
+        for a in range(n - 1):
+            for b in range(a + 1, n):
+                sg = 1.0 if x[a, 0] * x[b, 0] + x[a, 1] * x[b, 1] + x[a, 2] * x[b, 2] + \
+                    x[a, 3] * x[b, 3] >= 0.0 else -1.0
+                k = 0.0
+                for c in range(4):
+                    u = x[a, c] - sg * x[b, c]
+                    k += u * u
+                keys[t] = k
+                t += 1
+                best = k if k > best else best
+        thr = (1.0 - _EVAL) * best
     val = 0.0
     t = 0
     for a in range(n - 1):
         for b in range(a + 1, n):
-            if ratios[t] >= thr:
+            if (keys[t] <= thr) if spread else (keys[t] >= thr):
                 d = _dist(x, a, b, True)
                 if d > val:
                     val = d
             t += 1
     return val
+
+
+@njit(**LEAF)
+def _diameter_all_pairs(z, n):
+    """Largest Euclidean distance over all pairs of the first ``n`` rows of ``z`` (n, 3): the
+    ``sqrt`` of the largest squared distance, summed as :func:`_key` does (so the value of
+    :func:`_all_pairs`, without its index array)."""
+    best = 0.0
+    for a in range(n - 1):
+        z0 = z[a, 0]
+        z1 = z[a, 1]
+        z2 = z[a, 2]
+        for b in range(a + 1, n):
+            u0 = z0 - z[b, 0]
+            u1 = z1 - z[b, 1]
+            u2 = z2 - z[b, 2]
+            k = u0 * u0 + u1 * u1 + u2 * u2
+            best = k if k > best else best
+    return math.sqrt(best)
 
 
 #: up to this many bodies :func:`errors_env_small` gives what :func:`errors_env_ws` gives
@@ -329,8 +371,7 @@ def errors_env_small_ws(p, R, offsets, ws):
     if pairs.shape[0] < n * (n - 1) // 2:  # it would write past the end: refuse
         raise ValueError("errors_env_small_ws: ws has no slot per pair; use errors_env_small")
     _points(p, R, offsets, z_buf, quat_buf, idx)
-    euclidean = z_buf.shape[1] == 3  # True, as a run-time bool: the full kernel's type
-    return _all_pairs(z_buf, idx, n, not euclidean), _angle_all_pairs(quat_buf, n, pairs)
+    return _diameter_all_pairs(z_buf, n), _angle_all_pairs(quat_buf, n, pairs)
 
 
 @njit(cache=True, nogil=True)

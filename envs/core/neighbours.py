@@ -192,7 +192,7 @@ def load_all(p, nb, nid, npos):
     return p.shape[0]
 
 
-@njit(**LEAF)
+@njit(**LEAF, inline="always")
 def scan(nb, nid, npos, m, x0, x1, x2, me, radius2, d2, buf_j, buf_d2):
     """Write the loaded bodies within ``sqrt(radius2)`` of point ``(x0, x1, x2)``, except the one
     loaded as ``me``, into ``buf_j``/``buf_d2`` in load order; return their count. ``d2`` is
@@ -205,7 +205,9 @@ def scan(nb, nid, npos, m, x0, x1, x2, me, radius2, d2, buf_j, buf_d2):
         # "me" is dropped here, in the vectorized loop, not in the scalar one below: measured
         # 80 ns a body less at 1,000 bodies (~218 loaded), the same at 10
         d2[t] = v if npos[t] != me else math.inf
-    count = 0
+    # not 0: once inlined, a literal start would have numba type the callers' calls on the count
+    # (the nearest-k's _count_below) for Literal[int](0) too, and compile them twice
+    count = np.int64(0)
     for t in range(m):
         # branch-free compaction: in a dense crowd about one in five loaded bodies is kept
         buf_j[count] = nid[t]
@@ -250,7 +252,7 @@ def all_pairs_structure(p, radius, force_grid):
     return (e, e, e, np.empty(3, np.int64), np.empty((0, 3)))
 
 
-@njit(**LEAF)
+@njit(**LEAF, inline="always")
 def visit_all_pairs(a, first, p, grid, lo, hi, nb, nid, npos, m):
     """:func:`visit` on the all-pairs marker."""
     if a == first:

@@ -18,7 +18,7 @@ from . import LEAF
 _SMALL = 1e-4
 
 
-@njit(**LEAF)
+@njit(**LEAF, inline="always")
 def exp_coefficients(t):
     """(sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3), series near t = 0 (SPEC 1, 2)."""
     if t < _SMALL:
@@ -44,7 +44,7 @@ def se3_step_1(R, p, v, w, dt, R_out, p_out):
         p[0], p[1], p[2], v[0], v[1], v[2], w[0], w[1], w[2], dt)
 
 
-@njit(**LEAF)
+@njit(**LEAF, inline="always")
 def se3_step_scalars(R00, R01, R02, R10, R11, R12, R20, R21, R22, p0, p1, p2, v0, v1, v2,
                      w0, w1, w2, dt):
     """:func:`se3_step_1` on scalars (SPEC 2): ``(p_out, R_out)`` as 12 floats, ``R_out``

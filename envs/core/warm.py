@@ -2,12 +2,13 @@
 
 Numba types a kernel's callees one after another, on one core. When a kernel's first compile
 starts (the first-run notice fires), :func:`start` launches ``python -m envs.core.warm KIND``,
-which compiles the callees the kernel reaches last (the errors of SPEC 7 first, then the
-nearest-k selection, the avoidance term, the candidate scan) with the argument types the kernel
-passes, into the same cache; the kernel, reaching them, loads them instead of compiling them. A
-callee that both processes compile is compiled twice, which costs time and nothing else (numba
-writes its cache files atomically). Results never depend on it. It is skipped on one core, with
-``NUMBA_DISABLE_JIT=1``, and when ``RIGID_BODY_SYNC_COMPILE_HELPER=0``.
+which compiles the callees the kernel reaches last and calls rather than inlines (the errors of
+SPEC 7 first, then the obstacles' insertion, the nearest-k selection and the grid's visit) with
+the argument types the kernel passes, into the same cache; the kernel, reaching them, loads them
+instead of compiling them. A callee that both processes compile is compiled twice, which costs
+time and nothing else (numba writes its cache files atomically). Results never depend on it. It
+is skipped on one core, with ``NUMBA_DISABLE_JIT=1``, and when
+``RIGID_BODY_SYNC_COMPILE_HELPER=0``.
 """
 from __future__ import annotations
 
@@ -20,8 +21,7 @@ import numpy as np
 
 from . import CACHE_DIR
 from .metrics import errors_env_small_ws, errors_env_ws, errors_workspace_jit
-from .neighbours import all_pairs_structure, scan, search_structure, visit, visit_all_pairs
-from .potentials import avoidance_1
+from .neighbours import search_structure, visit
 from .sensing import _insert, _k_nearest, sense_workspace_jit
 
 KINDS = ("small", "full")
@@ -71,26 +71,25 @@ def start(kind: str):
 
 def leaves(kind: str):
     """The helper's calls for ``kind``, in the order it makes them (the reverse of the kernel's),
-    on a tiny problem whose arrays have the kernel's types (its workspaces' own)."""
+    on a tiny problem whose arrays have the kernel's types (its workspaces' own). The scan, the
+    avoidance term and the SE(3) step are inlined into the kernels (``inline="always"``), so a
+    compile of their own would serve no kernel."""
     n, k_near, k_obs = 4, 2, 1
     p = np.zeros((n, 3))
     R = np.tile(np.eye(3), (n, 1, 1))
     off = np.zeros((n, 3))
     ews = errors_workspace_jit(n)
-    (buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
-     d2w) = sense_workspace_jit(n, k_near, k_obs)
-    if kind == "small":
-        errors, structure, visitor = errors_env_small_ws, all_pairs_structure, visit_all_pairs
-    else:
-        errors, structure, visitor = errors_env_ws, search_structure, visit
-    return [
-        lambda: errors(p, R, off, ews),
-        lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
-        lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, rank, top_d, top_j),
-        lambda: avoidance_1(0.5, 0.1, 1.0),
-        lambda: scan(nb, nid, npos, 0, 0.0, 0.0, 0.0, 0, 1.0, d2w, buf_j, buf_d2),
-        lambda: visitor(0, 0, p, structure(p, 1.0, False), lo, hi, nb, nid, npos, 0),
-    ]
+    sws = sense_workspace_jit(n, k_near, k_obs)
+    buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos = \
+        sws[:14]
+    calls = [lambda: (errors_env_small_ws if kind == "small" else errors_env_ws)(p, R, off, ews),
+             lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
+             lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, rank, top_d,
+                                top_j)]
+    if kind == "full":  # the few-bodies kernels' all-pairs visit is inlined
+        calls.append(lambda: visit(0, 0, p, search_structure(p, 1.0, False), lo, hi, nb, nid,
+                                   npos, 0))
+    return calls
 
 
 def main(argv=None) -> int:
