@@ -39,3 +39,40 @@ def test_the_benchmark_runs(capsys):
     for words in ("ParallelEnv step (dicts)", "BatchSim.step batched", "M agent-steps/s",
                   "BatchSim.reset of 8 envs", "scaling: one env", "machine after the run"):
         assert words in out
+
+
+def _load_core_ab():
+    path = SCRIPT.parent / "core_ab.py"
+    spec = importlib.util.spec_from_file_location("core_ab", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_core_ab_imports_a_revisions_core_beside_this_one_and_refuses_a_bad_revision(capsys):
+    """benchmarks/core_ab.py: an unknown revision is refused with its name (exit 2); a known one
+    is extracted and imported as its own package, beside envs.core, without compiling."""
+    import re
+    import subprocess
+    import tempfile
+
+    bench = _load_core_ab()
+    if subprocess.run(["git", "-C", bench.ROOT, "rev-parse", "HEAD"],
+                      capture_output=True).returncode != 0:
+        import pytest
+        pytest.skip("not a git checkout")
+    assert bench.main(["no-such-revision"]) == 2
+    assert "'no-such-revision' names no commit" in capsys.readouterr().err
+    before = set(sys.modules)
+    try:
+        batch, sha = bench.load_revision("HEAD")
+        assert re.fullmatch(r"[0-9a-f]{40}", sha)
+        assert batch.__name__ == "core_other.batch" and hasattr(batch, "BatchSim")
+        assert batch.__file__.startswith(tempfile.gettempdir())
+        import envs.core.batch
+        assert batch.BatchSim is not envs.core.batch.BatchSim
+    finally:
+        for name in set(sys.modules) - before:
+            if name.startswith("core_other"):
+                del sys.modules[name]
+        sys.path[:] = [p for p in sys.path if "rigid-body-sync-core-ab" not in p]
