@@ -122,6 +122,7 @@ for info in pkgutil.iter_modules(envs.core.__path__):
 """
 
 
+@pytest.mark.cold_compile
 def test_the_compile_helper_compiles_what_the_kernels_call(tmp_path):
     """The helper's calls (envs.core.warm) use the kernels' argument types, so the kernels load
     them instead of compiling them, and no core function is compiled twice (e.g. once more for a
@@ -152,6 +153,7 @@ def test_the_compile_helper_runs_and_is_skipped_when_asked(monkeypatch):
         assert warm.start("small") is None  # once per process
 
 
+@pytest.mark.cold_compile
 def test_the_safety_filters_cold_compile_is_announced(tmp_path):
     """Its kernel compiles on the first filtered step (~5 s cold, silent before)."""
     code = """
