@@ -196,3 +196,44 @@ def test_make_figure_interrupt_one_line_keeps_old(mf, tmp_path, capsys, monkeypa
     err = capsys.readouterr().err
     _one_line(err)
     assert out.read_bytes() == b"old"
+
+
+def test_curves_of_training_runs_named_by_folder(fake, tmp_path, capsys):
+    """--run plots the named run folders (curve.csv + config.yaml), each as curve_<folder>.png,
+    instead of the shipped policies; a folder without config.yaml, or two folders of one name,
+    are refused before anything is written."""
+    runs = []
+    for parent, name in (("a", "crowd_first"), ("b", "sync_v1")):
+        folder = tmp_path / "runs" / parent / name
+        folder.mkdir(parents=True)
+        (folder / "curve.csv").write_text(HEADER + "100,1.0,2,0.5,0.0,0.2,0.1\n")
+        (folder / "config.yaml").write_text("name: x\nscenario: crowd\n")
+        runs.append(str(folder))
+    out = tmp_path / "img"
+    assert curves.main(["--run", runs[0], "--run", runs[1], "--out", str(out)]) == 0
+    assert _snapshot(out) == {"curve_crowd_first.png": b"new:crowd_first",
+                              "curve_sync_v1.png": b"new:sync_v1"}
+    bare = tmp_path / "runs" / "bare"
+    bare.mkdir()
+    (bare / "curve.csv").write_text(HEADER + "100,1.0,2,0.5,0.0,0.2,0.1\n")
+    twin = tmp_path / "runs" / "c" / "crowd_first"
+    twin.mkdir(parents=True)
+    for f in ("curve.csv", "config.yaml"):
+        (twin / f).write_bytes((Path(runs[0]) / f).read_bytes())
+    capsys.readouterr()
+    for argv, says in ((["--run", str(bare)], "expected the run's config.yaml"),
+                       (["--run", runs[0], "--run", str(twin)], "would both write"),
+                       (["--run", str(tmp_path / "none")], "expected a training run's folder")):
+        assert curves.main(argv + ["--out", str(tmp_path / "img2")]) == 2
+        err = capsys.readouterr().err
+        _one_line(err)
+        assert says in err, err
+        assert not (tmp_path / "img2").exists()
+
+
+def test_every_recorded_training_run_has_a_plottable_curve():
+    """The records of docs/results/learned/runs/ are what --run reads: every one plans."""
+    folders = sorted(p for p in (ROOT / "docs" / "results" / "learned" / "runs").iterdir()
+                     if p.is_dir())
+    jobs = curves.plan_runs("out", [str(p) for p in folders])
+    assert [j[0] for j in jobs] == [p.name for p in folders] and len(jobs) >= 10

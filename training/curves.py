@@ -1,10 +1,16 @@
 """Learning curves of the shipped policies, from each one's ``curve.csv`` (numpy, matplotlib).
 
     python -m training.curves --out runs/curves    # curve_<name>.png per shipped policy
+    python -m training.curves --run runs/crowd --run docs/results/learned/runs/crowd_first \
+        --out runs/curves                          # curve_<folder>.png per training run
 
 Each row of ``curve.csv`` is one PPO rollout: the SPEC 7 figures of the episodes that ended in
 it (stochastic policy, training starts), against agent-steps and wall time. Plotted: success
 rate, collision rate, and the median final ``e_p`` and ``e_R`` with their thresholds.
+
+``--run`` plots the training runs named instead (folders that ``python -m training.train --out``
+wrote, or the records in ``docs/results/learned/runs/``: a ``curve.csv`` and the run's
+``config.yaml``, whose scenario gives the thresholds), each as ``curve_<folder name>.png``.
 
 The tool writes exactly ``curve_<name>.png`` for each shipped policy, so ``--out`` may be a shared
 folder (e.g. ``docs/img``): other files there are never touched. Before anything is drawn it
@@ -134,6 +140,39 @@ def plan(out: str) -> list:
     return jobs
 
 
+def plan_runs(out: str, runs: list) -> list:
+    """:func:`plan` for the training-run folders ``runs`` (each holding ``curve.csv`` and the
+    run's ``config.yaml``), named after their folders."""
+    from baselines.output import safe_component
+    from envs.scenarios import make_config
+
+    from .config import load_config
+
+    jobs, seen = [], {}
+    for run in runs:
+        folder = os.path.normpath(run)
+        if not os.path.isdir(folder):
+            raise CurveError(f"--run {run!r}: expected a training run's folder (curve.csv, "
+                             "config.yaml)")
+        path = os.path.join(folder, "config.yaml")
+        if not os.path.isfile(path):
+            raise CurveError(f"{path}: expected the run's config.yaml beside its curve.csv")
+        curve = read_curve(os.path.join(folder, "curve.csv"))
+        try:
+            cfg = load_config(path)
+            env_cfg = make_config(cfg["scenario"], **cfg["overrides"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CurveError(f"{path}: expected a training config of a known scenario: "
+                             f"{err}") from None
+        name = safe_component(os.path.basename(os.path.abspath(folder)))
+        file = f"curve_{name}.png"
+        if file in seen:
+            raise CurveError(f"--run {seen[file]!r} and --run {run!r} would both write {file}")
+        seen[file] = run
+        jobs.append((name, curve, (env_cfg.eps_p, env_cfg.eps_R), os.path.join(out, file)))
+    return jobs
+
+
 def check_targets(out: str, paths: list, overwrite: bool) -> None:
     """``OutputError`` if a path of ``paths`` is there and ``overwrite`` is not given, or is there
     and not a regular file (which ``--overwrite`` does not replace)."""
@@ -161,13 +200,16 @@ def main(argv=None) -> int:
                         "files, which stay as they are)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the curve_<name>.png already there (nothing else is touched)")
+    p.add_argument("--run", action="append", metavar="DIR",
+                   help="a training run's folder (curve.csv and config.yaml) to plot instead "
+                        "of the shipped policies; repeat for several")
     args = p.parse_args(argv)
     from baselines.output import OutputError, prepare_out_dir, write_atomic
 
     done, jobs = 0, []
     try:
         try:
-            jobs = plan(args.out)
+            jobs = plan_runs(args.out, args.run) if args.run else plan(args.out)
             if os.path.exists(args.out) and not os.path.isdir(args.out):
                 raise OutputError(f"--out {args.out!r} is a file; expected a directory")
             check_targets(args.out, [j[3] for j in jobs], args.overwrite)
