@@ -280,7 +280,7 @@ _DOT_CLOSE = 1e-4
 
 @njit(**LEAF)
 def _angle_all_pairs(x, n, keys):
-    """Largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
+    """``e_R`` of SPEC 7: the largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
     ``x``, any cloud: the pairs the screen above keeps are evaluated exactly (a pair whose
     angle is at least the largest up to rounding, ~1e-15 relative, has ``|q_a . q_b|`` within
     ~4e-15 of the smallest, or its ``|q_a - s q_b|^2`` within a relative ``_EVAL`` of the
@@ -293,9 +293,10 @@ def _angle_all_pairs(x, n, keys):
         x2 = x[a, 2]
         x3 = x[a, 3]
         for b in range(a + 1, n):
-            s = abs(x0 * x[b, 0] + x1 * x[b, 1] + x2 * x[b, 2] + x3 * x[b, 3])
-            keys[t] = s
+            s = x0 * x[b, 0] + x1 * x[b, 1] + x2 * x[b, 2] + x3 * x[b, 3]
+            keys[t] = s  # signed: the fold's sign below, if the second screen runs
             t += 1
+            s = abs(s)
             smin = s if s < smin else smin
     spread = 1.0 - smin >= _DOT_CLOSE
     if spread:
@@ -305,8 +306,7 @@ def _angle_all_pairs(x, n, keys):
         t = 0
         for a in range(n - 1):
             for b in range(a + 1, n):
-                sg = 1.0 if x[a, 0] * x[b, 0] + x[a, 1] * x[b, 1] + x[a, 2] * x[b, 2] + \
-                    x[a, 3] * x[b, 3] >= 0.0 else -1.0
+                sg = 1.0 if keys[t] >= 0.0 else -1.0
                 k = 0.0
                 for c in range(4):
                     u = x[a, c] - sg * x[b, c]
@@ -319,7 +319,7 @@ def _angle_all_pairs(x, n, keys):
     t = 0
     for a in range(n - 1):
         for b in range(a + 1, n):
-            if (keys[t] <= thr) if spread else (keys[t] >= thr):
+            if (abs(keys[t]) <= thr) if spread else (keys[t] >= thr):
                 d = _dist(x, a, b, True)
                 if d > val:
                     val = d
@@ -329,7 +329,7 @@ def _angle_all_pairs(x, n, keys):
 
 @njit(**LEAF)
 def _diameter_all_pairs(z, n):
-    """Largest Euclidean distance over all pairs of the first ``n`` rows of ``z`` (n, 3): the
+    """``e_p`` of SPEC 7: the largest Euclidean distance over all pairs of the first ``n`` rows of ``z`` (n, 3): the
     ``sqrt`` of the largest squared distance, summed as :func:`_key` does (so the value of
     :func:`_all_pairs`, without its index array)."""
     best = 0.0
