@@ -681,3 +681,31 @@ def test_the_progress_bar_counts_the_whole_rollouts_ppo_runs():
         assert bar.pbar.total == 3 * 16384  # what PPO runs: whole rollouts
     finally:
         bar.pbar.close()
+
+
+def test_minibatch_note_names_the_rollout_and_a_batch_size_that_divides_it():
+    from training.train import minibatch_note
+
+    assert minibatch_note(128, 32 * 4, 4096, 4) is None  # 16,384 = 4 x 4,096
+    note = minibatch_note(128, 4 * 4, 4096, 4)
+    assert "128 x num_envs 4 x n_agents 4 = 2048" in note and "one mini-batch of 2048" in note
+    assert "ppo.batch_size=2048" in note
+    note = minibatch_note(100, 3 * 7, 256, 7)  # 2,100 = 8 x 256 + 52
+    assert "8 mini-batch(es) of 256 and one of 52" in note
+    suggested = int(note.split("ppo.batch_size=")[1].split(",")[0])
+    assert 2100 % suggested == 0 and 2 <= suggested <= 256
+    assert "ppo.batch_size=" not in minibatch_note(4099, 1, 4096, 1)  # a prime: no factor
+
+
+def test_a_batch_size_that_does_not_divide_the_rollout_is_noted_once(tmp_path, capsys, recwarn):
+    """The CLI's own note (rollout 64 x 2 envs x 4 bodies = 512, batch 300) instead of SB3's
+    UserWarning, and the run goes on."""
+    out = str(tmp_path / "run")
+    rc = train_main(["--scenario", "sync", "--out", out, "--timesteps", "512",
+                     "--override", "max_steps=40"] + TINY + ["--set", "ppo.batch_size=300",
+                                                             "--set", "eval_seeds=0"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert err.count("not a multiple of ppo.batch_size 300") == 1
+    assert "1 mini-batch(es) of 300 and one of 212" in err
+    assert not [w for w in recwarn if "mini-batch size" in str(w.message)]

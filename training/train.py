@@ -34,6 +34,7 @@ import os
 import platform
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -349,6 +350,25 @@ def policy_meta(cfg: dict, venv, timesteps: int) -> dict:
             "timesteps": int(timesteps), "seed": int(cfg["seed"])}
 
 
+def minibatch_note(n_steps: int, slots: int, batch_size: int, n_agents: int) -> str | None:
+    """What SB3's PPO warns about at construction, in this tool's terms, or ``None``: a rollout
+    (``n_steps`` x ``slots``, the vec env's agent slots, ``num_envs`` x ``n_agents``) that is not
+    a whole number of mini-batches ends each epoch with a shorter one."""
+    rollout = n_steps * slots
+    if rollout % batch_size == 0:
+        return None
+    div = max((d for d in range(2, min(batch_size, rollout) + 1) if rollout % d == 0),
+              default=None)
+    full = rollout // batch_size
+    split = (f"each epoch is one mini-batch of {rollout}" if full == 0 else
+             f"each epoch takes {full} mini-batch(es) of {batch_size} and one of "
+             f"{rollout % batch_size}")
+    return (f"note: a rollout is ppo.n_steps {n_steps} x num_envs {slots // n_agents} x n_agents "
+            f"{n_agents} = {rollout} agent-steps, not a multiple of ppo.batch_size {batch_size}: "
+            f"{split}" + ("" if div is None else
+                           f" (--set ppo.batch_size={div}, a factor of {rollout}, avoids this)"))
+
+
 def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
           progress_bar: bool = True, verbose: int = 0, command: str | None = None,
           given=None) -> dict:
@@ -393,8 +413,13 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         policy_kwargs = dict(net_arch=list(pol["net_arch"]), log_std_init=pol["log_std_init"],
                              activation_fn={"tanh": torch.nn.Tanh,
                                             "relu": torch.nn.ReLU}[pol["activation"]])
-        model = PPO("MlpPolicy", norm, seed=cfg["seed"], device="cpu", verbose=verbose,
-                    policy_kwargs=policy_kwargs, **ppo)
+        note = minibatch_note(ppo["n_steps"], venv.num_envs, ppo["batch_size"], venv.n_agents)
+        if note is not None:
+            print(note, file=sys.stderr)
+        with warnings.catch_warnings():  # SB3's own wording of the note above, once is enough
+            warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+            model = PPO("MlpPolicy", norm, seed=cfg["seed"], device="cpu", verbose=verbose,
+                        policy_kwargs=policy_kwargs, **ppo)
     if not resume:  # once the model is built: a failure before leaves no run to refuse
         dump(cfg, os.path.join(out, "config.yaml"))
     model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
