@@ -65,6 +65,7 @@ class EpisodeLog:
         self.csv = os.path.join(path, "episodes.csv")
         self.series_dir = os.path.join(path, "series")
         self.done = {}
+        self.added = 0  # episodes recorded by this log (not read back)
         if resume and os.path.exists(self.csv):
             for rec in read_csv_rows(self.csv, ROW_FIELDS):
                 try:
@@ -101,3 +102,4 @@ class EpisodeLog:
         if series is not None:
             series.save(self._series_path(row["seed"]))
         append_csv_row(self.csv, ROW_FIELDS, row)
+        self.added += 1

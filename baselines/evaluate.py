@@ -83,6 +83,8 @@ class EvalResult:
     cfg: object = field(default=None, repr=False)  # the envs.config.Config that ran
     gains: dict = field(default_factory=dict)
     out: str | None = field(default=None, repr=False)  # where the episodes were written
+    #: episodes this evaluation ran (the others were read back from ``out``)
+    fresh: int | None = field(default=None, repr=False)
 
     def identity(self) -> dict:
         """What makes two runs the same run (``run.json``): a resume must match it."""
@@ -136,6 +138,36 @@ class EvalResult:
                 "steps": np.array([s.steps for s in self.series]),
                 "seeds": np.array([s.seed for s in self.series])}
 
+    def plot_paths(self, out: str) -> list:
+        """The paths :meth:`plot` writes into ``out`` (a time plot for every series with a finite
+        value, the trajectory when the first episode kept its poses), nothing drawn."""
+        from . import plots
+
+        arr = self.series_arrays(hold=True)
+        paths = [os.path.join(out, stem + ".png")
+                 for key, (stem, _, _) in plots.TIME_PLOTS.items() if np.isfinite(arr[key]).any()]
+        if self.series[0].positions is not None:
+            paths.append(os.path.join(out, "trajectory.png"))
+        return paths
+
+    def saved_in(self, out: str, plots: bool = True) -> bool:
+        """Whether ``out`` holds everything :meth:`save` would write there for this result:
+        its ``summary.json`` (written last) reads as this result's, and each plot is there. What a
+        resumed run with no episode left to run checks before drawing its plots again."""
+        path = os.path.join(out, "summary.json")
+        try:
+            with open(path, encoding="utf-8") as f:
+                if f.read() != self.to_json() + "\n":
+                    return False
+        except (OSError, UnicodeDecodeError):
+            return False
+        needed = [os.path.join(out, "episodes.csv")]
+        if self.series:
+            needed.append(os.path.join(out, "series.npz"))
+            if plots:
+                needed += self.plot_paths(out)
+        return all(os.path.isfile(p) for p in needed)
+
     def plot(self, out: str) -> list:
         """PNG plots into directory ``out`` (see :mod:`baselines.plots`); returns the paths."""
         from . import plots
@@ -180,7 +212,6 @@ class EvalResult:
         :class:`baselines.output.OutputError`."""
         open_run_dir(out, self.identity(), overwrite=overwrite, resume=not overwrite)
         written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
-        self.to_json(written[0])
         self.to_csv(written[1])
         if self.series:
             path = os.path.join(out, "series.npz")
@@ -192,6 +223,7 @@ class EvalResult:
             path = os.path.join(out, "episode.gif")
             self.gif(path)
             written.append(path)
+        self.to_json(written[0])  # last: a summary.json marks a whole save (saved_in)
         return written
 
 
@@ -379,7 +411,8 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
     return EvalResult(scenario=scenario, policy=name, seeds=ran,
                       overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
                       summary=aggregate(rows), config=config, series=series, cfg=cfg,
-                      gains={k: plain(v) for k, v in gains.items()}, out=out)
+                      gains={k: plain(v) for k, v in gains.items()}, out=out,
+                      fresh=len(rows) if log is None else log.added)
 
 
 def _run_serial(env, pol, seeds, log, cfg, record, keep_poses, progress, tag, total) -> tuple:
@@ -504,7 +537,10 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                 results.append(NotApplicable(sc, name, str(err)))
                 continue
             results.append(res)
-            if out is not None:
+            kept = (out is not None and resume and res.fresh == 0
+                    and res.saved_in(res.out, plots)
+                    and (not gif or os.path.isfile(os.path.join(res.out, "episode.gif"))))
+            if out is not None and not kept:  # a resumed entry that ran nothing keeps its files
                 try:
                     res.save(res.out, plots=plots, gif=gif)
                 except RuntimeError as err:  # gif without a renderer: keep the rest
@@ -700,7 +736,8 @@ def main(argv=None) -> int:
             except PolicyNotApplicable as err:
                 print(f"{scenarios[0]} / {policies[0]}: not applicable: {err}")
                 return 1
-            if args.out is not None:  # all written before stdout, whose reader may go
+            kept = args.resume and res.fresh == 0 and res.saved_in(args.out, not args.no_plots)
+            if args.out is not None and not kept:  # before stdout, whose reader may go
                 res.save(args.out, plots=not args.no_plots)
                 if args.gif:
                     try:

@@ -873,3 +873,52 @@ def test_a_damaged_series_file_stops_a_resume_naming_it(tmp_path, capsys, regist
     assert ev.main(_cli(out, "--resume", episodes=2)) == 2
     err = _err_line(capsys)
     assert str(out / "series" / "seed_3.npz") in err and "finished seed 3" in err
+
+
+def test_saved_in_holds_only_after_a_whole_save_of_this_very_result(tmp_path):
+    """``EvalResult.saved_in``: what a resume that ran no episode checks before drawing again.
+    True after ``save``; false when a plot is missing, when ``summary.json`` (written last) is
+    another result's or torn, and before anything is saved; ``fresh`` counts the episodes run."""
+    out = str(tmp_path / "run")
+    res = ev.evaluate("sync", TowardNeighbours, [0, 1], overrides={"max_steps": 5}, out=out)
+    assert res.fresh == 2 and not res.saved_in(out)
+    written = res.save(out)
+    assert res.saved_in(out) and set(res.plot_paths(out)) <= set(written)
+    again = ev.evaluate("sync", TowardNeighbours, [0, 1], overrides={"max_steps": 5}, out=out,
+                        resume=True)
+    assert again.fresh == 0 and again.saved_in(out)
+    os.remove(res.plot_paths(out)[0])
+    assert not res.saved_in(out) and res.saved_in(out, plots=False)
+    res.save(out)
+    other = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5})
+    assert not other.saved_in(out)  # one seed fewer: another summary
+    summary = os.path.join(out, "summary.json")
+    with open(summary, "r+", encoding="utf-8") as f:
+        f.truncate(100)
+    assert not res.saved_in(out)
+    assert ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}).fresh == 1
+
+
+def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path, registry):
+    """The CLI's --resume with no seed left to run keeps every file but ``run.json`` (single
+    run: plots included; table: each entry), and draws a missing plot again."""
+    def stamps(root):
+        return {p: p.stat().st_mtime_ns for p in root.rglob("*")
+                if p.is_file() and p.name != "run.json"}
+
+    single, table = tmp_path / "single", tmp_path / "table"
+    assert ev.main(_cli(single)) == 0 and ev.main(_table_cli(table, episodes=2)) == 0
+    before = {single: stamps(single), table: stamps(table)}
+    texts = {p: p.read_bytes() for p in (table / "results.md", table / "results.json")}
+    assert any(p.suffix == ".png" for p in before[single])
+    assert ev.main(_cli(single, "--resume")) == 0
+    assert ev.main(_table_cli(table, "--resume", episodes=2)) == 0
+    assert stamps(single) == before[single]
+    # the table's own results.md and .json are written again, the same
+    tops = [table / "results.md", table / "results.json"]
+    assert {p: t for p, t in stamps(table).items() if p not in tops} == \
+        {p: t for p, t in before[table].items() if p not in tops}
+    assert {p: p.read_bytes() for p in tops} == texts
+    plot = next(p for p in before[single] if p.suffix == ".png")
+    plot.unlink()
+    assert ev.main(_cli(single, "--resume")) == 0 and plot.exists()

@@ -416,6 +416,20 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert "learned (tiny_sync)" in text and "| passivity |" in text
     assert (out / "tiny_sync" / "compare_e_p.png").exists()
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
+    # --resume of a finished comparison runs nothing and draws nothing again; a plot that is
+    # missing is drawn, with its entry's other files and the overlays
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
+    resume = ["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet",
+              "--resume"]
+    assert compare.main(resume) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.png")} == stamps
+    gone = next(p for p in stamps if p.parent.parent == out / "tiny_sync")
+    gone.unlink()
+    assert compare.main(resume) == 0
+    redrawn = {p for p in out.rglob("*.png") if p.stat().st_mtime_ns != stamps.get(p)}
+    assert gone in redrawn and all(p.parent in (gone.parent, out / "tiny_sync") for p in redrawn)
+    assert (out / "tiny_sync" / "compare_e_p.png") in redrawn
+    assert not list(out.rglob(".tmp-*"))
     # --overwrite refuses a foreign file, even inside an entry folder, and deletes nothing
     entry = next(p for p in (out / "tiny_sync").iterdir() if p.is_dir())
     (entry / "notes.txt").write_text("mine")

@@ -16,8 +16,10 @@ synchronized after first, final errors, collisions, clearance, effort), printed 
 ``--out``, written with plots that put learned and analytic on the same axes. ``--out`` is
 checked before anything runs and refused when not empty, unless ``--overwrite`` (replaces an
 earlier comparison there, and is refused if the directory holds anything else) or ``--resume``
-(continues the same comparison, marked by ``OUT/run.json``); each entry's episodes are written
-as they finish (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
+(continues the same comparison, marked by ``OUT/run.json``; an entry with no episode left to
+run keeps its files, so a finished comparison is left as it was, its tables printed, and only a
+missing plot is drawn); each entry's episodes are written as they finish
+(``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
 count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
 4 bodies, so select others with ``--policy`` or ``--scenario``); all checked before anything
@@ -164,6 +166,7 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     overrides = dict(overrides, **(extra or {}))
     cfg = make_config(scenario, **overrides)
     results = []
+    redrawn = False  # whether an entry's files were written again (its overlays follow)
     for label, factory in entries(name):
         if "+ filter" in label and not needs_filter(cfg):
             continue
@@ -176,11 +179,13 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
         except PolicyNotApplicable as err:
             results.append(NotApplicable(scenario, label, str(err)))
             continue
-        if sub is not None:
+        # a resumed entry with no episode left to run keeps the files of its earlier save
+        if sub is not None and not (resume and res.fresh == 0 and res.saved_in(sub, plots)):
             res.save(sub, plots=plots)
+            redrawn = True
         results.append(res)
     if out is not None:
-        write_comparison(name, results, out, plots=plots)
+        write_comparison(name, results, out, plots=plots, keep_plots=resume and not redrawn)
     return results
 
 
@@ -219,8 +224,11 @@ def table(name: str, results: list, extra: dict | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_comparison(name: str, results: list, out: str, plots: bool = True) -> list:
-    """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths."""
+def write_comparison(name: str, results: list, out: str, plots: bool = True,
+                     keep_plots: bool = False) -> list:
+    """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths.
+    ``keep_plots``: the results are those of the overlays already there (a resume that ran
+    nothing), which are kept; a missing one is drawn."""
     from baselines.output import safe_component, write_atomic
     from baselines.report import NotApplicable, strict_json
 
@@ -235,13 +243,15 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True) -> 
         # the learned entries and the shipped baseline; every entry stays in the table
         baseline = shipped_policies()[name][3]
         shown = [r for r in ok if r.policy.startswith("learned") or r.policy == baseline]
-        written += overlay_plots(shown, folder, title=name)
+        written += overlay_plots(shown, folder, title=name, keep=keep_plots)
     return written
 
 
-def overlay_plots(results: list, folder: str, title: str) -> list:
+def overlay_plots(results: list, folder: str, title: str, keep: bool = False) -> list:
     """Median (line) and 25-75 % band of e_p, e_R and clearance over time, one colour per
-    policy of ``results``, on shared axes."""
+    policy of ``results``, on shared axes (``keep``: a plot already there is kept). Each is
+    written to a temporary file, then renamed: an interrupted run leaves no partial PNG that a
+    resume would keep."""
     from matplotlib.figure import Figure
 
     from baselines.episode_metrics import band
@@ -252,6 +262,10 @@ def overlay_plots(results: list, folder: str, title: str) -> list:
             ("clearance", "smallest clearance $\\min d - r$ (m)", False, 0.0)]
     written = []
     for key, ylabel, log, hline in keys:
+        path = os.path.join(folder, f"compare_{key}.png")
+        if keep and os.path.isfile(path):
+            written.append(path)
+            continue
         fig = Figure(figsize=(7.0, 4.2), layout="constrained")
         ax = fig.add_subplot()
         drawn = False
@@ -278,8 +292,9 @@ def overlay_plots(results: list, folder: str, title: str) -> list:
                      fontsize=10)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
-        path = os.path.join(folder, f"compare_{key}.png")
-        fig.savefig(path, dpi=100)
+        tmp = os.path.join(folder, f".tmp-compare_{key}.png")
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
         written.append(path)
     return written
 
