@@ -13,7 +13,7 @@ from .report import seed_text, strict_json, write_text
 #: the files of one run, relative to its directory: all that ``--overwrite`` may find there
 RUN_LAYOUT = ("run.json", "summary.json", "episodes.csv", "series.npz", "series/seed_*.npz",
               "series/.tmp-*", "position_error.png", "attitude_error.png", "clearance.png",
-              "potential.png", "trajectory.png", "episode.gif", ".tmp-*")
+              "potential.png", "trajectory.png", "episode.gif", "saved.json", ".tmp-*")
 
 
 def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> dict:

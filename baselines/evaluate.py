@@ -150,23 +150,17 @@ class EvalResult:
             paths.append(os.path.join(out, "trajectory.png"))
         return paths
 
-    def saved_in(self, out: str, plots: bool = True) -> bool:
-        """Whether ``out`` holds everything :meth:`save` would write there for this result:
-        its ``summary.json`` (written last) reads as this result's, and each plot is there. What a
-        resumed run with no episode left to run checks before drawing its plots again."""
-        path = os.path.join(out, "summary.json")
-        try:
-            with open(path, encoding="utf-8") as f:
-                if f.read() != self.to_json() + "\n":
-                    return False
-        except (OSError, UnicodeDecodeError):
-            return False
-        needed = [os.path.join(out, "episodes.csv")]
-        if self.series:
-            needed.append(os.path.join(out, "series.npz"))
-            if plots:
-                needed += self.plot_paths(out)
-        return all(os.path.isfile(p) for p in needed)
+    def saved_in(self, out: str, plots: bool = True, gif: bool = False) -> bool:
+        """Whether ``out`` holds what :meth:`save` (``plots``, ``gif``) would write there for
+        this result, as its last whole save left it (:func:`baselines.output.saved_holds`: its
+        ``saved.json``, written last, lists each file by its bytes): ``summary.json`` this
+        result's, and the plots (and GIF) drawn. What a resumed run with no episode left to run
+        checks before drawing its plots again."""
+        from .output import saved_holds
+
+        drawn = bool(plots and self.series)
+        return saved_holds(out, {"summary.json": self.to_json() + "\n"},
+                           self.plot_paths(out) if drawn else [], plots=drawn, gif=gif)
 
     def plot(self, out: str) -> list:
         """PNG plots into directory ``out`` (see :mod:`baselines.plots`); returns the paths."""
@@ -210,8 +204,12 @@ class EvalResult:
         empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or,
         with ``overwrite``, another run of this tool and nothing else (which is deleted); else
         :class:`baselines.output.OutputError`."""
+        from .output import start_save, write_saved
+
         open_run_dir(out, self.identity(), overwrite=overwrite, resume=not overwrite)
+        start_save(out)
         written = [os.path.join(out, "summary.json"), os.path.join(out, "episodes.csv")]
+        self.to_json(written[0])
         self.to_csv(written[1])
         if self.series:
             path = os.path.join(out, "series.npz")
@@ -223,7 +221,8 @@ class EvalResult:
             path = os.path.join(out, "episode.gif")
             self.gif(path)
             written.append(path)
-        self.to_json(written[0])  # last: a summary.json marks a whole save (saved_in)
+        # last: what a whole save wrote (saved_in); not after a failed GIF, whose rest stays
+        write_saved(out, written, plots=bool(plots and self.series), gif=bool(gif))
         return written
 
 
@@ -537,16 +536,16 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
                 results.append(NotApplicable(sc, name, str(err)))
                 continue
             results.append(res)
+            # a resumed entry that ran nothing keeps the files of its last whole save
             kept = (out is not None and resume and res.fresh == 0
-                    and res.saved_in(res.out, plots)
-                    and (not gif or os.path.isfile(os.path.join(res.out, "episode.gif"))))
-            if out is not None and not kept:  # a resumed entry that ran nothing keeps its files
+                    and res.saved_in(res.out, plots, gif))
+            if out is not None and not kept:
                 try:
                     res.save(res.out, plots=plots, gif=gif)
                 except RuntimeError as err:  # gif without a renderer: keep the rest
                     print(f"[{sc}/{name}] gif skipped: {err}", file=sys.stderr, flush=True)
-                if not keep_series:
-                    res.series = []
+            if out is not None and not keep_series:
+                res.series = []
     md = markdown_table(results, overrides=overrides)
     if out is not None:
         write_text(os.path.join(out, "results.md"), md)
@@ -736,14 +735,14 @@ def main(argv=None) -> int:
             except PolicyNotApplicable as err:
                 print(f"{scenarios[0]} / {policies[0]}: not applicable: {err}")
                 return 1
-            kept = args.resume and res.fresh == 0 and res.saved_in(args.out, not args.no_plots)
+            # a resume that ran nothing keeps the files of the last whole save
+            kept = args.resume and res.fresh == 0 and res.saved_in(
+                args.out, not args.no_plots, args.gif)
             if args.out is not None and not kept:  # before stdout, whose reader may go
-                res.save(args.out, plots=not args.no_plots)
-                if args.gif:
-                    try:
-                        res.gif(os.path.join(args.out, "episode.gif"))
-                    except RuntimeError as err:
-                        print(f"gif skipped: {err}", file=sys.stderr)
+                try:
+                    res.save(args.out, plots=not args.no_plots, gif=args.gif)
+                except RuntimeError as err:  # gif without a renderer: keep the rest
+                    print(f"gif skipped: {err}", file=sys.stderr)
             print(res.table())
             if args.out is not None:
                 print(f"wrote {args.out}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import fnmatch
+import hashlib
 import json
 import os
 import re
@@ -214,3 +215,55 @@ def write_atomic(path: str, data: bytes | str) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+#: the manifest a whole save writes last (:func:`write_saved`): what :func:`saved_holds` checks
+SAVED = "saved.json"
+
+
+def _sha256(path: str) -> str | None:
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError:
+        return None
+
+
+def start_save(folder: str) -> None:
+    """Remove ``folder``'s manifest before a save writes anything: an interrupted save leaves
+    none, so nothing of it is taken as whole."""
+    try:
+        os.remove(os.path.join(folder, SAVED))
+    except FileNotFoundError:
+        pass
+
+
+def write_saved(folder: str, paths: list, **flags) -> str:
+    """``folder/saved.json``, written last by a whole save: each of ``paths`` (inside
+    ``folder``) by its SHA-256, and ``flags`` (what the save was asked to draw)."""
+    files = {os.path.relpath(p, folder): _sha256(p) for p in paths}
+    path = os.path.join(folder, SAVED)
+    write_atomic(path, json.dumps({"files": files, **flags}, indent=1, sort_keys=True) + "\n")
+    return path
+
+
+def saved_holds(folder: str, texts: dict, needed: list = (), **flags) -> bool:
+    """Whether ``folder``'s last whole save (its manifest) is what a save would write now:
+    every file it lists is there with the same bytes, each ``texts`` entry (name -> the text a
+    save would write) is among them with those bytes, each of ``needed`` (paths) is listed, and
+    every ``flags`` entry that is true was true for it. A resume that would write the same files
+    again keeps them instead."""
+    try:
+        with open(os.path.join(folder, SAVED), encoding="utf-8") as f:
+            saved = json.load(f)
+        files = dict(saved["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    for name, text in texts.items():
+        if files.get(name) != hashlib.sha256(text.encode("utf-8")).hexdigest():
+            return False
+    if any(os.path.relpath(p, folder) not in files for p in needed):
+        return False
+    if any(want and not saved.get(flag, False) for flag, want in flags.items()):
+        return False
+    return all(_sha256(os.path.join(folder, name)) == digest for name, digest in files.items())

@@ -887,8 +887,11 @@ def test_saved_in_holds_only_after_a_whole_save_of_this_very_result(tmp_path):
     again = ev.evaluate("sync", TowardNeighbours, [0, 1], overrides={"max_steps": 5}, out=out,
                         resume=True)
     assert again.fresh == 0 and again.saved_in(out)
+    assert not again.saved_in(out, gif=True)  # no GIF was drawn
     os.remove(res.plot_paths(out)[0])
-    assert not res.saved_in(out) and res.saved_in(out, plots=False)
+    assert not res.saved_in(out) and not res.saved_in(out, plots=False)
+    res.save(out, plots=False)  # a save without plots: a resume with them draws them again
+    assert res.saved_in(out, plots=False) and not res.saved_in(out)
     res.save(out)
     other = ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5})
     assert not other.saved_in(out)  # one seed fewer: another summary
@@ -897,6 +900,55 @@ def test_saved_in_holds_only_after_a_whole_save_of_this_very_result(tmp_path):
         f.truncate(100)
     assert not res.saved_in(out)
     assert ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}).fresh == 1
+    # an interrupted save leaves no manifest: nothing of it is taken as whole
+    res.save(out)
+    from baselines import plots
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    real, plots.plot_time = plots.plot_time, cut
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            res.save(out)
+    finally:
+        plots.plot_time = real
+    assert not res.saved_in(out) and not res.saved_in(out, plots=False)
+
+
+def _files_but_run_json(root):
+    return {p.relative_to(root): p.read_bytes() for p in root.rglob("*")
+            if p.is_file() and p.name != "run.json"}
+
+
+def test_resumes_with_and_without_plots_and_an_interrupted_one_end_as_a_straight_run(
+        tmp_path, registry, monkeypatch):
+    """Every file as a straight run leaves it (bytes, run.json aside): after a resume with more
+    episodes and --no-plots then one with plots (drawn again, not kept from 2 episodes), and
+    after a resume interrupted while it drew (the next one draws them all)."""
+    from baselines import plots
+
+    straight, cut = tmp_path / "straight", tmp_path / "cut"
+    assert ev.main(_cli(straight)) == 0
+    assert ev.main(_cli(cut, episodes=2)) == 0
+    assert ev.main(_cli(cut, "--resume", "--no-plots")) == 0
+    assert ev.main(_cli(cut, "--resume")) == 0
+    assert _files_but_run_json(cut) == _files_but_run_json(straight)
+    again = tmp_path / "again"
+    assert ev.main(_cli(again, episodes=2)) == 0
+    real, calls = plots.plot_time, []
+
+    def second_cut(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plots, "plot_time", second_cut)
+    assert ev.main(_cli(again, "--resume")) == 130
+    monkeypatch.setattr(plots, "plot_time", real)
+    assert ev.main(_cli(again, "--resume")) == 0
+    assert _files_but_run_json(again) == _files_but_run_json(straight)
 
 
 def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path, registry):
@@ -922,3 +974,22 @@ def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path
     plot = next(p for p in before[single] if p.suffix == ".png")
     plot.unlink()
     assert ev.main(_cli(single, "--resume")) == 0 and plot.exists()
+
+
+def test_a_resume_asked_for_a_gif_draws_it_and_a_missing_renderer_keeps_the_summary(
+        tmp_path, registry, monkeypatch, capsys):
+    """--resume --gif of a finished run without one draws it (then keeps it); without a
+    renderer, the table's entries still get their summary.json and the GIF is named skipped."""
+    out = tmp_path / "run"
+    argv = ["--scenario", "sync", "--policy", "toward", "--episodes", "1", "--out", str(out),
+            "--override", "max_steps=10", "--quiet"]
+    assert ev.main(argv) == 0 and not (out / "episode.gif").exists()
+    assert ev.main(argv + ["--resume", "--gif"]) == 0 and (out / "episode.gif").exists()
+    stamp = (out / "episode.gif").stat().st_mtime_ns
+    assert ev.main(argv + ["--resume", "--gif"]) == 0
+    assert (out / "episode.gif").stat().st_mtime_ns == stamp
+    monkeypatch.setitem(sys.modules, "envs.render", None)
+    table = tmp_path / "table"
+    assert ev.main(_table_cli(table, "--gif")) == 0
+    assert "gif skipped" in capsys.readouterr().err
+    assert (table / "sync" / "toward" / "summary.json").exists()

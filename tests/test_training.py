@@ -417,7 +417,7 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert (out / "tiny_sync" / "compare_e_p.png").exists()
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
     # --resume of a finished comparison runs nothing and draws nothing again; a plot that is
-    # missing is drawn, with its entry's other files and the overlays
+    # missing is drawn again with its entry's other files, the overlays (same data) kept
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
     resume = ["--policy", "tiny_sync", "--episodes", "1", "--out", str(out), "--quiet",
               "--resume"]
@@ -427,8 +427,29 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     gone.unlink()
     assert compare.main(resume) == 0
     redrawn = {p for p in out.rglob("*.png") if p.stat().st_mtime_ns != stamps.get(p)}
-    assert gone in redrawn and all(p.parent in (gone.parent, out / "tiny_sync") for p in redrawn)
-    assert (out / "tiny_sync" / "compare_e_p.png") in redrawn
+    assert gone in redrawn and all(p.parent == gone.parent for p in redrawn)
+    # a resume with one more seed, cut while it drew the overlays, then resumed: every file as
+    # a straight two-seed comparison leaves it (run.json aside)
+    real = compare.overlay_plots
+
+    def cut(results, folder, title):
+        real(results[:1], folder, title)
+        raise KeyboardInterrupt
+
+    two = resume[:]
+    two[two.index("1")] = "2"
+    monkeypatch.setattr(compare, "overlay_plots", cut)
+    assert compare.main(two) == 130
+    monkeypatch.setattr(compare, "overlay_plots", real)
+    assert compare.main(two) == 0
+    straight = tmp_path / "straight"
+    assert compare.main(two[:two.index("--out") + 1] + [str(straight), "--quiet"]) == 0
+
+    def files(root):
+        return {p.relative_to(root): p.read_bytes() for p in root.rglob("*")
+                if p.is_file() and p.name != "run.json"}
+
+    assert files(out) == files(straight)
     assert not list(out.rglob(".tmp-*"))
     # --overwrite refuses a foreign file, even inside an entry folder, and deletes nothing
     entry = next(p for p in (out / "tiny_sync").iterdir() if p.is_dir())

@@ -16,9 +16,11 @@ synchronized after first, final errors, collisions, clearance, effort), printed 
 ``--out``, written with plots that put learned and analytic on the same axes. ``--out`` is
 checked before anything runs and refused when not empty, unless ``--overwrite`` (replaces an
 earlier comparison there, and is refused if the directory holds anything else) or ``--resume``
-(continues the same comparison, marked by ``OUT/run.json``; an entry with no episode left to
-run keeps its files, so a finished comparison is left as it was, its tables printed, and only a
-missing plot is drawn); each entry's episodes are written as they finish
+(continues the same comparison, marked by ``OUT/run.json``; an entry, or a policy's tables and
+overlays, with nothing left to run keep the files of their last whole save, which its
+``saved.json`` lists by their bytes, so a finished comparison is left as it was and its tables
+printed; what is missing or changed is written again); each entry's episodes are written as they
+finish
 (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
 count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
@@ -58,7 +60,7 @@ def out_layout() -> tuple:
     """Every file this tool writes, relative to ``--out`` (what ``--overwrite`` may find)."""
     from baselines.evaluate import RUN_LAYOUT
 
-    per_policy = ("results.md", "results.json", "compare_*.png", ".tmp-*") + \
+    per_policy = ("results.md", "results.json", "compare_*.png", "saved.json", ".tmp-*") + \
         tuple("*/" + p for p in RUN_LAYOUT)
     return ("run.json", "results.md", ".tmp-*") + tuple("*/" + p for p in per_policy) + \
         tuple("n*/*/" + p for p in per_policy)
@@ -166,7 +168,6 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     overrides = dict(overrides, **(extra or {}))
     cfg = make_config(scenario, **overrides)
     results = []
-    redrawn = False  # whether an entry's files were written again (its overlays follow)
     for label, factory in entries(name):
         if "+ filter" in label and not needs_filter(cfg):
             continue
@@ -179,13 +180,12 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
         except PolicyNotApplicable as err:
             results.append(NotApplicable(scenario, label, str(err)))
             continue
-        # a resumed entry with no episode left to run keeps the files of its earlier save
+        # a resumed entry with no episode left to run keeps the files of its last whole save
         if sub is not None and not (resume and res.fresh == 0 and res.saved_in(sub, plots)):
             res.save(sub, plots=plots)
-            redrawn = True
         results.append(res)
     if out is not None:
-        write_comparison(name, results, out, plots=plots, keep_plots=resume and not redrawn)
+        write_comparison(name, results, out, plots=plots, keep=resume)
     return results
 
 
@@ -225,33 +225,41 @@ def table(name: str, results: list, extra: dict | None = None) -> str:
 
 
 def write_comparison(name: str, results: list, out: str, plots: bool = True,
-                     keep_plots: bool = False) -> list:
-    """``out/<name>/results.md``, ``results.json`` and overlay plots; returns the paths.
-    ``keep_plots``: the results are those of the overlays already there (a resume that ran
-    nothing), which are kept; a missing one is drawn."""
-    from baselines.output import safe_component, write_atomic
+                     keep: bool = False) -> list:
+    """``out/<name>/results.md``, ``results.json`` and overlay plots, then ``saved.json``
+    (:func:`baselines.output.write_saved`); returns the paths. ``keep`` (a resume): when the
+    last whole write there wrote these very tables and drew what this one would, its files are
+    kept (:func:`baselines.output.saved_holds`)."""
+    from baselines.output import safe_component, saved_holds, start_save, write_atomic, \
+        write_saved
     from baselines.report import NotApplicable, strict_json
 
     folder = os.path.join(out, safe_component(name))
     os.makedirs(folder, exist_ok=True)
-    written = [os.path.join(folder, "results.md"), os.path.join(folder, "results.json")]
-    write_atomic(written[0], table(name, results))
     ok = [r for r in results if not isinstance(r, NotApplicable)]
-    write_atomic(written[1], strict_json({"policy": name, "results": [r.to_dict() for r in ok]},
-                                         indent=1))
-    if plots and ok and ok[0].series:
+    texts = {"results.md": table(name, results),
+             "results.json": strict_json({"policy": name, "results": [r.to_dict() for r in ok]},
+                                         indent=1)}
+    drawn = bool(plots and ok and ok[0].series)
+    written = [os.path.join(folder, f) for f in texts]
+    if keep and saved_holds(folder, texts, plots=drawn):
+        return written
+    start_save(folder)
+    for path, text in zip(written, texts.values()):
+        write_atomic(path, text)
+    if drawn:
         # the learned entries and the shipped baseline; every entry stays in the table
         baseline = shipped_policies()[name][3]
         shown = [r for r in ok if r.policy.startswith("learned") or r.policy == baseline]
-        written += overlay_plots(shown, folder, title=name, keep=keep_plots)
+        written += overlay_plots(shown, folder, title=name)
+    write_saved(folder, written, plots=drawn)
     return written
 
 
-def overlay_plots(results: list, folder: str, title: str, keep: bool = False) -> list:
+def overlay_plots(results: list, folder: str, title: str) -> list:
     """Median (line) and 25-75 % band of e_p, e_R and clearance over time, one colour per
-    policy of ``results``, on shared axes (``keep``: a plot already there is kept). Each is
-    written to a temporary file, then renamed: an interrupted run leaves no partial PNG that a
-    resume would keep."""
+    policy of ``results``, on shared axes; each written to a temporary file, then renamed (an
+    interrupted run leaves no partial PNG)."""
     from matplotlib.figure import Figure
 
     from baselines.episode_metrics import band
@@ -263,9 +271,6 @@ def overlay_plots(results: list, folder: str, title: str, keep: bool = False) ->
     written = []
     for key, ylabel, log, hline in keys:
         path = os.path.join(folder, f"compare_{key}.png")
-        if keep and os.path.isfile(path):
-            written.append(path)
-            continue
         fig = Figure(figsize=(7.0, 4.2), layout="constrained")
         ax = fig.add_subplot()
         drawn = False
