@@ -200,7 +200,8 @@ class EvalResult:
     def save(self, out: str, *, plots: bool = True, gif: bool = False,
              overwrite: bool = False) -> list:
         """``run.json``, ``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots
-        and an optional ``episode.gif`` into ``out``; returns the paths written. ``out`` must be
+        and an optional ``episode.gif`` into ``out`` (an earlier save's plots or GIF that this one
+        does not draw are removed); returns the paths written. ``out`` must be
         empty, hold this very run (``run.json``, as :func:`evaluate` with ``out`` leaves it), or,
         with ``overwrite``, another run of this tool and nothing else (which is deleted); else
         :class:`baselines.output.OutputError`."""
@@ -221,6 +222,13 @@ class EvalResult:
             path = os.path.join(out, "episode.gif")
             self.gif(path)
             written.append(path)
+        # an earlier save's drawings this one did not draw again (a resume with more episodes
+        # and --no-plots, or without --gif) would show other data, or be what a straight run
+        # with these arguments leaves out
+        for name in (n for n in RUN_LAYOUT if n.endswith((".png", ".gif"))):
+            path = os.path.join(out, name)
+            if path not in written and os.path.isfile(path):
+                os.remove(path)
         # last: what a whole save wrote (saved_in); not after a failed GIF, whose rest stays
         write_saved(out, written, plots=bool(plots and self.series), gif=bool(gif))
         return written

@@ -251,8 +251,8 @@ def saved_holds(folder: str, texts: dict, needed: list = (), **flags) -> bool:
     """Whether ``folder``'s last whole save (its manifest) is what a save would write now:
     every file it lists is there with the same bytes, each ``texts`` entry (name -> the text a
     save would write) is among them with those bytes, each of ``needed`` (paths) is listed, and
-    every ``flags`` entry that is true was true for it. A resume that would write the same files
-    again keeps them instead."""
+    every ``flags`` entry is as it was for it (what it drew, no more and no less). A resume that
+    would write the same files again keeps them instead."""
     try:
         with open(os.path.join(folder, SAVED), encoding="utf-8") as f:
             saved = json.load(f)
@@ -264,6 +264,6 @@ def saved_holds(folder: str, texts: dict, needed: list = (), **flags) -> bool:
             return False
     if any(os.path.relpath(p, folder) not in files for p in needed):
         return False
-    if any(want and not saved.get(flag, False) for flag, want in flags.items()):
+    if any(bool(saved.get(flag, False)) != bool(want) for flag, want in flags.items()):
         return False
     return all(_sha256(os.path.join(folder, name)) == digest for name, digest in files.items())

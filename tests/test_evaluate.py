@@ -924,14 +924,15 @@ def _files_but_run_json(root):
 def test_resumes_with_and_without_plots_and_an_interrupted_one_end_as_a_straight_run(
         tmp_path, registry, monkeypatch):
     """Every file as a straight run leaves it (bytes, run.json aside): after a resume with more
-    episodes and --no-plots then one with plots (drawn again, not kept from 2 episodes), and
-    after a resume interrupted while it drew (the next one draws them all)."""
+    episodes and --no-plots (the 2 episodes' plots removed) then one with plots (drawn again),
+    and after a resume interrupted while it drew (the next one draws them all)."""
     from baselines import plots
 
-    straight, cut = tmp_path / "straight", tmp_path / "cut"
-    assert ev.main(_cli(straight)) == 0
+    straight, cut, bare = tmp_path / "straight", tmp_path / "cut", tmp_path / "bare"
+    assert ev.main(_cli(straight)) == 0 and ev.main(_cli(bare, "--no-plots")) == 0
     assert ev.main(_cli(cut, episodes=2)) == 0
-    assert ev.main(_cli(cut, "--resume", "--no-plots")) == 0
+    assert ev.main(_cli(cut, "--resume", "--no-plots")) == 0  # no plot of 2 episodes is left
+    assert _files_but_run_json(cut) == _files_but_run_json(bare)
     assert ev.main(_cli(cut, "--resume")) == 0
     assert _files_but_run_json(cut) == _files_but_run_json(straight)
     again = tmp_path / "again"

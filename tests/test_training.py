@@ -451,6 +451,9 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
 
     assert files(out) == files(straight)
     assert not list(out.rglob(".tmp-*"))
+    # and --no-plots leaves none of the earlier plots (as a straight run without them)
+    assert compare.main(two + ["--no-plots"]) == 0
+    assert not list(out.rglob("*.png"))
     # --overwrite refuses a foreign file, even inside an entry folder, and deletes nothing
     entry = next(p for p in (out / "tiny_sync").iterdir() if p.is_dir())
     (entry / "notes.txt").write_text("mine")

@@ -19,8 +19,8 @@ earlier comparison there, and is refused if the directory holds anything else) o
 (continues the same comparison, marked by ``OUT/run.json``; an entry, or a policy's tables and
 overlays, with nothing left to run keep the files of their last whole save, which its
 ``saved.json`` lists by their bytes, so a finished comparison is left as it was and its tables
-printed; what is missing or changed is written again); each entry's episodes are written as they
-finish
+printed; what is missing or changed is written again, and plots a save does not draw, such as
+with ``--no-plots``, are removed); each entry's episodes are written as they finish
 (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
 count once, and one that every selected policy's scenario accepts (``sync`` has a fixed graph of
@@ -51,6 +51,9 @@ COLUMNS = (
 _PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
         "effort_after_first_sync_share"}
 
+
+#: the series :func:`overlay_plots` draws, one ``compare_<key>.png`` each
+OVERLAY_KEYS = ("e_p", "e_R", "clearance")
 
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
@@ -252,6 +255,10 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True,
         baseline = shipped_policies()[name][3]
         shown = [r for r in ok if r.policy.startswith("learned") or r.policy == baseline]
         written += overlay_plots(shown, folder, title=name)
+    for key in OVERLAY_KEYS:  # an earlier write's overlays not drawn again (as evaluate's save)
+        path = os.path.join(folder, f"compare_{key}.png")
+        if path not in written and os.path.isfile(path):
+            os.remove(path)
     write_saved(folder, written, plots=drawn)
     return written
 
@@ -265,9 +272,10 @@ def overlay_plots(results: list, folder: str, title: str) -> list:
     from baselines.episode_metrics import band
 
     cfg = results[0].config
-    keys = [("e_p", "position spread $e_p$ (m)", True, cfg["eps_p"]),
-            ("e_R", "attitude spread $e_R$ (rad)", True, cfg["eps_R"]),
-            ("clearance", "smallest clearance $\\min d - r$ (m)", False, 0.0)]
+    axes = {"e_p": ("position spread $e_p$ (m)", True, cfg["eps_p"]),
+            "e_R": ("attitude spread $e_R$ (rad)", True, cfg["eps_R"]),
+            "clearance": ("smallest clearance $\\min d - r$ (m)", False, 0.0)}
+    keys = [(key, *axes[key]) for key in OVERLAY_KEYS]
     written = []
     for key, ylabel, log, hline in keys:
         path = os.path.join(folder, f"compare_{key}.png")
