@@ -16,11 +16,15 @@ RUN_LAYOUT = ("run.json", "summary.json", "episodes.csv", "series.npz", "series/
               "potential.png", "trajectory.png", "episode.gif", "saved.json", ".tmp-*")
 
 
-def run_identity(scenario: str, policy: str, overrides: dict, gains: dict) -> dict:
+def run_identity(scenario: str, policy: str, overrides: dict, gains: dict,
+                 source: str | None = None) -> dict:
     """The JSON form of what a run is (``run.json``); two runs with equal identities and seeds
-    give equal rows."""
+    give equal rows. ``source``: what the policy was loaded from (a learned policy's file
+    digest), where its name does not say."""
     ident = {"tool": "baselines.evaluate", "scenario": scenario, "policy": policy,
              "overrides": overrides, "gains": gains}
+    if source is not None:
+        ident["source"] = source
     return json.loads(strict_json(ident))
 
 

@@ -85,10 +85,12 @@ class EvalResult:
     out: str | None = field(default=None, repr=False)  # where the episodes were written
     #: episodes this evaluation ran (the others were read back from ``out``)
     fresh: int | None = field(default=None, repr=False)
+    #: what the policy was loaded from, part of the run's identity (see :func:`evaluate`)
+    source: str | None = field(default=None, repr=False)
 
     def identity(self) -> dict:
         """What makes two runs the same run (``run.json``): a resume must match it."""
-        return run_identity(self.scenario, self.policy, self.overrides, self.gains)
+        return run_identity(self.scenario, self.policy, self.overrides, self.gains, self.source)
 
     def to_dict(self) -> dict:
         return {"scenario": self.scenario, "policy": self.policy, "seeds": list(self.seeds),
@@ -349,9 +351,11 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
              gains: dict | None = None, record: bool = True, keep_poses: int = 1,
              progress: bool = False, label: str | None = None, out: str | None = None,
              resume: bool = False, overwrite: bool = False, workers: int | None = None,
-             ray_address: str | None = None) -> EvalResult:
+             ray_address: str | None = None, source: str | None = None) -> EvalResult:
     """Run ``policy`` for one episode per seed of ``seeds`` on ``scenario`` with config
-    ``overrides``; SPEC 7 metrics per episode and over episodes.
+    ``overrides``; SPEC 7 metrics per episode and over episodes. ``source``: what the policy
+    was loaded from, where its name does not say (a learned policy's file digest): part of the
+    run's identity, so a resume after the file changed is refused.
 
     ``policy``: a name for ``baselines.make(name, env, **gains)``, a factory ``env -> policy``, an
     object with ``act(observations, infos) -> actions`` (its ``reset()``, if any, is called before
@@ -373,11 +377,13 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
     return _evaluate(scenario, policy, seeds, overrides=overrides, gains=gains, record=record,
                      keep_poses=keep_poses, progress=progress, label=label,
                      out_for=None if out is None else (lambda name: out), resume=resume,
-                     overwrite=overwrite, workers=workers, ray_address=ray_address)
+                     overwrite=overwrite, workers=workers, ray_address=ray_address,
+                     source=source)
 
 
 def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, progress, label,
-              out_for, resume, overwrite, workers=None, ray_address=None) -> EvalResult:
+              out_for, resume, overwrite, workers=None, ray_address=None,
+              source=None) -> EvalResult:
     """:func:`evaluate`, with the output directory ``out_for(policy label)`` (a table names it
     after the policy, known only once the policy is built)."""
     from envs import rigid_body_sync_v0
@@ -400,7 +406,7 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
         name = label or policy_label(policy, pol)
         cfg = env.unwrapped.config
         out = None if out_for is None else out_for(name)
-        identity = run_identity(scenario, name, overrides, gains)
+        identity = run_identity(scenario, name, overrides, gains, source)
         log = None if out is None else EpisodeLog(out, identity, seeds, overwrite=overwrite,
                                                   resume=resume)
         if workers is not None:
@@ -419,7 +425,7 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
                       overrides={k: plain(v) for k, v in overrides.items()}, rows=rows,
                       summary=aggregate(rows), config=config, series=series, cfg=cfg,
                       gains={k: plain(v) for k, v in gains.items()}, out=out,
-                      fresh=len(rows) if log is None else log.added)
+                      fresh=len(rows) if log is None else log.added, source=source)
 
 
 def _run_serial(env, pol, seeds, log, cfg, record, keep_poses, progress, tag, total) -> tuple:

@@ -994,3 +994,21 @@ def test_a_resume_asked_for_a_gif_draws_it_and_a_missing_renderer_keeps_the_summ
     assert ev.main(_table_cli(table, "--gif")) == 0
     assert "gif skipped" in capsys.readouterr().err
     assert (table / "sync" / "toward" / "summary.json").exists()
+
+
+def test_a_resume_of_a_policy_loaded_from_another_source_is_refused(tmp_path):
+    """``source`` (a learned policy's file digest) is part of a run's identity: the episodes of
+    one file are not read back for another, and a run without it keeps its old identity."""
+    out = str(tmp_path / "run")
+    ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=out,
+                source="policy.npz sha256 aa")
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["source"] == \
+        "policy.npz sha256 aa"
+    with pytest.raises(ev.OutputError, match="holds another run"):
+        ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=out,
+                    source="policy.npz sha256 bb", resume=True)
+    assert ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=out,
+                       source="policy.npz sha256 aa", resume=True).fresh == 0
+    plain = str(tmp_path / "plain")
+    ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=plain)
+    assert "source" not in json.loads((tmp_path / "plain" / "run.json").read_text())

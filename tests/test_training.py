@@ -416,6 +416,15 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert "learned (tiny_sync)" in text and "| passivity |" in text
     assert (out / "tiny_sync" / "compare_e_p.png").exists()
     assert compare.main(["--policy", "tiny_sync", "--episodes", "1", "--out", str(out)]) == 2
+    # the learned entries' runs name the policy file they ran, by its digest
+    import hashlib
+
+    digest = hashlib.sha256((root / "tiny_sync" / "policy.npz").read_bytes()).hexdigest()
+    for entry in (out / "tiny_sync").iterdir():
+        if entry.is_dir():
+            ident = json.loads((entry / "run.json").read_text())
+            assert ident.get("source") == (f"policy.npz sha256 {digest}"
+                                           if entry.name.startswith("learned") else None)
     # --resume of a finished comparison runs nothing and draws nothing again; a plot that is
     # missing is drawn again with its entry's other files, the overlays (same data) kept
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}

@@ -32,6 +32,7 @@ to ``--out`` stay, and ``--resume`` continues from them.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import os
 import sys
@@ -167,9 +168,12 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     from baselines.report import NotApplicable
     from envs.scenarios import make_config
 
-    scenario, overrides, _, _ = shipped_policies()[name]
+    scenario, overrides, folder, _ = shipped_policies()[name]
     overrides = dict(overrides, **(extra or {}))
     cfg = make_config(scenario, **overrides)
+    # the learned entries' runs are of this very file: a resume after retraining is refused
+    with open(os.path.join(folder, "policy.npz"), "rb") as f:
+        source = "policy.npz sha256 " + hashlib.sha256(f.read()).hexdigest()
     results = []
     for label, factory in entries(name):
         if "+ filter" in label and not needs_filter(cfg):
@@ -179,7 +183,8 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
         try:
             res = evaluate(scenario, factory, seeds, overrides=overrides,
                            record=plots or out is not None, progress=progress, label=label,
-                           out=sub, resume=resume, overwrite=overwrite)
+                           out=sub, resume=resume, overwrite=overwrite,
+                           source=source if label.startswith("learned") else None)
         except PolicyNotApplicable as err:
             results.append(NotApplicable(scenario, label, str(err)))
             continue
