@@ -374,6 +374,9 @@ def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
     Ray unless one is running or ``ray_address`` names a cluster); the result is the serial
     one, bit for bit, and each row is written as its episode finishes, in the order they finish.
     """
+    if source is not None and not isinstance(source, str):
+        raise TypeError(f"evaluate: source must be a string (what the policy was loaded from) "
+                        f"or None, got {type(source).__name__} {source!r}")
     return _evaluate(scenario, policy, seeds, overrides=overrides, gains=gains, record=record,
                      keep_poses=keep_poses, progress=progress, label=label,
                      out_for=None if out is None else (lambda name: out), resume=resume,

@@ -221,7 +221,8 @@ def write_atomic(path: str, data: bytes | str) -> None:
 SAVED = "saved.json"
 
 
-def _sha256(path: str) -> str | None:
+def file_sha256(path: str) -> str | None:
+    """The SHA-256 of ``path``'s bytes (hex), ``None`` if it cannot be read."""
     try:
         with open(path, "rb") as f:
             return hashlib.sha256(f.read()).hexdigest()
@@ -241,7 +242,7 @@ def start_save(folder: str) -> None:
 def write_saved(folder: str, paths: list, **flags) -> str:
     """``folder/saved.json``, written last by a whole save: each of ``paths`` (inside
     ``folder``) by its SHA-256, and ``flags`` (what the save was asked to draw)."""
-    files = {os.path.relpath(p, folder): _sha256(p) for p in paths}
+    files = {os.path.relpath(p, folder): file_sha256(p) for p in paths}
     path = os.path.join(folder, SAVED)
     write_atomic(path, json.dumps({"files": files, **flags}, indent=1, sort_keys=True) + "\n")
     return path
@@ -266,4 +267,5 @@ def saved_holds(folder: str, texts: dict, needed: list = (), **flags) -> bool:
         return False
     if any(bool(saved.get(flag, False)) != bool(want) for flag, want in flags.items()):
         return False
-    return all(_sha256(os.path.join(folder, name)) == digest for name, digest in files.items())
+    return all(file_sha256(os.path.join(folder, name)) == digest
+               for name, digest in files.items())

@@ -1012,3 +1012,11 @@ def test_a_resume_of_a_policy_loaded_from_another_source_is_refused(tmp_path):
     plain = str(tmp_path / "plain")
     ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=plain)
     assert "source" not in json.loads((tmp_path / "plain" / "run.json").read_text())
+
+
+def test_a_source_that_is_not_a_string_is_refused_before_any_run(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(TypeError, match="source must be a string"):
+        ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=str(out),
+                    source=123)
+    assert not out.exists()

@@ -32,7 +32,6 @@ to ``--out`` stay, and ``--resume`` continues from them.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
 import os
 import sys
@@ -164,7 +163,7 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     they finish (``resume`` reads back those already there; ``overwrite`` replaces an earlier
     run there, as :func:`baselines.evaluate.evaluate` does), then the table and plots."""
     from baselines.evaluate import PolicyNotApplicable, evaluate
-    from baselines.output import safe_component
+    from baselines.output import file_sha256, safe_component
     from baselines.report import NotApplicable
     from envs.scenarios import make_config
 
@@ -172,8 +171,7 @@ def compare_one(name: str, seeds, *, extra: dict | None = None, out: str | None 
     overrides = dict(overrides, **(extra or {}))
     cfg = make_config(scenario, **overrides)
     # the learned entries' runs are of this very file: a resume after retraining is refused
-    with open(os.path.join(folder, "policy.npz"), "rb") as f:
-        source = "policy.npz sha256 " + hashlib.sha256(f.read()).hexdigest()
+    source = "policy.npz sha256 " + file_sha256(os.path.join(folder, "policy.npz"))
     results = []
     for label, factory in entries(name):
         if "+ filter" in label and not needs_filter(cfg):

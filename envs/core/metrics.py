@@ -280,11 +280,11 @@ _DOT_CLOSE = 1e-4
 
 @njit(**LEAF)
 def _angle_all_pairs(x, n, keys):
-    """``e_R`` of SPEC 7: the largest :func:`_dist` (angular) over all pairs of the first ``n`` quaternion rows of
-    ``x``, any cloud: the pairs the screen above keeps are evaluated exactly (a pair whose
-    angle is at least the largest up to rounding, ~1e-15 relative, has ``|q_a . q_b|`` within
-    ~4e-15 of the smallest, or its ``|q_a - s q_b|^2`` within a relative ``_EVAL`` of the
-    largest). ``keys``: scratch, one per pair."""
+    """``e_R`` of SPEC 7: the largest :func:`_dist` (angular) over all pairs of the first ``n``
+    quaternion rows of ``x``, any cloud: the pairs the screen above keeps are evaluated exactly
+    (a pair whose angle is at least the largest up to rounding, ~1e-15 relative, has
+    ``|q_a . q_b|`` within ~4e-15 of the smallest, or its ``|q_a - s q_b|^2`` within a relative
+    ``_EVAL`` of the largest). ``keys``: scratch, one per pair."""
     smin = 2.0
     t = 0
     for a in range(n - 1):
@@ -329,9 +329,9 @@ def _angle_all_pairs(x, n, keys):
 
 @njit(**LEAF)
 def _diameter_all_pairs(z, n):
-    """``e_p`` of SPEC 7: the largest Euclidean distance over all pairs of the first ``n`` rows of ``z`` (n, 3): the
-    ``sqrt`` of the largest squared distance, summed as :func:`_key` does (so the value of
-    :func:`_all_pairs`, without its index array)."""
+    """``e_p`` of SPEC 7: the largest Euclidean distance over all pairs of the first ``n`` rows
+    of ``z`` (n, 3): the ``sqrt`` of the largest squared distance, summed as :func:`_key` does
+    (so the value of :func:`_all_pairs`, without its index array)."""
     best = 0.0
     for a in range(n - 1):
         z0 = z[a, 0]
