@@ -155,14 +155,16 @@ class EvalResult:
     def saved_in(self, out: str, plots: bool = True, gif: bool = False) -> bool:
         """Whether ``out`` holds what :meth:`save` (``plots``, ``gif``) would write there for
         this result, as its last whole save left it (:func:`baselines.output.saved_holds`: its
-        ``saved.json``, written last, lists each file by its bytes): ``summary.json`` this
-        result's, and the plots (and GIF) drawn. What a resumed run with no episode left to run
-        checks before drawing its plots again."""
+        ``saved.json``, written last, lists each file by its bytes, and what drew them):
+        ``summary.json`` this result's, and the plots (and GIF) drawn by the same code and
+        libraries. What a resumed run with no episode left to run checks before drawing its
+        plots again."""
         from .output import saved_holds
 
         drawn = bool(plots and self.series)
         return saved_holds(out, {"summary.json": self.to_json() + "\n"},
-                           self.plot_paths(out) if drawn else [], plots=drawn, gif=gif)
+                           self.plot_paths(out) if drawn else [],
+                           drawn_by=_drawn_by(drawn, gif), plots=drawn, gif=gif)
 
     def plot(self, out: str) -> list:
         """PNG plots into directory ``out`` (see :mod:`baselines.plots`); returns the paths."""
@@ -232,8 +234,24 @@ class EvalResult:
             if path not in written and os.path.isfile(path):
                 os.remove(path)
         # last: what a whole save wrote (saved_in); not after a failed GIF, whose rest stays
-        write_saved(out, written, plots=bool(plots and self.series), gif=bool(gif))
+        drawn = bool(plots and self.series)
+        write_saved(out, written, drawn_by=_drawn_by(drawn, gif), plots=drawn, gif=bool(gif))
         return written
+
+
+#: this project's modules whose code draws a run's plots, and its GIF (:func:`_drawn_by`)
+PLOT_CODE = ("baselines.evaluate", "baselines.plots", "baselines.episode_metrics")
+GIF_CODE = ("baselines.plots", "envs.render")
+
+
+def _drawn_by(plots: bool, gif: bool):
+    """:func:`baselines.output.drawing_code` of what a save drawing ``plots`` and ``gif`` runs
+    (``None`` when it draws nothing)."""
+    from .output import drawing_code
+
+    if not (plots or gif):
+        return None
+    return drawing_code((PLOT_CODE if plots else ()) + (GIF_CODE if gif else ()))
 
 
 # ---------------------------------------------------------------------- harness

@@ -239,26 +239,56 @@ def start_save(folder: str) -> None:
         pass
 
 
-def write_saved(folder: str, paths: list, **flags) -> str:
+#: the libraries whose versions decide a drawing's bytes besides this project's code
+DRAWING_LIBRARIES = ("matplotlib", "pillow", "imageio", "numpy")
+
+
+def drawing_code(modules: tuple) -> dict:
+    """What drew a save's plots: each of ``modules`` (dotted names of this project's modules
+    whose code draws, found without importing them) by the SHA-256 of its source, and the
+    versions of :data:`DRAWING_LIBRARIES`. A resume keeps drawings only when this is unchanged:
+    their bytes alone cannot tell that the code that would draw them now draws otherwise."""
+    from importlib import metadata, util
+
+    code = {}
+    for name in modules:
+        spec = util.find_spec(name)
+        code[name] = file_sha256(spec.origin) if spec is not None and spec.origin else None
+    versions = {}
+    for lib in DRAWING_LIBRARIES:
+        try:
+            versions[lib] = metadata.version(lib)
+        except metadata.PackageNotFoundError:
+            versions[lib] = None
+    return {"modules": code, "libraries": versions}
+
+
+def write_saved(folder: str, paths: list, drawn_by: dict | None = None, **flags) -> str:
     """``folder/saved.json``, written last by a whole save: each of ``paths`` (inside
-    ``folder``) by its SHA-256, and ``flags`` (what the save was asked to draw)."""
+    ``folder``) by its SHA-256, ``flags`` (what the save was asked to draw) and ``drawn_by``
+    (:func:`drawing_code` of what drew it, ``None`` when nothing was drawn)."""
     files = {os.path.relpath(p, folder): file_sha256(p) for p in paths}
     path = os.path.join(folder, SAVED)
-    write_atomic(path, json.dumps({"files": files, **flags}, indent=1, sort_keys=True) + "\n")
+    write_atomic(path, json.dumps({"files": files, "drawn_by": drawn_by, **flags}, indent=1,
+                                  sort_keys=True) + "\n")
     return path
 
 
-def saved_holds(folder: str, texts: dict, needed: list = (), **flags) -> bool:
+def saved_holds(folder: str, texts: dict, needed: list = (), drawn_by: dict | None = None,
+                **flags) -> bool:
     """Whether ``folder``'s last whole save (its manifest) is what a save would write now:
     every file it lists is there with the same bytes, each ``texts`` entry (name -> the text a
-    save would write) is among them with those bytes, each of ``needed`` (paths) is listed, and
-    every ``flags`` entry is as it was for it (what it drew, no more and no less). A resume that
-    would write the same files again keeps them instead."""
+    save would write) is among them with those bytes, each of ``needed`` (paths) is listed,
+    every ``flags`` entry is as it was for it (what it drew, no more and no less), and what drew
+    it is ``drawn_by`` (the same code and libraries, :func:`drawing_code`). A resume that would
+    write the same files again keeps them instead."""
     try:
         with open(os.path.join(folder, SAVED), encoding="utf-8") as f:
             saved = json.load(f)
         files = dict(saved["files"])
     except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if saved.get("drawn_by") != drawn_by:
         return False
     for name, text in texts.items():
         if files.get(name) != hashlib.sha256(text.encode("utf-8")).hexdigest():

@@ -977,6 +977,57 @@ def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path
     assert ev.main(_cli(single, "--resume")) == 0 and plot.exists()
 
 
+def test_drawing_code_names_each_modules_source_and_the_libraries(tmp_path, monkeypatch):
+    """:func:`baselines.output.drawing_code` changes with a drawing module's source and with
+    a library's version, not otherwise; a module that is not there is named ``None``."""
+    from baselines import output
+
+    (tmp_path / "draws_x.py").write_text("A = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    first = output.drawing_code(("draws_x", "no_such_module_x"))
+    assert first == output.drawing_code(("draws_x", "no_such_module_x"))
+    assert first["modules"]["no_such_module_x"] is None
+    assert set(first["libraries"]) == set(output.DRAWING_LIBRARIES)
+    assert first["libraries"]["matplotlib"] is not None
+    (tmp_path / "draws_x.py").write_text("A = 2\n")
+    assert output.drawing_code(("draws_x", "no_such_module_x")) != first
+    import importlib.metadata as md
+
+    real = md.version
+    monkeypatch.setattr(md, "version", lambda lib: "0.0" if lib == "matplotlib" else real(lib))
+    assert output.drawing_code(("draws_x",))["libraries"]["matplotlib"] == "0.0"
+
+
+def test_a_resume_after_the_drawing_code_changed_draws_the_plots_again(
+        tmp_path, registry, monkeypatch):
+    """A finished run's plots are kept by a resume only while the code and the libraries that
+    drew them are the same: after a matplotlib upgrade (its version, as the manifest records it)
+    they are drawn again, and ``summary.json`` and the episodes are kept."""
+    import importlib.metadata as md
+
+    out = tmp_path / "run"
+    assert ev.main(_cli(out)) == 0
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*")
+              if p.is_file() and p.name != "run.json"}  # (a resume writes run.json)
+    data = {p: p.read_bytes() for p in stamps if p.suffix in (".json", ".csv", ".npz")
+            and p.name != "saved.json"}
+    assert ev.main(_cli(out, "--resume")) == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    real = md.version
+    monkeypatch.setattr(md, "version", lambda lib: "99.0" if lib == "matplotlib" else real(lib))
+    assert ev.main(_cli(out, "--resume")) == 0
+    changed = {p.name for p, t in stamps.items() if p.stat().st_mtime_ns != t}
+    assert {p.name for p in stamps if p.suffix == ".png"} <= changed
+    assert {p: p.read_bytes() for p in data} == data  # no episode run again
+    saved = json.loads((out / "saved.json").read_text())
+    assert saved["drawn_by"]["libraries"]["matplotlib"] == "99.0"
+    assert set(saved["drawn_by"]["modules"]) == set(ev.PLOT_CODE)
+    # nothing drawn: no drawing code recorded
+    bare = tmp_path / "bare"
+    assert ev.main(_cli(bare, "--no-plots")) == 0
+    assert json.loads((bare / "saved.json").read_text())["drawn_by"] is None
+
+
 def test_a_resume_asked_for_a_gif_draws_it_and_a_missing_renderer_keeps_the_summary(
         tmp_path, registry, monkeypatch, capsys):
     """--resume --gif of a finished run without one draws it (then keeps it); without a

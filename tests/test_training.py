@@ -437,6 +437,16 @@ def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
     assert compare.main(resume) == 0
     redrawn = {p for p in out.rglob("*.png") if p.stat().st_mtime_ns != stamps.get(p)}
     assert gone in redrawn and all(p.parent == gone.parent for p in redrawn)
+    # the overlays' drawing code changed (as an upgrade would): they are drawn again, the
+    # entries' plots (other code) and every table kept
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
+    tables = {p: p.read_bytes() for p in out.rglob("results.*")}
+    monkeypatch.setattr(compare, "OVERLAY_CODE", compare.OVERLAY_CODE + ("baselines.report",))
+    assert compare.main(resume) == 0
+    redrawn = {p for p, t in stamps.items() if p.stat().st_mtime_ns != t}
+    overlays = {p for p in stamps if p.name.startswith("compare_")}
+    assert overlays and redrawn == overlays
+    assert {p: p.read_bytes() for p in tables} == tables
     # a resume with one more seed, cut while it drew the overlays, then resumed: every file as
     # a straight two-seed comparison leaves it (run.json aside)
     real = compare.overlay_plots

@@ -18,8 +18,9 @@ checked before anything runs and refused when not empty, unless ``--overwrite`` 
 earlier comparison there, and is refused if the directory holds anything else) or ``--resume``
 (continues the same comparison, marked by ``OUT/run.json``; an entry, or a policy's tables and
 overlays, with nothing left to run keep the files of their last whole save, which its
-``saved.json`` lists by their bytes, so a finished comparison is left as it was and its tables
-printed; what is missing or changed is written again, and plots a save does not draw, such as
+``saved.json`` lists by their bytes with the code and library versions that drew them, so a
+finished comparison is left as it was and its tables printed; what is missing or changed, or was
+drawn by other code, is written again, and plots a save does not draw, such as
 with ``--no-plots``, are removed); each entry's episodes are written as they finish
 (``OUT/<policy>/<entry>/``, :mod:`baselines.evaluate`'s layout). ``--n-agents``
 also runs every entry at other numbers of bodies (``OUT/n<k>/...``; parameter sharing): each
@@ -54,6 +55,8 @@ _PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
 
 #: the series :func:`overlay_plots` draws, one ``compare_<key>.png`` each
 OVERLAY_KEYS = ("e_p", "e_R", "clearance")
+#: the modules whose code draws the overlays (baselines.output.drawing_code)
+OVERLAY_CODE = ("training.compare", "baselines.episode_metrics")
 
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
@@ -236,8 +239,8 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True,
     (:func:`baselines.output.write_saved`); returns the paths. ``keep`` (a resume): when the
     last whole write there wrote these very tables and drew what this one would, its files are
     kept (:func:`baselines.output.saved_holds`)."""
-    from baselines.output import safe_component, saved_holds, start_save, write_atomic, \
-        write_saved
+    from baselines.output import drawing_code, safe_component, saved_holds, start_save, \
+        write_atomic, write_saved
     from baselines.report import NotApplicable, strict_json
 
     folder = os.path.join(out, safe_component(name))
@@ -247,8 +250,9 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True,
              "results.json": strict_json({"policy": name, "results": [r.to_dict() for r in ok]},
                                          indent=1)}
     drawn = bool(plots and ok and ok[0].series)
+    drawn_by = drawing_code(OVERLAY_CODE) if drawn else None
     written = [os.path.join(folder, f) for f in texts]
-    if keep and saved_holds(folder, texts, plots=drawn):
+    if keep and saved_holds(folder, texts, drawn_by=drawn_by, plots=drawn):
         return written
     start_save(folder)
     for path, text in zip(written, texts.values()):
@@ -262,7 +266,7 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True,
         path = os.path.join(folder, f"compare_{key}.png")
         if path not in written and os.path.isfile(path):
             os.remove(path)
-    write_saved(folder, written, plots=drawn)
+    write_saved(folder, written, drawn_by=drawn_by, plots=drawn)
     return written
 
 
