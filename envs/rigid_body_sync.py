@@ -148,6 +148,12 @@ def _options_config(scenario: str, overrides: dict):
         if "max_steps" in overrides:
             raise ValueError("give 'max_steps' or its alias 'max_cycles', not both")
         overrides["max_steps"] = overrides.pop("max_cycles")
+        try:
+            return make_config(scenario, **overrides)
+        except ValueError as err:  # name what the caller wrote too
+            if "'max_steps'" in str(err):
+                raise ValueError(f"{err} (given as 'max_cycles')") from None
+            raise
     return make_config(scenario, **overrides)
 
 

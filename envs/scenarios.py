@@ -83,6 +83,9 @@ SCENARIOS: dict = {
 
 def make_config(scenario: str = "sync", **overrides) -> Config:
     """The preset ``scenario`` with ``overrides`` applied, validated (see :class:`Config`)."""
+    if not isinstance(scenario, str):
+        raise TypeError(f"scenario must be a name (a str), one of {list(SCENARIOS)}; got "
+                        f"{scenario!r}")
     if scenario not in SCENARIOS:
         raise KeyError(f"unknown scenario {scenario!r}; expected one of {list(SCENARIOS)}")
     return build_config(dict(SCENARIOS[scenario], **overrides), scenario=scenario)

@@ -229,6 +229,8 @@ DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # bodies {0, 1} 
     (dict(treads=2), KeyError, ["'treads'", "did you mean the argument 'threads'"]),
     (dict(seed=3), KeyError, ["'seed'", "reset(seed=...)"]),
     (dict(max_steps=3, max_cycles=3), ValueError, ["max_steps", "max_cycles"]),
+    (dict(max_cycles=0), ValueError, ["'max_steps'", ">= 1", "given as 'max_cycles'"]),
+    (dict(scenario=["sync"]), TypeError, ["scenario must be a name", "'crowd'", "['sync']"]),
     (dict(render_mode="rgb"), ValueError, ["render_mode", "rgb_array"]),
 ])
 @pytest.mark.parametrize("entry", ["parallel_env", "env"])

@@ -50,6 +50,11 @@ def test_per_env_streams_do_not_depend_on_the_other_envs():
     dict(rng=None),  # nothing to sample from
     dict(rng=seeded_rng(0), env_ids=[2]),
     dict(rng=seeded_rng(0), env_ids=[0.5]),
+    dict(rng=seeded_rng(0), env_ids=[1, 1]),  # the same env twice
+    dict(rng=np.random.RandomState(0)),  # not a Generator, nor a sequence of them
+    dict(rng=seeded_rng(0), positions=np.zeros((4, 3)) + 1j),  # complex: not dropped to real
+    dict(rng=seeded_rng(0), rotations=np.tile(np.eye(3), (4, 1, 1)).astype(complex)),
+    dict(rng=seeded_rng(0), positions=[["a"] * 3] * 4),
 ])
 def test_bad_reset_arguments_raise_and_change_nothing(bad):
     cfg = make_config("sync")
@@ -60,6 +65,24 @@ def test_bad_reset_arguments_raise_and_change_nothing(bad):
         sim.reset(**bad)
     assert np.array_equal(sim.p, before[0]) and np.array_equal(sim.R, before[1])
     assert np.array_equal(sim.obs, before[2])
+
+
+def test_an_env_never_reset_is_not_stepped():
+    """Stepping an env that was never reset (its bodies all at the origin) is refused, naming
+    it, before anything changes; once every stepped env was reset, steps go on."""
+    sim = BatchSim(make_config("sync"), num_envs=3)
+    with pytest.raises(ValueError, match="env 0 was never reset"):
+        sim.step(np.zeros((3, 4, 6)))
+    sim.reset([seeded_rng(1), seeded_rng(2)], env_ids=[0, 2])
+    before = [a.copy() for a in sim._state_arrays()]
+    with pytest.raises(ValueError, match="env 1 was never reset"):
+        sim.step(np.zeros((3, 4, 6)))
+    assert all(np.array_equal(a, b) for a, b in zip(sim._state_arrays(), before))
+    sim.step(np.zeros((3, 4, 6)), active=np.array([True, False, True]))
+    assert list(sim.t) == [1, 0, 1]
+    sim.reset(seeded_rng(3), env_ids=[1])
+    sim.step(np.zeros((3, 4, 6)))
+    assert list(sim.t) == [2, 1, 2]
 
 
 def _nan_at(e, i):

@@ -245,6 +245,39 @@ def test_reset_options_start_exactly_there(case):
     assert not np.array_equal(env.poses()[0], p)
 
 
+@pytest.mark.parametrize("scenario, overrides", [
+    ("formation_obstacles", dict(n_agents=40, init_radius=0.5, formation_spacing=0.6,
+                                 obstacles=[])),  # no ring fits
+    ("formation_obstacles", dict(obstacles=[(0.0, 0.0, 0.0, 8.0)], init="ring", init_radius=5.0,
+                                 init_jitter=0.1)),  # the ring inside a sphere
+    ("unicycle", dict(init_attitude=1.0))])  # planar
+def test_given_positions_alone_draw_only_the_rotations(scenario, overrides):
+    """A reset given only its positions checks those and draws nothing but the rotations
+    (envs.core.initial.sample_rotations, from the env's seeded generator): never the random
+    positions it would throw away, which here could never (or only sometimes) be valid."""
+    from envs.core.batch import seeded_rng
+    from envs.core.initial import sample_rotations
+
+    env = rigid_body_sync_v0.parallel_env(scenario, **overrides)
+    n = len(env.possible_agents)
+    P = np.array([[2.0 * i, 30.0, 0.0] for i in range(n)])
+    env.reset(seed=5, options={"positions": P})
+    p, R = env.poses()
+    assert np.array_equal(p, P)
+    assert np.array_equal(R, sample_rotations(env.unwrapped.config, [seeded_rng(5)])[0])
+    assert np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-12)
+    if env.unwrapped.config.planar:
+        assert np.all(R[:, 2, 2] == 1.0) and np.all(R[:, :2, 2] == 0.0)
+    # a bad one is refused before any draw: the state and the generator are as they were
+    bad = P.copy()
+    bad[1, 0] = np.nan
+    state = env.unwrapped.np_random.bit_generator.state
+    with pytest.raises(ValueError, match="'positions' of body_1"):
+        env.reset(options={"positions": bad})
+    assert env.unwrapped.np_random.bit_generator.state == state
+    assert all(np.array_equal(a, b) for a, b in zip(env.poses(), (p, R)))
+
+
 # ---------------------------------------------------------------------------- infos
 INFO_KEYS = {"position_error", "attitude_error", "min_clearance", "collisions", "potential",
              "potential_share", "synchronized"}

@@ -32,8 +32,8 @@ from numba import njit, prange
 
 from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
-from .initial import (ROTATION_TOL, lattice_sites, planar_exact, pose_problem, sample_starts,
-                      start_always_valid, start_problem)
+from .initial import (ROTATION_TOL, lattice_sites, planar_exact, pose_problem, sample_rotations,
+                      sample_starts, start_always_valid, start_problem)
 from .layout import ObservationLayout
 from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
                       errors_positions, errors_workspace_jit)
@@ -529,6 +529,9 @@ class BatchSim:
     most that; 1 = the serial kernel); results do not depend on it. ``metrics_every``: compute
     ``e_p``/``e_R`` (SPEC 7) after every ``k``-th step of an env only (they keep their last value
     in between; default 1, every step). The nearby block holds at most ``n - 1`` slots.
+    ``force_grid``: the cell-grid neighbour search at any body count (else from
+    ``GRID_MIN_BODIES``): the same results but for the last bits of ``V`` and the rewards,
+    whose avoidance terms it adds in another order (:mod:`envs.core.sensing`).
     """
 
     def __init__(self, cfg, num_envs: int = 1, force_grid: bool = False, threads=None,
@@ -565,6 +568,8 @@ class BatchSim:
         self.collisions = np.zeros(E, dtype=np.int64)
         self.terminated = np.zeros(E, dtype=np.bool_)
         self.truncated = np.zeros(E, dtype=np.bool_)
+        self._never_reset = np.ones(E, dtype=np.bool_)  # step refuses these envs
+        self._all_reset = False
 
     # ------------------------------------------------------------------ reset
     def reset(self, rng=None, env_ids=None, positions=None, rotations=None):
@@ -576,19 +581,21 @@ class BatchSim:
         env reset from ``seeded_rng(s)`` starts as that env does. Given ``positions`` (n, 3) /
         ``rotations`` (n, 3, 3) apply to every reset env and are validated first (``ValueError``
         names the body; a rotation within ``ROTATION_TOL`` of SO(3) is replaced by its nearest
-        rotation). A missing one is sampled: every env's draws come first (as
-        :func:`envs.core.initial.sample_poses` makes them), then one array pass builds the
-        starts, one compiled call validates them and one senses the reset envs. On a
+        rotation). Given positions alone are checked, and only the rotations are drawn
+        (:func:`envs.core.initial.sample_rotations`); given rotations alone, or none, whole starts
+        are drawn: every env's draws come first (as :func:`envs.core.initial.sample_poses` makes
+        them), then one array pass builds the starts, one compiled call validates them and one
+        senses the reset envs (the drawn rotations are then replaced by the given). On a
         ``ValueError`` (a bad pose, or no valid start in 100 tries) nothing changes, the
         generators' states included.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         if ids.dtype.kind not in "iu" or ids.ndim != 1 or \
-                np.any((ids < 0) | (ids >= self.num_envs)):
-            raise ValueError(f"reset: env_ids must be integers in [0, {self.num_envs}), got "
-                             f"{env_ids!r}")
-        fixed_p = None if positions is None else np.array(positions, dtype=float)
-        fixed_R = None if rotations is None else np.array(rotations, dtype=float)
+                np.any((ids < 0) | (ids >= self.num_envs)) or len(np.unique(ids)) != len(ids):
+            raise ValueError(f"reset: env_ids must be distinct integers in [0, {self.num_envs}), "
+                             f"got {env_ids!r}")
+        fixed_p = _real_array("positions", positions)
+        fixed_R = _real_array("rotations", rotations)
         if isinstance(rng, np.random.Generator):
             rngs = [rng] * len(ids)
         elif rng is None:
@@ -597,8 +604,12 @@ class BatchSim:
                                  "sample the missing positions or rotations")
             rngs = None
         else:
-            rngs = list(rng)
-            if len(rngs) != len(ids) or not all(isinstance(g, np.random.Generator) for g in rngs):
+            try:
+                rngs = list(rng)
+            except TypeError:
+                rngs = None
+            if rngs is None or len(rngs) != len(ids) or \
+                    not all(isinstance(g, np.random.Generator) for g in rngs):
                 raise ValueError(f"reset: rng must be a numpy Generator or {len(ids)} of them (one "
                                  f"per reset env), got {rng!r}")
         m = len(ids)
@@ -609,6 +620,13 @@ class BatchSim:
             if problem is not None:
                 raise ValueError(f"reset options: {problem}")
             P, Rs, sensed = fixed_p, fixed_R, None
+        elif fixed_p is not None:
+            # given positions: checked first (with rotations that are valid in any variant),
+            # then only the rotations are drawn; no random start is drawn, so none can fail
+            problem = pose_problem(self.cfg, fixed_p, np.broadcast_to(np.eye(3), (self.n, 3, 3)))
+            if problem is not None:
+                raise ValueError(f"reset options: {problem}")
+            P, Rs, sensed = fixed_p, sample_rotations(self.cfg, rngs), None
         else:
             if self._start_problem is not None:
                 raise ValueError(f"config: {self._start_problem}")
@@ -623,25 +641,25 @@ class BatchSim:
                 return ~sensed[6][idx].any(axis=1)
 
             # a draw that may fail keeps the generators' states to put back
-            fallible = not self.start_always_valid or fixed_p is not None or fixed_R is not None
+            fallible = not self.start_always_valid or fixed_R is not None
             saved = [(g, g.bit_generator.state) for g in {id(g): g for g in rngs}.values()] \
                 if fallible else ()
             try:
                 with self._compiling():
                     P, Rs = sample_starts(self.cfg, rngs, self._sites, check)
-                if fixed_p is not None or fixed_R is not None:
+                if fixed_R is not None:  # given rotations, drawn positions (valid: sensed)
                     for e in range(m):  # validate every env before writing any
-                        problem = pose_problem(self.cfg, P[e] if fixed_p is None else fixed_p,
-                                               Rs[e] if fixed_R is None else fixed_R)
+                        problem = pose_problem(self.cfg, P[e], fixed_R)
                         if problem is not None:
                             raise ValueError(f"reset options: {problem}")
-                    P = P if fixed_p is None else fixed_p
-                    Rs = Rs if fixed_R is None else fixed_R
+                    Rs = fixed_R
                     sensed = None
             except ValueError:
                 for g, state in saved:  # no start: nothing drawn either
                     g.bit_generator.state = state
                 raise
+        self._never_reset[ids] = False
+        self._all_reset = not self._never_reset.any()
         self.twist[ids] = 0.0
         self.t[ids] = 0
         self.collisions[ids] = 0
@@ -697,6 +715,12 @@ class BatchSim:
                 raise ValueError(f"BatchSim.step: active must be a bool array of shape "
                                  f"({self.num_envs},), got {active.dtype} {active.shape}")
             active = active.astype(np.bool_, copy=False)
+        if not self._all_reset:
+            due = ~(self.terminated | self.truncated) if auto else active
+            never = np.flatnonzero(due & self._never_reset)
+            if never.size:
+                raise ValueError(f"BatchSim.step: env {never[0]} was never reset (its bodies "
+                                 f"would start at the origin); reset it first")
         self._run(False, self._no_active if auto else active, auto, self._state_arrays(),
                   self._checked_actions(actions))
 
@@ -774,6 +798,17 @@ class BatchSim:
     def synchronized(self) -> np.ndarray:
         """(E,) ``e_p < eps_p and e_R < eps_R`` (SPEC 7)."""
         return (self.e_p < self.cfg.eps_p) & (self.e_R < self.cfg.eps_R)
+
+
+def _real_array(name, x):
+    """A given pose field as a float64 array (``None`` stays ``None``); ``ValueError`` unless
+    its entries are real numbers (complex ones would lose their imaginary part)."""
+    if x is None:
+        return None
+    a = np.asarray(x)
+    if a.dtype.kind not in REAL_KINDS:
+        raise ValueError(f"reset: {name} must be real numbers, got dtype {a.dtype}")
+    return np.array(a, dtype=float)
 
 
 @njit(cache=True, nogil=True)

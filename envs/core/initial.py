@@ -251,12 +251,36 @@ def _build(cfg, draws, sites):
         if not cfg.planar:
             p[..., 2] = ring[:, 2] * cfg.init_radius
         p = p + cfg.init_center
+    return p, _rotations(cfg, axis, angle)
+
+
+def _rotations(cfg, axis, angle):
+    """Rotations (m, n, 3, 3) of drawn ``axis`` (m, n, 3) and ``angle`` (m, n) (planar: about
+    z, ``axis`` unused)."""
     if cfg.planar:
-        axis = np.zeros((m, n, 3))
+        axis = np.zeros(angle.shape + (3,))
         axis[..., 2] = 1.0
     else:
-        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-    return p, exp_so3(axis * angle[..., None])
+        axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    return exp_so3(axis * angle[..., None])
+
+
+def sample_rotations(cfg, rngs):
+    """Rotations (m, n, 3, 3) of ``len(rngs)`` envs, env ``e``'s drawn from ``rngs[e]`` as a
+    start's attitudes are (module docstring; a generator that appears several times is drawn
+    from env after env): the rotations of a reset given its positions, which draws nothing
+    else. Always valid."""
+    m = len(rngs)
+    n = cfg.n_agents
+    axis = np.zeros((m, n, 3))
+    angle = np.empty((m, n))
+    for e, rng in enumerate(rngs):
+        if cfg.planar:
+            angle[e] = rng.uniform(-cfg.init_attitude, cfg.init_attitude, n)
+        else:
+            axis[e] = rng.normal(size=(n, 3))
+            angle[e] = rng.uniform(0.0, cfg.init_attitude, n)
+    return _rotations(cfg, axis, angle)
 
 
 def pose_problem(cfg, p, R):
