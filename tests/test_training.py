@@ -269,11 +269,58 @@ def test_a_resume_keeps_the_runs_own_settings_and_refuses_others(tmp_path, capsy
         assert _files(out) == before
     rc = train_main(["--scenario", "crowd", "--out", str(out), "--resume", "--no-progress"])
     assert rc == 2 and "scenario 'crowd' (the run: 'sync')" in capsys.readouterr().err
+    # the run's own 1,024 are met: nothing is trained, and no file is written again
+    every = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     rc = train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY)
     assert rc == 0
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == every
     info = json.load(open(out / "train_info.json"))
-    assert info["timesteps"] == done and len(info["segments"]) == 2  # the run's 1024, met
-    assert "evaluation on seeds 0..1:" in capsys.readouterr().out  # the run's eval_seeds=2
+    assert info["timesteps"] == done and len(info["segments"]) == 1
+    printed = capsys.readouterr().out
+    assert f"trained to {done} agent-steps already" in printed and "kept as it is" in printed
+    assert "evaluation on seeds 0..1:" in printed  # the run's eval_seeds=2
+    # a missing eval.json is made again, and only it
+    (out / "eval.json").unlink()
+    assert train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY) == 0
+    assert (out / "eval.json").read_bytes() == every[out / "eval.json"]
+
+
+def test_an_interrupted_run_keeps_a_checkpoint_and_its_segment(tmp_path, capsys, monkeypatch):
+    """Ctrl-C before the first checkpoint: what was trained is saved as a checkpoint and its
+    segment (command, wall time, interrupted) recorded, so --resume goes on from it and
+    train_info.json keeps both segments."""
+    from stable_baselines3 import PPO
+
+    real, calls = PPO.train, []
+
+    def cut(self):
+        calls.append(1)
+        if len(calls) == 1:  # the first rollout collected (512 agent-steps), not trained on
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(PPO, "train", cut)
+    out = tmp_path / "run"
+    assert _tiny(out, "--set", "checkpoint_every=100000") == 130
+    err = capsys.readouterr().err
+    assert "a checkpoint at 512 agent-steps" in err and "--resume" in err, err
+    assert sorted(os.listdir(out / "checkpoints")) == ["model_512.zip", "vecnormalize_512.pkl"]
+    info = json.load(open(out / "train_info.json"))
+    first = info["segments"][0]
+    assert first["interrupted"] and first["to_timesteps"] == 512 and info["timesteps"] == 512
+    assert "checkpoint_every=100000" in first["command"]
+    monkeypatch.setattr(PPO, "train", real)
+    assert train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY +
+                      ["--set", "checkpoint_every=100000"]) == 0
+    info = json.load(open(out / "train_info.json"))
+    assert [s["from_timesteps"] for s in info["segments"]] == [0, 512]
+    assert info["timesteps"] >= 1024 and "interrupted" not in info["segments"][1]
+    # cut before anything was trained: nothing to resume, and it says so
+    monkeypatch.setattr(PPO, "collect_rollouts",
+                        lambda self, *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    assert _tiny(tmp_path / "early") == 130
+    err = capsys.readouterr().err
+    assert "holds no checkpoint" in err and "start again with --overwrite" in err
 
 
 def test_a_resume_from_an_earlier_checkpoint_moves_the_later_curve_rows_aside(tmp_path):
@@ -310,7 +357,8 @@ def test_an_interrupted_training_says_so_in_one_line_and_a_key_error_is_unquoted
     monkeypatch.setattr(tt, "train", interrupted)
     assert train_main(["--scenario", "sync", "--out", str(tmp_path / "r")] + TINY) == 130
     err = capsys.readouterr().err
-    assert err.startswith("interrupted: ") and "--resume" in err and err.count("\n") == 1
+    assert err.startswith("interrupted before any training step was kept: ") and \
+        "start again as it was" in err and err.count("\n") == 1
     assert train_main(["--scenario", "nosuch", "--out", str(tmp_path / "s")] + TINY) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and not err.startswith("error: \"") and "nosuch" in err

@@ -18,7 +18,10 @@ which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``
 least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
 newest checkpoint, with the run's own ``config.yaml``: only :data:`RESUME_MAY_CHANGE` may be
 given anew, ``--timesteps`` a new target; curve rows beyond the checkpoint move to
-``curve_discarded.csv``) or ``--overwrite`` (clear what this tool wrote there).
+``curve_discarded.csv``; a run already trained to its target is kept as it is, its
+``eval.json`` made again only if missing) or ``--overwrite`` (clear what this tool wrote there).
+Ctrl-C keeps what was trained: a checkpoint at that step and its segment of ``train_info.json``
+(marked ``interrupted``), which a ``--resume`` continues.
 Every setting is checked (:data:`training.config.RULES`, then against the env and this machine)
 before ``--out`` is made.
 
@@ -290,12 +293,16 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
             return True
 
         def save_checkpoint(self) -> None:
+            # each file under a .tmp name, then renamed, the model first: a checkpoint cut
+            # while saving (a second Ctrl-C) lacks its statistics and is not taken as one
             folder = os.path.join(out, "checkpoints")
             os.makedirs(folder, exist_ok=True)
             steps = self.model.num_timesteps
-            self.model.save(os.path.join(folder, f"model_{steps}.zip"))
-            self.model.get_vec_normalize_env().save(
-                os.path.join(folder, f"vecnormalize_{steps}.pkl"))
+            for path, obj in ((f"model_{steps}.zip", self.model),
+                              (f"vecnormalize_{steps}.pkl", self.model.get_vec_normalize_env())):
+                path = os.path.join(folder, path)
+                obj.save(path + ".tmp")
+                os.replace(path + ".tmp", path)
 
         def _on_rollout_end(self) -> None:
             eps = self.episodes
@@ -382,6 +389,10 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         cfg = resumed_config(load_config(os.path.join(out, "config.yaml")), cfg, given)
         check_env_config(cfg)  # the run may come from another machine (env_threads)
     prepare_out(out, resume=resume, overwrite=overwrite)
+    if resume:
+        done = finished_run(out, cfg)
+        if done is not None:  # trained to its target: keep every file as it is
+            return dict(done, kept=True)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -429,8 +440,17 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     remaining = max(cfg["timesteps"] - start, 0)
     callbacks = [callback, _rollout_progress_bar(model.n_steps * venv.num_envs)] \
         if progress_bar else callback
-    model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=False,
-                reset_num_timesteps=False)
+    try:
+        if remaining:  # (learn(0) would still reset the envs, moving VecNormalize's statistics)
+            model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=False,
+                        reset_num_timesteps=False)
+    except KeyboardInterrupt:
+        # what was trained is kept: a checkpoint now, and this segment in train_info.json
+        if model.num_timesteps > start:
+            callback.save_checkpoint()
+            write_info(out, _train_info(cfg, out, command, start, model.num_timesteps,
+                                        time.time() - t0, interrupted=True))
+        raise
     wall = time.time() - t0
     callback.save_checkpoint()
     model.save(os.path.join(out, "model.zip"))
@@ -457,7 +477,33 @@ def write_info(out: str, info: dict) -> None:
     write_atomic(os.path.join(out, "train_info.json"), strict_json(info, indent=2, default=str))
 
 
-def _train_info(cfg, out, command, start, end, wall) -> dict:
+def finished_run(out: str, cfg: dict):
+    """The ``train_info`` of the run in ``out`` when it is whole and trained to
+    ``cfg["timesteps"]`` or beyond (its newest checkpoint is where its last segment, not an
+    interrupted one, ended, and its final files are there; ``eval.json`` is made again only if
+    it is missing), else ``None``: what a ``--resume`` with nothing left to train returns
+    without writing anything."""
+    ckpt = latest_checkpoint(out)
+    path = os.path.join(out, "train_info.json")
+    if ckpt is None or ckpt[0] < cfg["timesteps"] or not os.path.exists(path):
+        return None
+    try:
+        with open(path, encoding="utf-8") as f:
+            info = json.load(f)
+        last = info["segments"][-1]
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+    if last.get("interrupted") or info.get("timesteps") != ckpt[0] or not all(
+            os.path.exists(os.path.join(out, f)) for f in
+            ("model.zip", "vecnormalize.pkl", "policy.npz")):
+        return None
+    if info.get("eval_seeds") and not os.path.exists(os.path.join(out, "eval.json")):
+        info["eval"] = quick_eval(cfg, out)
+        write_info(out, info)
+    return info
+
+
+def _train_info(cfg, out, command, start, end, wall, interrupted=False) -> dict:
     import numba
     import stable_baselines3
     import torch
@@ -470,7 +516,8 @@ def _train_info(cfg, out, command, start, end, wall) -> dict:
     segments = prev.get("segments", []) + [{
         "command": command, "from_timesteps": int(start), "to_timesteps": int(end),
         "wall_s": round(wall, 1), "agent_steps_per_s": round((end - start) / max(wall, 1e-9)),
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}]
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **({"interrupted": True} if interrupted else {})}]
     return {"name": cfg["name"], "scenario": cfg["scenario"], "timesteps": int(end),
             "wall_s": round(sum(s["wall_s"] for s in segments), 1), "segments": segments,
             "versions": {"python": platform.python_version(), "torch": torch.__version__,
@@ -588,11 +635,22 @@ def main(argv=None) -> int:
         print(f"error: {err.args[0] if isinstance(err, KeyError) else err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"interrupted: the checkpoints and curve in {args.out} are kept (continue with "
-              "--resume)", file=sys.stderr)
+        ckpt = latest_checkpoint(args.out) if os.path.isdir(args.out) else None
+        if ckpt is None:
+            again = "with --overwrite" if os.path.isdir(args.out) and os.listdir(args.out) \
+                else "as it was"
+            print(f"interrupted before any training step was kept: {args.out} holds no "
+                  f"checkpoint to resume from (start again {again})", file=sys.stderr)
+        else:
+            print(f"interrupted: what was trained is kept in {args.out} (a checkpoint at "
+                  f"{ckpt[0]} agent-steps, the curve; continue with --resume)", file=sys.stderr)
         return 130
     summary = info.get("eval")
-    print(f"trained {info['timesteps']} agent-steps in {info['wall_s']:.0f} s -> {args.out}")
+    if info.get("kept"):
+        print(f"{args.out} is trained to {info['timesteps']} agent-steps already (in "
+              f"{info['wall_s']:.0f} s): kept as it is (--timesteps sets a further target)")
+    else:
+        print(f"trained {info['timesteps']} agent-steps in {info['wall_s']:.0f} s -> {args.out}")
     if summary:
         # a resumed run's own eval_seeds (the rllib backend, which cannot resume, adds none)
         seeds = info.get("eval_seeds", cfg["eval_seeds"])
