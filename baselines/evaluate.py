@@ -742,8 +742,10 @@ def _usage_error(args) -> str | None:
 
 
 def main(argv=None) -> int:
+    from .output import plots_need
+
     args = build_parser().parse_args(argv)
-    problem = _usage_error(args)
+    problem = _usage_error(args) or plots_need(args.out is not None and not args.no_plots)
     if problem is None:
         try:
             overrides = parse_assignments(args.override, "override")

@@ -263,6 +263,17 @@ def drawing_code(modules: tuple) -> dict:
     return {"modules": code, "libraries": versions}
 
 
+def plots_need(draw: bool, flag: str = "--no-plots") -> str | None:
+    """``None``, or a one-line message when plots are to be drawn (``draw``) and matplotlib is
+    not installed: a CLI says it before any episode runs, not with a traceback after them."""
+    from importlib import util
+
+    if draw and util.find_spec("matplotlib") is None:
+        return (f"the plots need matplotlib, which is not installed: pip install -e '.[render]' "
+                f"(or pass {flag})")
+    return None
+
+
 def write_saved(folder: str, paths: list, drawn_by: dict | None = None, **flags) -> str:
     """``folder/saved.json``, written last by a whole save: each of ``paths`` (inside
     ``folder``) by its SHA-256, ``flags`` (what the save was asked to draw) and ``drawn_by``

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 
@@ -62,6 +63,14 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="a quarter of the work")
     args = p.parse_args(argv)
     scale = 4 if args.quick else 1
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from training.train import missing_extra
+
+    missing = missing_extra("rllib")
+    if missing:  # one line naming the extra, not an import traceback
+        print(f"error: {missing.replace('training with --backend rllib', 'this benchmark')}",
+              file=sys.stderr)
+        return 2
     import ray
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
     from ray.tune.registry import register_env

@@ -76,3 +76,17 @@ def test_core_ab_imports_a_revisions_core_beside_this_one_and_refuses_a_bad_revi
             if name.startswith("core_other"):
                 del sys.modules[name]
         sys.path[:] = [p for p in sys.path if "rigid-body-sync-core-ab" not in p]
+
+
+def test_the_rllib_benchmark_without_ray_names_the_extra_in_one_line(monkeypatch, capsys):
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "rllib_speed.py"
+    spec = importlib.util.spec_from_file_location("rllib_speed", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "ray" else real(name, *a))
+    assert mod.main(["--quick"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: this benchmark needs 'ray'") and "[rllib]" in err
+    assert err.count("\n") == 1

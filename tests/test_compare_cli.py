@@ -104,6 +104,32 @@ def test_resume_or_overwrite_without_out_is_refused(flag, capsys, calls):
     assert captured.out == "" and calls == []
 
 
+def test_missing_matplotlib_is_named_before_any_episode_runs(tmp_path, capsys, calls,
+                                                              monkeypatch):
+    """Plots to draw and no matplotlib: one line naming the extra and --no-plots, exit 2,
+    before any episode or --out (both CLIs); --no-plots or no --out run without it."""
+    import importlib.util
+
+    from baselines import evaluate as ev
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "matplotlib" else real(name, *a))
+    out = tmp_path / "cmp"
+    assert compare.main(["--policy", "sync", "--episodes", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: the plots need matplotlib") and "[render]" in err and \
+        "--no-plots" in err and err.count("\n") == 1
+    assert calls == [] and not out.exists()
+    assert ev.main(["--scenario", "sync", "--policy", "toward", "--episodes", "1", "--out",
+                    str(tmp_path / "ev")]) == 2
+    assert capsys.readouterr().err.startswith("error: the plots need matplotlib")
+    assert not (tmp_path / "ev").exists()
+    assert compare.main(["--policy", "sync", "--episodes", "1", "--quiet"]) == 0
+    assert compare.main(["--policy", "sync", "--episodes", "1", "--quiet", "--no-plots",
+                         "--out", str(out)]) == 0
+
+
 def _interrupted_main(argv) -> int:
     """``compare.main(argv)``; a ``KeyboardInterrupt`` escaping it fails the test (instead of
     stopping pytest)."""

@@ -2,6 +2,7 @@
 export (numpy == torch), load_policy in the harness, residual and filtered training, compare."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -448,8 +449,6 @@ def test_residual_policy_with_zero_output_is_its_base_policy(tiny_run, tmp_path)
 
 
 def test_compare_on_a_tiny_episode_count(tiny_run, tmp_path, monkeypatch):
-    import shutil
-
     import training.shipped as shipped
     from training import compare
 
@@ -547,6 +546,32 @@ def _compare(out, *extra):
                          "--no-plots", *extra])
 
 
+def test_compare_takes_a_training_run_of_ones_own(tiny_run, tmp_path, capsys):
+    """--run FOLDER compares a run of training.train as a shipped policy is (its learned
+    entries beside its baseline), alone or with shipped ones; a folder that is no run, or whose
+    name is a shipped policy's, is refused naming it, before anything runs."""
+    from training import compare
+    from training.shipped import shipped_policies
+
+    mine = tmp_path / "my_run"
+    shutil.copytree(tiny_run, mine)
+    assert compare.main(["--run", str(mine), "--episodes", "1", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "learned (my_run)" in text and "| passivity |" in text
+    assert "learned (sync)" not in text  # --run alone: only the run
+    out = tmp_path / "cmp"
+    assert compare.main(["--run", str(mine), "--policy", "sync", "--episodes", "1", "--quiet",
+                         "--no-plots", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "learned (my_run)" in text and "learned (sync)" in text
+    assert (out / "my_run" / "results.md").exists() and (out / "sync" / "results.md").exists()
+    assert "my_run" not in shipped_policies()  # only inside the comparison
+    for folder, words in ((tiny_run, "taken by a shipped policy"), (tmp_path, "no policy.npz")):
+        assert compare.main(["--run", str(folder), "--episodes", "1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: --run {str(folder)!r}") and words in err, err
+
+
 def test_compare_resume_refuses_a_directory_holding_no_comparison(tmp_path, capsys):
     notes = tmp_path / "d"
     notes.mkdir()
@@ -567,8 +592,6 @@ def test_compare_resume_refuses_a_directory_holding_no_comparison(tmp_path, caps
 
 
 def test_compare_overwrite_refuses_files_of_others_and_deletes_none(tmp_path, capsys):
-    import shutil
-
     from baselines.evaluate import main as evaluate_main
 
     # the audit's case: a project folder whose docs hold result files of other runs

@@ -4,8 +4,10 @@ harness, same SPEC 7 metrics. Needs numpy (and matplotlib for plots), not torch.
     python -m training.compare                       # every shipped policy, 10 seeds each
     python -m training.compare --scenario crowd --episodes 50 --out runs/compare
     python -m training.compare --policy nonholonomic_m2 --n-agents 4 8 12
+    python -m training.compare --run runs/my_sync --policy sync   # a run of yours beside it
 
-For each shipped policy (:func:`training.shipped.shipped_policies`) on its scenario and config
+For each shipped policy (:func:`training.shipped.shipped_policies`; ``--run FOLDER`` adds a
+training run of the user's, named by its folder) on its scenario and config
 overrides, over seeds ``seed .. seed + episodes - 1`` (refused where they overlap a policy's
 training starts, seeds ``seed .. seed + num_envs - 1`` of its ``config.yaml``: 1,000,000 ..
 1,000,031 for every shipped one): the learned policy; the learned policy behind the
@@ -239,8 +241,14 @@ def write_comparison(name: str, results: list, out: str, plots: bool = True,
     (:func:`baselines.output.write_saved`); returns the paths. ``keep`` (a resume): when the
     last whole write there wrote these very tables and drew what this one would, its files are
     kept (:func:`baselines.output.saved_holds`)."""
-    from baselines.output import drawing_code, safe_component, saved_holds, start_save, \
-        write_atomic, write_saved
+    from baselines.output import (
+        drawing_code,
+        safe_component,
+        saved_holds,
+        start_save,
+        write_atomic,
+        write_saved,
+    )
     from baselines.report import NotApplicable, strict_json
 
     folder = os.path.join(out, safe_component(name))
@@ -330,6 +338,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"only shipped policies of this scenario (repeatable): {scen}")
     p.add_argument("--policy", action="append", default=[],
                    help=f"only this shipped policy (repeatable): {names}")
+    p.add_argument("--run", action="append", default=[], metavar="FOLDER",
+                   help="also a training run of yours (python -m training.train --out FOLDER), "
+                        "compared as a shipped policy is, under its folder's name "
+                        "(repeatable); alone, only the runs")
     p.add_argument("--episodes", type=int, default=10, help="seeds per policy (default 10)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--n-agents", type=int, nargs="+", default=None,
@@ -359,6 +371,18 @@ def main(argv=None) -> int:
 
 def run(args) -> int:
     """:func:`main` on parsed ``args``; returns the exit status."""
+    from .shipped import extra_runs, run_folders
+
+    try:
+        runs = run_folders(args.run)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    with extra_runs(runs):
+        return _run(args, runs)
+
+
+def _run(args, runs: dict) -> int:
     shipped = shipped_policies()
     if not shipped:
         print("error: no shipped policies under training/policies/", file=sys.stderr)
@@ -366,8 +390,11 @@ def run(args) -> int:
     from envs import SCENARIOS
 
     order = list(SCENARIOS)  # the scenarios' order (sync first), then by name
-    names = sorted((n for n in shipped if (not args.policy or n in args.policy)
-                    and (not args.scenario or shipped[n][0] in args.scenario)),
+    # the runs given, and the shipped policies selected (all of them unless --run alone)
+    alone = runs and not args.policy and not args.scenario
+    names = sorted((n for n in shipped if n in runs or (
+                        not alone and (not args.policy or n in args.policy)
+                        and (not args.scenario or shipped[n][0] in args.scenario))),
                    key=lambda n: (order.index(shipped[n][0]) if shipped[n][0] in order
                                   else len(order), n))
     unknown = [n for n in args.policy if n not in shipped] + \
@@ -381,6 +408,12 @@ def run(args) -> int:
         return 2
     if (args.resume or args.overwrite) and args.out is None:
         print("error: --resume and --overwrite need --out", file=sys.stderr)
+        return 2
+    from baselines.output import plots_need
+
+    problem = plots_need(args.out is not None and not args.no_plots)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     counts = args.n_agents or []
     seeds = range(args.seed, args.seed + args.episodes)
