@@ -246,15 +246,15 @@ def test_reset_options_start_exactly_there(case):
 
 
 @pytest.mark.parametrize("scenario, overrides", [
-    ("formation_obstacles", dict(n_agents=40, init_radius=0.5, formation_spacing=0.6,
-                                 obstacles=[])),  # no ring fits
-    ("formation_obstacles", dict(obstacles=[(0.0, 0.0, 0.0, 8.0)], init="ring", init_radius=5.0,
-                                 init_jitter=0.1)),  # the ring inside a sphere
+    ("formation_obstacles", dict(n_agents=40, init_radius=0.9, formation_spacing=0.6,
+                                 obstacles=[])),  # a random ring rarely (if ever) fits
+    ("formation_obstacles", dict(obstacles=[(5.0, 0.0, 0.0, 1.0)], init="ring", init_radius=5.0,
+                                 init_jitter=0.1)),  # a sphere on the ring
     ("unicycle", dict(init_attitude=1.0))])  # planar
 def test_given_positions_alone_draw_only_the_rotations(scenario, overrides):
     """A reset given only its positions checks those and draws nothing but the rotations
     (envs.core.initial.sample_rotations, from the env's seeded generator): never the random
-    positions it would throw away, which here could never (or only sometimes) be valid."""
+    positions it would throw away, which here are often invalid."""
     from envs.core.batch import seeded_rng
     from envs.core.initial import sample_rotations
 

@@ -77,9 +77,14 @@ def test_same_seed_same_poses(name):
 
 
 def test_sample_poses_reports_impossible_setup():
-    """issue 7 item 18: a ring too small for its bodies names the field to change."""
-    cfg = make_config("sync", init="ring", init_radius=0.1, n_agents=8, graph="ring",
-                      collisions=True, offsets="circle")
+    """issue 7 item 18: a ring too small for its bodies names the field to change: refused with
+    the config when no draw can fit (neighbours never more than r apart), else when 100 draws
+    did not (here the ring is too small for any but a rare draw)."""
+    kw = dict(init="ring", n_agents=8, graph="ring", collisions=True, offsets="circle")
+    with pytest.raises(ValueError, match=r"init_radius = 0.1 .*never more than collision_radius"
+                                         r".*raise init_radius"):
+        make_config("sync", init_radius=0.1, **kw)
+    cfg = make_config("sync", init_radius=0.2, **kw)
     with pytest.raises(ValueError, match=r"could not draw valid initial poses for init='ring'.*"
                                          r"overlap.*raise init_radius"):
         sample_poses(cfg, np.random.default_rng(0))
@@ -405,3 +410,40 @@ def test_starts_of_a_config_that_is_always_valid_are_never_retried():
         checks.append(calls)
     assert checks[0] == [4000]
     assert len(checks[1]) > 1
+
+
+def test_a_ring_refused_as_never_fitting_never_draws_a_valid_start():
+    """envs.core.initial's "never" certificate for ring starts is sound: configs it refuses
+    (neighbours never more than r apart, or every position inside an obstacle's reach), drawn
+    at random with the check bypassed, give no valid start in 60 draws each; and some are
+    refused (the certificate is not vacuous)."""
+    import dataclasses
+
+    from envs.core.initial import _ring_never_fits
+    from envs.core.start_draws import draw_starts
+
+    rng = np.random.default_rng(2026)
+    refused = 0
+    for t in range(120):
+        j = float(rng.uniform(0.0, 0.49))
+        if t % 2:  # crowded rings, collisions on
+            n = int(rng.integers(2, 30))
+            base = make_config("formation_obstacles", n_agents=n, init_radius=50.0,
+                               init_jitter=j, obstacles=[])
+            cfg = dataclasses.replace(base, init_radius=float(rng.uniform(0.005, 0.5)) * n *
+                                      base.collision_radius)
+        else:  # one sphere near the ring, collisions off
+            base = make_config("formation_obstacles", init_radius=float(rng.uniform(1, 6)),
+                               init_jitter=j, obstacles=[(50.0, 50.0, 50.0, 1.0)],
+                               collisions=False)
+            cfg = dataclasses.replace(base, obstacles=np.array(
+                [[*(rng.normal(size=3) * 2), float(rng.uniform(1, 12))]]))
+        if _ring_never_fits(cfg) is None:
+            continue
+        refused += 1
+        g = np.random.default_rng(t)
+        for _ in range(60):
+            p, R = _build(cfg, draw_starts(cfg, [g], None), None)
+            assert pose_problem(cfg, p[0], R[0]) is not None, (t, cfg.n_agents, j)
+    assert refused >= 20
+

@@ -39,7 +39,8 @@ _TRIES = 100
 
 def start_problem(cfg, sites=None):
     """``None`` if sampling can succeed for ``cfg``, else a message naming the field to change;
-    decided without drawing (a config that validates may still admit no start). ``sites``:
+    decided without drawing (a ring start that passes may still rarely be valid, so that 100
+    draws find none: the reset then says so). ``sites``:
     :func:`lattice_sites` if already computed."""
     c = float(np.abs(cfg.init_center).max())
     if cfg.init == "lattice":
@@ -55,6 +56,41 @@ def start_problem(cfg, sites=None):
     elif c + cfg.init_radius * (1.0 + cfg.init_jitter) > WORLD_LIMIT:
         return (f"init='ring' with init_radius = {cfg.init_radius:g} puts bodies beyond "
                 f"{WORLD_LIMIT:g} from the origin; lower init_radius or init_center")
+    else:
+        return _ring_never_fits(cfg)
+    return None
+
+
+def _ring_never_fits(cfg):
+    """A message when no ring start can be valid, else ``None``: the best case of
+    :func:`start_always_valid`'s worst one. Neighbours' angles are at most ``(2 pi / n)(1 + 2 j)``
+    apart, at radii within ``init_radius (1 +- j)`` and heights at most ``2 j init_radius``
+    apart (planar: 0), so at most ``D`` apart; with collisions on, ``D <= r`` overlaps every draw.
+    And if the solid annulus of every position a body may take lies within ``r`` of one
+    obstacle's surface or inside it, every body does."""
+    n, j, r, big = cfg.n_agents, cfg.init_jitter, cfg.collision_radius, cfg.init_radius
+    margin = 1.0 + 1e-9  # float rounding of the drawn positions
+    lo, hi = big * (1.0 - j), big * (1.0 + j)
+    high = 0.0 if cfg.planar else j * big
+    if cfg.collisions and n > 1:
+        cos = math.cos(min(math.pi, 2.0 * math.pi * (1.0 + 2.0 * j) / n))
+        far2 = max(2.0 * hi * hi * (1.0 - cos), lo * lo + hi * hi - 2.0 * lo * hi * cos)
+        far = math.sqrt(far2 + (2.0 * high) ** 2)
+        if far * margin <= r:
+            sure = r / (2.0 * (1.0 - j) * math.sin(math.pi * (1.0 - 2.0 * j) / n))
+            return (f"init='ring' with init_radius = {big:g} and init_jitter = {j:g} puts "
+                    f"neighbouring bodies at most {far:.4g} apart, never more than "
+                    f"collision_radius = {r:g}: raise init_radius (every draw is valid above "
+                    f"{sure:.4g})")
+    if len(cfg.obstacle_radii):
+        rel = cfg.obstacle_centres - np.asarray(cfg.init_center, dtype=float)
+        flat = np.hypot(rel[:, 0], rel[:, 1])
+        farthest = np.hypot(hi + flat, high + np.abs(rel[:, 2]))
+        inside = np.flatnonzero(farthest * margin <= cfg.obstacle_radii + r)
+        if inside.size:
+            return (f"init='ring' with init_radius = {big:g} around init_center lies inside "
+                    f"obstacle {int(inside[0])} (or within collision_radius = {r:g} of it) "
+                    f"wherever a body starts: change init_radius, init_center or obstacles")
     return None
 
 
