@@ -2,14 +2,22 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
 from envs import SCENARIOS, make_config
 from envs.core.batch import BatchSim, seeded_rng
-from envs.core.initial import (SITE_LIMIT, _build, lattice_sites, pose_problem, sample_poses,
-                                sample_starts, start_always_valid)
+from envs.core.initial import (
+    SITE_LIMIT,
+    _build,
+    lattice_sites,
+    pose_problem,
+    sample_poses,
+    sample_starts,
+    start_always_valid,
+)
 from envs.core.so3 import exp_so3, random_rotations, rotation_angle
 
 SEEDS = range(100)
@@ -412,38 +420,64 @@ def test_starts_of_a_config_that_is_always_valid_are_never_retried():
     assert len(checks[1]) > 1
 
 
-def test_a_ring_refused_as_never_fitting_never_draws_a_valid_start():
-    """envs.core.initial's "never" certificate for ring starts is sound: configs it refuses
-    (neighbours never more than r apart, or every position inside an obstacle's reach), drawn
-    at random with the check bypassed, give no valid start in 60 draws each; and some are
-    refused (the certificate is not vacuous)."""
-    import dataclasses
+def _extreme_draws(cfg, angle_j, radius_j, height_j, phase=0.0):
+    """The draws of one ring start (envs.core.start_draws's order) with body ``k``'s angle,
+    radius and height jitters ``angle_j[k]``, ... (missing bodies 0), for :func:`_build`."""
+    n = cfg.n_agents
+    ring = np.zeros((1, 3, n))
+    for row, vals in enumerate((angle_j, radius_j, height_j)):
+        ring[0, row, :len(vals)] = vals
+    return (np.zeros((1, n), np.int64), np.zeros((1, n, 3)), np.array([phase]), ring,
+            np.ones((1, n, 3)), np.zeros((1, n)))
 
+
+def test_the_never_fitting_ring_certificate_is_the_worst_case_draw():
+    """envs.core.initial's "never" certificate for ring starts is exact where it must be sound:
+    built through _build from the extreme draws (neighbours' angle jitters -j and +j, or the
+    gap of half a turn, radii at either end, heights -j and +j; a body on the far side of the ring from an obstacle, at the
+    largest radius and height away from it), the farthest neighbours (or the farthest body
+    from the obstacle) are within r (of its reach) exactly when the config is refused. On 300
+    random configs: crowded rings with collisions, and spheres near a ring without."""
     from envs.core.initial import _ring_never_fits
-    from envs.core.start_draws import draw_starts
 
     rng = np.random.default_rng(2026)
-    refused = 0
-    for t in range(120):
+    refused = kept = 0
+    for t in range(300):
         j = float(rng.uniform(0.0, 0.49))
+        planar = bool(t % 3 == 0)
+        hz = 0.0 if planar else j
         if t % 2:  # crowded rings, collisions on
             n = int(rng.integers(2, 30))
-            base = make_config("formation_obstacles", n_agents=n, init_radius=50.0,
-                               init_jitter=j, obstacles=[])
-            cfg = dataclasses.replace(base, init_radius=float(rng.uniform(0.005, 0.5)) * n *
-                                      base.collision_radius)
+            base = make_config("unicycle", n_agents=n, collisions=True, offsets="circle",
+                               formation_spacing=0.8, init="ring", init_radius=50.0,
+                               init_jitter=j) if planar else \
+                make_config("formation_obstacles", n_agents=n, init_radius=50.0, init_jitter=j,
+                            obstacles=[])
+            r = base.collision_radius
+            cfg = dataclasses.replace(base, init_radius=float(rng.uniform(0.005, 0.6)) * n * r)
+            d = min(2.0 * j, n / 2.0 - 1.0)  # the widest gap, at most half a turn
+            far = max(np.linalg.norm(np.subtract(*_build(cfg, _extreme_draws(
+                cfg, [-d / 2, d / 2], [a, b], [-hz, hz]), None)[0][0, :2]))
+                for a in (-j, j) for b in (-j, j))
+            limit = r
         else:  # one sphere near the ring, collisions off
             base = make_config("formation_obstacles", init_radius=float(rng.uniform(1, 6)),
                                init_jitter=j, obstacles=[(50.0, 50.0, 50.0, 1.0)],
                                collisions=False)
-            cfg = dataclasses.replace(base, obstacles=np.array(
-                [[*(rng.normal(size=3) * 2), float(rng.uniform(1, 12))]]))
-        if _ring_never_fits(cfg) is None:
-            continue
-        refused += 1
-        g = np.random.default_rng(t)
-        for _ in range(60):
-            p, R = _build(cfg, draw_starts(cfg, [g], None), None)
-            assert pose_problem(cfg, p[0], R[0]) is not None, (t, cfg.n_agents, j)
-    assert refused >= 20
-
+            o = rng.normal(size=3) * 2
+            o[2] = 0.0 if planar else o[2]
+            cfg = dataclasses.replace(base, obstacles=np.array([[*o, float(rng.uniform(1, 12))]]))
+            if planar:
+                cfg = dataclasses.replace(cfg, planar=True)
+            rel = o - np.asarray(cfg.init_center)
+            away = math.atan2(-rel[1], -rel[0])  # body 0 opposite the obstacle
+            p = _build(cfg, _extreme_draws(cfg, [0.0], [j], [-hz * np.sign(rel[2] or 1.0)],
+                                           phase=away), None)[0][0, 0]
+            far = np.linalg.norm(p - o)
+            limit = cfg.obstacle_radii[0] + cfg.collision_radius
+        never = _ring_never_fits(cfg) is not None
+        if abs(far - limit) > 1e-7 * limit:  # (at the boundary either answer is right)
+            assert never == (far <= limit), (t, cfg.n_agents, j, far, limit)
+        refused += never
+        kept += not never
+    assert refused >= 40 and kept >= 40

@@ -316,6 +316,21 @@ def test_an_interrupted_run_keeps_a_checkpoint_and_its_segment(tmp_path, capsys,
     info = json.load(open(out / "train_info.json"))
     assert [s["from_timesteps"] for s in info["segments"]] == [0, 512]
     assert info["timesteps"] >= 1024 and "interrupted" not in info["segments"][1]
+    # cut in the last update: the checkpoint is at the target, the run not finished; a resume
+    # trains nothing and writes the final files from it
+    calls.clear()
+    monkeypatch.setattr(PPO, "train", cut)
+    last = tmp_path / "last"
+    assert _tiny(last, "--set", "checkpoint_every=100000", "--timesteps", "512") == 130
+    capsys.readouterr()
+    monkeypatch.setattr(PPO, "train", real)
+    assert train_main(["--scenario", "sync", "--out", str(last), "--resume"] + TINY +
+                      ["--set", "checkpoint_every=100000"]) == 0
+    info = json.load(open(last / "train_info.json"))
+    assert [(s["from_timesteps"], s["to_timesteps"]) for s in info["segments"]] == \
+        [(0, 512), (512, 512)]
+    assert all((last / f).exists() for f in ("model.zip", "vecnormalize.pkl", "policy.npz",
+                                             "eval.json"))
     # cut before anything was trained: nothing to resume, and it says so
     monkeypatch.setattr(PPO, "collect_rollouts",
                         lambda self, *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
@@ -346,6 +361,36 @@ def test_a_resume_from_an_earlier_checkpoint_moves_the_later_curve_rows_aside(tm
     assert wall == sorted(wall)
     moved = open(out / "curve_discarded.csv").read().splitlines()
     assert moved[0] == rows[0] and moved[1:] == beyond
+
+
+def test_ctrl_c_stops_training_at_a_step_and_keeps_a_whole_checkpoint(tmp_path, capsys,
+                                                                       monkeypatch):
+    """A SIGINT during training (here sent while the first rollout is trained on) only asks
+    to stop: training goes on to the next env step, then stops, saves a checkpoint there and
+    exits 130; the checkpoint loads and --resume finishes the run."""
+    import signal
+
+    from stable_baselines3 import PPO
+
+    real, calls = PPO.train, []
+
+    def interrupt_once(self):
+        calls.append(1)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # handled: the update below still runs whole
+        return real(self)
+
+    monkeypatch.setattr(PPO, "train", interrupt_once)
+    out = tmp_path / "run"
+    assert _tiny(out, "--set", "checkpoint_every=100000") == 130
+    assert "a checkpoint at 520 agent-steps" in capsys.readouterr().err  # 512 + one step of 8
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert len(calls) == 1  # the update the signal came in ran to its end, no later one
+    monkeypatch.setattr(PPO, "train", real)
+    assert train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY +
+                      ["--set", "checkpoint_every=100000"]) == 0
+    info = json.load(open(out / "train_info.json"))
+    assert info["segments"][0]["interrupted"] and info["segments"][1]["from_timesteps"] == 520
 
 
 def test_an_interrupted_training_says_so_in_one_line_and_a_key_error_is_unquoted(
@@ -546,7 +591,7 @@ def _compare(out, *extra):
                          "--no-plots", *extra])
 
 
-def test_compare_takes_a_training_run_of_ones_own(tiny_run, tmp_path, capsys):
+def test_compare_takes_a_training_run_of_ones_own(tiny_run, tmp_path, capsys, monkeypatch):
     """--run FOLDER compares a run of training.train as a shipped policy is (its learned
     entries beside its baseline), alone or with shipped ones; a folder that is no run, or whose
     name is a shipped policy's, is refused naming it, before anything runs."""
@@ -566,6 +611,10 @@ def test_compare_takes_a_training_run_of_ones_own(tiny_run, tmp_path, capsys):
     assert "learned (my_run)" in text and "learned (sync)" in text
     assert (out / "my_run" / "results.md").exists() and (out / "sync" / "results.md").exists()
     assert "my_run" not in shipped_policies()  # only inside the comparison
+    from training.shipped import run_folders
+
+    monkeypatch.chdir(mine)  # "." is the folder's own name; the same folder twice, once
+    assert run_folders([".", str(mine) + os.sep, str(mine)]) == {"my_run": str(mine)}
     for folder, words in ((tiny_run, "taken by a shipped policy"), (tmp_path, "no policy.npz")):
         assert compare.main(["--run", str(folder), "--episodes", "1", "--quiet"]) == 2
         err = capsys.readouterr().err

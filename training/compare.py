@@ -41,7 +41,7 @@ import sys
 
 import numpy as np
 
-from .shipped import shipped_meta, shipped_policies
+from .shipped import _RUNS, shipped_meta, shipped_policies
 
 COLUMNS = (
     ("policy", None), ("success", "success_rate"), ("collided", "collision_rate"),
@@ -58,7 +58,7 @@ _PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
 #: the series :func:`overlay_plots` draws, one ``compare_<key>.png`` each
 OVERLAY_KEYS = ("e_p", "e_R", "clearance")
 #: the modules whose code draws the overlays (baselines.output.drawing_code)
-OVERLAY_CODE = ("training.compare", "baselines.episode_metrics")
+OVERLAY_CODE = ("training.compare", "baselines.evaluate", "baselines.episode_metrics")
 
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
@@ -115,17 +115,19 @@ def check_unseen_seeds(names: list, seeds: range) -> None:
 
     for name in names:
         path = os.path.join(shipped_policies()[name][2], "config.yaml")
+        what = f"policy {name!r} (--run {shipped_policies()[name][2]!r})" if name in _RUNS else \
+            f"shipped policy {name!r}"
         try:
             cfg = load_config(path)
         except (KeyError, ValueError) as err:
-            raise ValueError(f"shipped policy {name!r}: {_message(err)}") from None
+            raise ValueError(f"{what}: {_message(err)}") from None
         first, count = cfg["seed"], cfg["num_envs"]
         lo, hi = max(seeds.start, first), min(seeds.stop, first + count) - 1
         if lo <= hi:
             raise ValueError(
                 f"--seed {seeds.start} --episodes {len(seeds)}: seeds "
-                f"{_span(seeds.start, seeds.stop - 1)} overlap the training seeds of shipped "
-                f"policy {name!r}, {_span(first, first + count - 1)} (seed {first}, num_envs "
+                f"{_span(seeds.start, seeds.stop - 1)} overlap the training seeds of "
+                f"{what}, {_span(first, first + count - 1)} (seed {first}, num_envs "
                 f"{count}), at {_span(lo, hi)}; evaluate on seeds below {first} or from "
                 f"{first + count} on")
 

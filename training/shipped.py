@@ -49,7 +49,9 @@ def run_folders(folders) -> dict:
     shipped = shipped_policies()
     runs = {}
     for folder in folders:
-        name = os.path.basename(os.path.normpath(folder))
+        if os.path.abspath(folder) in runs.values():  # the same folder again
+            continue
+        name = os.path.basename(os.path.abspath(folder))  # ".": the folder's own name
         missing = [f for f in ("policy.npz", "config.yaml")
                    if not os.path.isfile(os.path.join(folder, f))]
         if missing:

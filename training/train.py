@@ -20,8 +20,10 @@ newest checkpoint, with the run's own ``config.yaml``: only :data:`RESUME_MAY_CH
 given anew, ``--timesteps`` a new target; curve rows beyond the checkpoint move to
 ``curve_discarded.csv``; a run already trained to its target is kept as it is, its
 ``eval.json`` made again only if missing) or ``--overwrite`` (clear what this tool wrote there).
-Ctrl-C keeps what was trained: a checkpoint at that step and its segment of ``train_info.json``
-(marked ``interrupted``), which a ``--resume`` continues.
+Ctrl-C stops training at the next env step (a second one at once) and keeps what was trained: a
+checkpoint at that step (the rollout in progress, not yet trained on, is dropped) and its segment
+of ``train_info.json`` (marked ``interrupted``), which a ``--resume`` continues; a resume with
+nothing left to train writes the final files from the newest checkpoint.
 Every setting is checked (:data:`training.config.RULES`, then against the env and this machine)
 before ``--out`` is made.
 
@@ -247,8 +249,54 @@ def _rollout_progress_bar(rollout: int):
     return RolloutProgressBar()
 
 
+def save_checkpoint(out: str, model) -> int:
+    """``out/checkpoints/model_<steps>.zip`` and ``vecnormalize_<steps>.pkl`` of ``model`` at its
+    ``num_timesteps`` (returned). Each file under a ``.tmp`` name, then renamed, the model first:
+    a checkpoint cut while saving lacks its statistics and is not taken as one."""
+    folder = os.path.join(out, "checkpoints")
+    os.makedirs(folder, exist_ok=True)
+    steps = model.num_timesteps
+    for path, obj in ((f"model_{steps}.zip", model),
+                      (f"vecnormalize_{steps}.pkl", model.get_vec_normalize_env())):
+        path = os.path.join(folder, path)
+        obj.save(path + ".tmp")
+        os.replace(path + ".tmp", path)
+    return steps
+
+
+class _StopOnCtrlC:
+    """Inside: the first Ctrl-C (SIGINT) only asks training to stop (``requested``), which the
+    callback does at its next step, where the model and VecNormalize's statistics are whole; a
+    second one raises ``KeyboardInterrupt`` at once. Outside the main thread (no signal
+    handler), Ctrl-C raises as usual."""
+
+    def __init__(self):
+        self.requested = False
+        self._before = None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._before = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._before is not None:
+            signal.signal(signal.SIGINT, self._before)
+        return False
+
+
 def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None,
-                   wall0: float = 0.0):
+                   wall0: float = 0.0, stop=None):
     """The training callback (built here: SB3's ``BaseCallback`` needs torch); ``wall_s`` of
     the curve counts from ``wall0`` (a resumed run's wall time so far)."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -276,6 +324,8 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
             self.last = (time.time(), self.model.num_timesteps)
 
         def _on_step(self) -> bool:
+            if stop is not None and stop.requested:  # Ctrl-C: stop here, whole
+                return False
             if self.stopped_early:
                 # set at the last rollout's end, which has been trained on since: SB3 drops
                 # only this one step of the new rollout
@@ -293,16 +343,7 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
             return True
 
         def save_checkpoint(self) -> None:
-            # each file under a .tmp name, then renamed, the model first: a checkpoint cut
-            # while saving (a second Ctrl-C) lacks its statistics and is not taken as one
-            folder = os.path.join(out, "checkpoints")
-            os.makedirs(folder, exist_ok=True)
-            steps = self.model.num_timesteps
-            for path, obj in ((f"model_{steps}.zip", self.model),
-                              (f"vecnormalize_{steps}.pkl", self.model.get_vec_normalize_env())):
-                path = os.path.join(folder, path)
-                obj.save(path + ".tmp")
-                os.replace(path + ".tmp", path)
+            save_checkpoint(out, self.model)
 
         def _on_rollout_end(self) -> None:
             eps = self.episodes
@@ -433,26 +474,33 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
                         policy_kwargs=policy_kwargs, **ppo)
     if not resume:  # once the model is built: a failure before leaves no run to refuse
         dump(cfg, os.path.join(out, "config.yaml"))
-    model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
     t0 = time.time()
     start = model.num_timesteps
-    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0)
     remaining = max(cfg["timesteps"] - start, 0)
+    stop = _StopOnCtrlC()
+    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0, stop)
     callbacks = [callback, _rollout_progress_bar(model.n_steps * venv.num_envs)] \
         if progress_bar else callback
     try:
-        if remaining:  # (learn(0) would still reset the envs, moving VecNormalize's statistics)
-            model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=False,
-                        reset_num_timesteps=False)
+        # nothing left (a resume past an interrupted end): no learn, whose env reset would move
+        # VecNormalize's statistics; the final files below are written from the checkpoint
+        if remaining:
+            model.set_logger(configure(os.path.join(out, "tb"), ["tensorboard"]))
+            with stop:
+                model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=False,
+                            reset_num_timesteps=False)
+            if stop.requested:
+                raise KeyboardInterrupt
     except KeyboardInterrupt:
-        # what was trained is kept: a checkpoint now, and this segment in train_info.json
+        # what was trained is kept: a checkpoint now (the rollout in progress, not yet trained
+        # on, is dropped by a resume's fresh rollouts), and this segment in train_info.json
         if model.num_timesteps > start:
-            callback.save_checkpoint()
+            save_checkpoint(out, model)
             write_info(out, _train_info(cfg, out, command, start, model.num_timesteps,
                                         time.time() - t0, interrupted=True))
         raise
     wall = time.time() - t0
-    callback.save_checkpoint()
+    save_checkpoint(out, model)
     model.save(os.path.join(out, "model.zip"))
     norm.save(os.path.join(out, "vecnormalize.pkl"))
     export_policy(model, norm, policy_meta(cfg, venv, model.num_timesteps),

@@ -806,6 +806,11 @@ def _real_array(name, x):
     if x is None:
         return None
     a = np.asarray(x)
+    if a.dtype.kind == "O":  # Python numbers in an object array: real ones convert
+        try:
+            a = np.array(a, dtype=float)
+        except (TypeError, ValueError):
+            pass
     if a.dtype.kind not in REAL_KINDS:
         raise ValueError(f"reset: {name} must be real numbers, got dtype {a.dtype}")
     return np.array(a, dtype=float)
