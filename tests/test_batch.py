@@ -170,6 +170,39 @@ def test_parallel_envs_are_bit_identical_to_serial(scenario, overrides):
 
 
 @pytest.mark.parametrize("scenario, overrides", [
+    ("crowd", dict(n_agents=10)), ("crowd", dict(n_agents=32, max_steps=25)),
+    ("formation_obstacles", {}), ("unicycle", dict(n_agents=7)), ("sync", dict(n_agents=2, graph="line"))])
+def test_the_kept_nearby_order_changes_no_bit(scenario, overrides):
+    """The few-bodies kernels keep each body's nearby order between steps and sort from it
+    (sensing._sort_hinted): stepping with it kept, forgotten before every step (every sort a
+    rank count, sensing._k_nearest) or scrambled among the same bodies gives the same state bit
+    for bit, over 40 steps with auto-resets."""
+    cfg = make_config(scenario, **overrides)
+    sims = [BatchSim(cfg, 6, threads=1) for _ in range(3)]
+    assert sims[0]._order.shape == (6, cfg.n_agents, 1 + min(cfg.n_nearby, cfg.n_agents - 1))
+    for s in sims:
+        s.reset([seeded_rng(100 + e) for e in range(6)])
+    rng = np.random.default_rng(5)
+    kept_any = False
+    for step in range(40):
+        a = rng.uniform(-1, 1, (6, cfg.n_agents, 6))
+        kept_any |= bool((sims[0]._order[..., 0] > 1).any())
+        sims[1]._order[:] = 0
+        o = sims[2]._order
+        for e, i in np.ndindex(o.shape[:2]):
+            o[e, i, 1:1 + o[e, i, 0]] = rng.permutation(o[e, i, 1:1 + o[e, i, 0]])
+        for s in sims:
+            s.step(a)
+            done = s.terminated | s.truncated
+            if done.any():
+                ids = np.flatnonzero(done)
+                s.reset([seeded_rng(1000 * step + e) for e in ids], env_ids=ids)
+        for x, y, z in zip(*(s._state_arrays()[:-1] for s in sims)):
+            assert np.array_equal(x, y) and np.array_equal(x, z)
+    assert kept_any or scenario != "crowd"  # (a crowd's bodies have several nearby)
+
+
+@pytest.mark.parametrize("scenario, overrides", [
     ("crowd", dict(n_agents=32, max_steps=25)),
     ("formation_obstacles", dict(reward_mode="log_progress")),
     ("nonholonomic", dict(constraints=2, reward_mode="progress")),

@@ -186,6 +186,34 @@ def test_k_nearest_is_the_first_k_of_a_sort_by_distance_then_index(c):
         np.testing.assert_array_equal(top_d[:got], d2[order])
 
 
+def test_the_hinted_sort_is_the_sort_by_distance_then_index_from_any_order():
+    """``_sort_hinted`` (every candidate kept, the all-pairs search: body ``j``'s ``d^2`` at
+    ``d2[j]``) against numpy's lexsort of ``(d^2, j)`` from every kind of kept order: the same
+    bodies shuffled or sorted, other bodies, fewer, none; with and without equal distances. The
+    kept order is the sorted one after, whatever it was before."""
+    from envs.core.sensing import _sort_hinted
+
+    rng = np.random.default_rng(11)
+    for trial in range(400):
+        n = int(rng.integers(1, 33))
+        c = int(rng.integers(0, n))
+        d2 = rng.choice(rng.uniform(0, 4.0, 3), n) if trial % 3 == 0 else rng.uniform(0, 4.0, n)
+        cand = np.sort(rng.choice(n, c, replace=False)).astype(np.int64)  # index order
+        want = cand[np.lexsort((cand, d2[cand]))]
+        kind = trial % 4
+        order = np.zeros(1 + n, np.int64)
+        held = {0: rng.permutation(cand), 1: want,  # the same bodies
+                2: rng.choice(n, min(c + 1, n), replace=False),  # others
+                3: cand[:c // 2]}[kind]  # fewer
+        order[0] = len(held)
+        order[1:1 + len(held)] = held
+        top_d, top_j = np.full(max(c, 1), np.nan), np.full(max(c, 1), -1, np.int64)
+        assert _sort_hinted(cand, c, d2, order, top_d, top_j) == c
+        np.testing.assert_array_equal(top_j[:c], want)
+        np.testing.assert_array_equal(top_d[:c], d2[want])
+        assert order[0] == c and np.array_equal(order[1:1 + c], want)
+
+
 def test_a_float32_V_is_the_float64_V_rounded_once():
     """On the grid path the graph shares pass between sense_env's two passes: in float64, so a
     float32 ``V`` buffer gets the float64 result rounded once."""

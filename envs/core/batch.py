@@ -143,14 +143,14 @@ def _move(e, i0, i1, p, R, actions, basis, dt, twist, V, Vprev, effort, a):
 
 @njit(cache=True, nogil=True, inline="always")
 def _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visitor, sws,
-           graph_done):
+           graph_done, order):
     """:func:`~envs.core.sensing.sense_env_ws` of env ``e``'s search positions
     ``pos0 <= pos < pos1``."""
     basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
     sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
                  fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
                  ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], V[e], clear[e], hit[e],
-                 grid, visitor, pos0, pos1, sws, graph_done)
+                 grid, visitor, pos0, pos1, sws, graph_done, order[e])
 
 
 @njit(**LEAF)
@@ -184,14 +184,15 @@ def _graph_part_of(e, pos0, pos1, rank, p, R, fc, arrs, obs, V):
 
 
 @njit(**LEAF)
-def _sense_grid_own(e, pos0, pos1, p, R, fc, ic, arrs, obs, Vo, clo, hio, grid, sws):
+def _sense_grid_own(e, pos0, pos1, p, R, fc, ic, arrs, obs, Vo, clo, hio, grid, sws, unkept):
     """:func:`_sense_grid` of env ``e`` writing ``V``, clearances and hits into one thread's own
-    rows ``Vo``, ``clo``, ``hio`` (n,), after :func:`_graph_part_of` into ``Vo``."""
+    rows ``Vo``, ``clo``, ``hio`` (n,), after :func:`_graph_part_of` into ``Vo``; no nearby
+    order is kept (``unkept``: (0, 0))."""
     basis, offsets, wts, centres, radii, indptr, nbr, v_c, w_c = arrs
     sense_env_ws(p[e], R[e], offsets, indptr, nbr, wts, centres, radii, v_c, w_c, fc[_F_R],
                  fc[_F_RAVOID], fc[_F_S], fc[_F_CATT], fc[_F_UCAP], ic[_I_COLL] != 0,
                  ic[_I_KNEAR], ic[_I_KOBS], ic[_I_MAXDEG], obs[e], Vo, clo, hio,
-                 grid, visit, pos0, pos1, sws, True)
+                 grid, visit, pos0, pos1, sws, True, unkept)
 
 
 # A split env's errors, per body, against its sensing (at 1,000 bodies, compact attitudes: e_p
@@ -236,27 +237,27 @@ def _gather_own(e, i0, i1, rank, bounds, Vs, cls, hs, V, clear, hit):
 # One sensing function per neighbour search, not the visitor as an argument: a compiled function
 # would then take a dispatcher in its signature.
 @njit(**LEAF)
-def _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+def _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws, order):
     """:func:`_sense` with the grid's visitor (or all pairs, on its marker), after
     :func:`_graph_part` of every body (which :func:`_sense_grid_env` runs first)."""
-    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit, sws, True)
+    _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit, sws, True, order)
 
 
 @njit(**LEAF)
-def _sense_grid_env(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+def _sense_grid_env(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws, order):
     """Env ``e``'s sensing on the grid path, for one thread (``pos0, pos1`` = ``0, n``): the
     graph pass in index order, then the search's pass in cell order."""
     _graph_part(e, pos0, pos1, p, R, fc, arrs, obs, V)
-    _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+    _sense_grid(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws, order)
 
 
 @njit(**LEAF)
-def _sense_all_pairs(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws):
+def _sense_all_pairs(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws, order):
     """:func:`_sense` checking all pairs (the few-bodies kernels, through its inline copy in
     :func:`_run_envs_small`: the grid is not compiled), each body's graph block written as it is
     visited (in index order already)."""
     _sense(e, pos0, pos1, p, R, fc, ic, arrs, obs, V, clear, hit, grid, visit_all_pairs, sws,
-           False)
+           False, order)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -333,11 +334,12 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
     hs = np.empty((chunks, n), np.bool_)
     out = np.zeros(2)
     compact = np.ones(1, np.bool_)
+    unkept = np.empty((0, 0), np.int64)
     for c in prange(chunks):
         _graph_part_of(np.int64(0), bounds[c], bounds[c + 1], grid[2], p[e:e + 1], R[e:e + 1],
                        fc, arrs, obs[e:e + 1], Vs[c])
         _sense_grid_own(e, bounds[c], bounds[c + 1], p, R, fc, ic, arrs, obs, Vs[c, 0], cls[c],
-                        hs[c], grid, sense_workspace_jit(n, k_near, k_obs))
+                        hs[c], grid, sense_workspace_jit(n, k_near, k_obs), unkept)
         if due and c == 0:
             out[0] = errors_positions(p[e], arrs[1], ews)
         if due and c == chunks - 1:
@@ -366,7 +368,7 @@ _score_inl = njit(nogil=True, inline="always")(_score.py_func)
 
 @njit(**LEAF)
 def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
-                    clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
+                    clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, order, ws, grid):
     """:func:`_run_envs_full` for the few-bodies kernels (all pairs, ``grid`` the marker), with
     every stage inlined into this one function, which counts no references (``LEAF``): a call
     per env and stage passed ~60 array structs by value, ~8 % of a 10-body step (measured: the
@@ -383,7 +385,8 @@ def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arr
         if (auto and not (terminated[e] or truncated[e])) or (not auto and active[e]):
             if not sense_only:
                 _move_inl(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
-            _sense_all_pairs_inl(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+            _sense_all_pairs_inl(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws,
+                                 order)
             if _errors_due(e, sense_only, ic, t):
                 ep[e], eR[e] = _errors_small_inl(p[e], R[e], offsets, ews)
             if not sense_only:
@@ -392,7 +395,7 @@ def _run_envs_small(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arr
 
 @njit(cache=True, nogil=True)
 def _run_envs_full(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V,
-                   clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid):
+                   clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, order, ws, grid):
     """Envs ``e0 <= e < e1`` that are due (``auto``: not done; else flagged in ``active``): one
     step each, bookkeeping included, or (``sense_only``, after a reset) their observations,
     ``V``, clearances, hits and errors only; the full kernels' loop, with the neighbour search
@@ -411,7 +414,7 @@ def _run_envs_full(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs
             if not sense_only:
                 _move(e, first, n, p, R, actions, basis, dt, twist, V, Vprev, effort, a)
             grid = search_structure(p[e], fc[_F_S], ic[_I_GRID] != 0)
-            _sense_grid_env(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws)
+            _sense_grid_env(e, first, n, p, R, fc, ic, arrs, obs, V, clear, hit, grid, sws, order)
             if _errors_due(e, sense_only, ic, t):
                 ep[e], eR[e] = errors_env_ws(p[e], R[e], offsets, ews)
             if not sense_only:
@@ -420,7 +423,7 @@ def _run_envs_full(e0, e1, sense_only, active, auto, p, R, actions, fc, ic, arrs
 
 @njit(cache=True, nogil=True, inline="always")
 def _serial(run, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
-            eR, rew, t, ncoll, terminated, truncated):
+            eR, rew, t, ncoll, terminated, truncated, order):
     """Every env by ``run`` (:func:`_run_envs_full` or :func:`_run_envs_small`), one thread."""
     n = p.shape[1]
     arrs = _unpack_jit(fc, ic, n)
@@ -428,12 +431,12 @@ def _serial(run, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
     # a run-time bool, not False: a literal would compile all_pairs_structure once more
     grid = all_pairs_structure(p[0], fc[_F_S], ic[_I_GRID] != 0)
     run(0, p.shape[0], sense_only, active, auto, p, R, actions, fc, ic, arrs, twist, obs, V, clear,
-        hit, ep, eR, rew, t, ncoll, terminated, truncated, ws, grid)
+        hit, ep, eR, rew, t, ncoll, terminated, truncated, order, ws, grid)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _threaded(run, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-              hit, ep, eR, rew, t, ncoll, terminated, truncated):
+              hit, ep, eR, rew, t, ncoll, terminated, truncated, order):
     """:func:`_serial` with contiguous runs of envs on ``chunks`` of numba's threads, each with
     its own scratch (the all-pairs marker is only read)."""
     n = p.shape[1]
@@ -443,47 +446,47 @@ def _threaded(run, chunks, sense_only, active, auto, p, R, actions, fc, ic, twis
     for c in prange(chunks):
         ws = _workspace(n, ic[_I_KNEAR], ic[_I_KOBS])
         run(c * E // chunks, (c + 1) * E // chunks, sense_only, active, auto, p, R, actions, fc,
-            ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, ws,
-            grid)
+            ic, arrs, twist, obs, V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated,
+            order, ws, grid)
 
 
 @njit(cache=True, nogil=True)
 def _kernel(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep, eR,
-            rew, t, ncoll, terminated, truncated):
+            rew, t, ncoll, terminated, truncated, order):
     """:func:`_run_envs_full` for every env flagged in ``active`` (``auto``: every env not done)."""
     _serial(_run_envs_full, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-            hit, ep, eR, rew, t, ncoll, terminated, truncated)
+            hit, ep, eR, rew, t, ncoll, terminated, truncated, order)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _kernel_parallel(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-                     hit, ep, eR, rew, t, ncoll, terminated, truncated):
+                     hit, ep, eR, rew, t, ncoll, terminated, truncated, order):
     """:func:`_kernel` with the envs split into ``chunks`` contiguous runs stepped by numba's
     threads, each with its own scratch: every env is computed by the same code on the same data
     as in the serial kernel, so results are bit-identical."""
     _threaded(_run_envs_full, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs,
-              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
+              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, order)
 
 
 @njit(cache=True, nogil=True)
 def _kernel_small(sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear, hit, ep,
-                  eR, rew, t, ncoll, terminated, truncated):
+                  eR, rew, t, ncoll, terminated, truncated, order):
     """:func:`_kernel` for at most ``SMALL_BODIES`` bodies and no forced grid: all pairs."""
     _serial(_run_envs_small, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-            hit, ep, eR, rew, t, ncoll, terminated, truncated)
+            hit, ep, eR, rew, t, ncoll, terminated, truncated, order)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _kernel_parallel_small(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V,
-                           clear, hit, ep, eR, rew, t, ncoll, terminated, truncated):
+                           clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, order):
     """:func:`_kernel_parallel` for what :func:`_kernel_small` serves."""
     _threaded(_run_envs_small, chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs,
-              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated)
+              V, clear, hit, ep, eR, rew, t, ncoll, terminated, truncated, order)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _kernel_bodies(chunks, sense_only, active, auto, p, R, actions, fc, ic, twist, obs, V, clear,
-                   hit, ep, eR, rew, t, ncoll, terminated, truncated):
+                   hit, ep, eR, rew, t, ncoll, terminated, truncated, order):
     """:func:`_kernel` with each env's bodies split between ``chunks`` threads
     (:func:`_env_step_split`): for an env too large to wait for one thread, bit-identical."""
     n = p.shape[1]
@@ -503,6 +506,8 @@ _SMALL = (_kernel_small, _kernel_parallel_small)
 # all pairs below the grid's threshold, every pair of the errors: both as the full kernel does
 if not SMALL_BODIES < min(GRID_MIN_BODIES, SPLIT_MIN_BODIES):
     raise ImportError("envs.core.batch: the few-bodies kernel would skip the grid it must use")
+if SMALL_BODIES > 63:  # sensing._sort_hinted holds a body's candidates as bits of an int64
+    raise ImportError("envs.core.batch: SMALL_BODIES exceeds the nearby order's 63-bit mask")
 
 
 #: numpy dtype kinds taken as real numbers in actions (at every entry point) and given poses:
@@ -568,6 +573,10 @@ class BatchSim:
         self.collisions = np.zeros(E, dtype=np.int64)
         self.terminated = np.zeros(E, dtype=np.bool_)
         self.truncated = np.zeros(E, dtype=np.bool_)
+        # each body's nearby bodies in their order of its last sensing, on the all-pairs
+        # search (envs.core.sensing.sense_env_ws); its column 0 the count
+        hinted = self._small and k_near >= 1
+        self._order = np.zeros((E, n, 1 + k_near) if hinted else (E, 0, 0), np.int64)
         self._never_reset = np.ones(E, dtype=np.bool_)  # step refuses these envs
         self._all_reset = False
 
@@ -685,13 +694,14 @@ class BatchSim:
         if m is None:
             return (self.p, self.R, self.twist, self.obs, self.V, self.clearance, self.hit,
                     self.e_p, self.e_R, self.rewards, self.t, self.collisions, self.terminated,
-                    self.truncated)
+                    self.truncated, self._order)
         n = self.n
         return (np.zeros((m, n, 3)), np.zeros((m, n, 3, 3)), np.zeros((m, n, 6)),
                 np.zeros((m, n, self.layout.size), np.float32), np.zeros((m, n)),
                 np.zeros((m, n)), np.zeros((m, n), np.bool_), np.zeros(m), np.zeros(m),
                 np.zeros((m, n)), np.zeros(m, np.int64), np.zeros(m, np.int64),
-                np.zeros(m, np.bool_), np.zeros(m, np.bool_))
+                np.zeros(m, np.bool_), np.zeros(m, np.bool_),
+                np.zeros((m,) + self._order.shape[1:], np.int64))
 
     def _no_actions(self, m):
         if getattr(self, "_zeros", None) is None or len(self._zeros) < m:

@@ -132,6 +132,47 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
     return cnt
 
 
+@njit(**LEAF)
+def _sort_hinted(buf_j, c, d2, order, top_d, top_j):
+    """Every one of the ``c`` candidates ``buf_j`` (all kept: ``c <= k``; all-pairs, so body
+    ``j``'s ``d^2`` is ``d2[j]``) into ``top_d``/``top_j``, sorted as :func:`_k_nearest` sorts
+    (by ``d^2``, ties by smaller ``j``): by insertion, from ``order[1:1 + order[0]]``, the order
+    of the step before, when it holds the same bodies (a mask of up to 64), else from index order.
+    Bodies move little in a step, so the order is mostly sorted already: about one compare a
+    body instead of a rank count. ``order`` is written when it changed. Returns ``c``."""
+    one = np.int64(1)
+    mask = np.int64(0)
+    for q in range(c):
+        mask |= one << buf_j[q]
+    h = order[0]
+    held = np.int64(0)
+    for s in range(h):
+        held |= one << order[1 + s]
+    same = held == mask and h == c
+    for s in range(c):
+        j = order[1 + s] if same else buf_j[s]
+        top_j[s] = j
+        top_d[s] = d2[j]
+    moved = False
+    for s in range(1, c):
+        d = top_d[s]
+        j = top_j[s]
+        u = s
+        while u > 0 and (top_d[u - 1] > d or (top_d[u - 1] == d and top_j[u - 1] > j)):
+            top_d[u] = top_d[u - 1]
+            top_j[u] = top_j[u - 1]
+            u -= 1
+        if u != s:
+            top_d[u] = d
+            top_j[u] = j
+            moved = True
+    if moved or not same:
+        for s in range(c):
+            order[1 + s] = top_j[s]
+        order[0] = c
+    return c
+
+
 def sense_workspace(n, k_near, k_obs):
     """Scratch arrays of :func:`sense_env_ws` for ``n`` bodies (reusable across envs), carved
     from one float and one int buffer (two allocations instead of fourteen)."""
@@ -217,7 +258,7 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c, r, R_avoid, S, c_att,
                  u_cap, collisions, k_near, k_obs, max_deg, obs, Vw, clear, hit,
                  search_structure(p, S, force_grid), visit, np.int64(0), n,
-                 sense_workspace_jit(n, k_near, k_obs), True)
+                 sense_workspace_jit(n, k_near, k_obs), True, np.empty((0, 0), np.int64))
     for i in range(n):
         V[i] = Vw[i]
 
@@ -225,7 +266,7 @@ def sense_env(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
 @njit(cache=True, nogil=True, inline="always")
 def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                  r, R_avoid, S, c_att, u_cap, collisions, k_near, k_obs, max_deg,
-                 obs, V, clear, hit, grid, visitor, pos0, pos1, ws, graph_done):
+                 obs, V, clear, hit, grid, visitor, pos0, pos1, ws, graph_done, order):
     """:func:`sense_env` for the bodies at search positions ``pos0 <= pos < pos1``, with ``grid``
     from :func:`~envs.core.neighbours.search_structure` (radius ``S``), ``visitor``
     :func:`~envs.core.neighbours.visit` (or ``visit_all_pairs`` on the all-pairs marker) and
@@ -237,7 +278,14 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     Bodies are visited in the order of the neighbour search (sorted by cell on the grid path, so
     each cell's 27-cell neighbourhood is loaded once); each body's outputs depend on its own
     candidates only, so neither the visiting order nor a split of the positions between threads
-    (each with its own ``ws``) changes anything."""
+    (each with its own ``ws``) changes anything.
+
+    ``order`` (n, 1 + k_near) int64: on the all-pairs search, each body's nearby slots' bodies
+    of its last sensing (``order[i, 1:1 + order[i, 0]]``, when it kept every candidate; else
+    ``order[i, 0] = 0``), from which :func:`_sort_hinted` sorts instead of ranking; read and
+    written here only, and only a starting order: any content of these bodies gives the same
+    slots. ``(0, 0)``: not kept (the grid path). One array, not two: a 31st argument would
+    have Python pass the call's arguments as ``*args``, which numba does not inline."""
     K = centres.shape[0]
     r2 = r * r
     R2 = R_avoid * R_avoid
@@ -246,6 +294,9 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
     off_obs = off_near + NEAR_W * k_near
     (buf_j, buf_d2, sel_j, sel_d2, rank, top_d, top_j, otop_d, otop_j, lo, hi, nb, nid, npos,
      d2w) = ws
+    # the all-pairs search keeps a body's nearby order between steps (``order``, below)
+    hinted = grid[0].shape[0] == 0 and order.shape[0] == p.shape[0] and \
+        order.shape[1] > k_near
     loaded = np.int64(0)  # (as in _k_nearest)
     for pos in range(pos0, pos1):
         i, loaded = visitor(pos, pos0, p, grid, lo, hi, nb, nid, npos, loaded)
@@ -269,7 +320,12 @@ def sense_env_ws(p, R, offsets, indptr, nbr, wts, centres, radii, v_c, w_c,
                 Vi += 0.25 * (u_cap if u_cap < u else u)  # min(u, u_cap), inline (below)
                 if d2q <= r2:
                     hit_i = True
-        cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, rank, top_d, top_j)
+        if hinted and c <= k_near:
+            cnt = _sort_hinted(buf_j, c, d2w, order[i], top_d, top_j)
+        else:
+            cnt = _k_nearest(buf_j, buf_d2, c, k_near, S2, sel_j, sel_d2, rank, top_d, top_j)
+            if hinted and order[i, 0] != 0:
+                order[i, 0] = 0
         if collisions and c > 0:
             # bodies that may coincide (collisions off) are no obstacle to each other. The
             # nearest's d^2 is the smallest (top_d[0]). sqrt and "- r" are monotone:

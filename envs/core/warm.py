@@ -3,7 +3,8 @@
 Numba types a kernel's callees one after another, on one core. When a kernel's first compile
 starts (the first-run notice fires), :func:`start` launches ``python -m envs.core.warm KIND``,
 which compiles the callees the kernel reaches last and calls rather than inlines (the errors of
-SPEC 7 first, then the obstacles' insertion, the nearest-k selection and the grid's visit) with
+SPEC 7 first, then the obstacles' insertion, the nearest-k selection, the kept nearby order's
+sort and the grid's visit) with
 the argument types the kernel passes, into the same cache; the kernel, reaching them, loads them
 instead of compiling them. A callee that both processes compile is compiled twice, which costs
 time and nothing else (numba writes its cache files atomically). Results never depend on it. It
@@ -22,7 +23,7 @@ import numpy as np
 from . import CACHE_DIR
 from .metrics import errors_env_small_ws, errors_env_ws, errors_workspace_jit
 from .neighbours import search_structure, visit
-from .sensing import _insert, _k_nearest, sense_workspace_jit
+from .sensing import _insert, _k_nearest, _sort_hinted, sense_workspace_jit
 
 KINDS = ("small", "full")
 _started = set()
@@ -86,6 +87,9 @@ def leaves(kind: str):
              lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
              lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, rank, top_d,
                                 top_j)]
+    if kind == "small":  # the kept nearby order: the all-pairs search only
+        order = np.zeros((n, 1 + k_near), np.int64)
+        calls.append(lambda: _sort_hinted(buf_j, 0, sws[14], order[0], top_d, top_j))
     if kind == "full":  # the few-bodies kernels' all-pairs visit is inlined
         calls.append(lambda: visit(0, 0, p, search_structure(p, 1.0, False), lo, hi, nb, nid,
                                    npos, 0))
