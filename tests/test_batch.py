@@ -174,12 +174,13 @@ def test_parallel_envs_are_bit_identical_to_serial(scenario, overrides):
     ("formation_obstacles", {}), ("unicycle", dict(n_agents=7)), ("sync", dict(n_agents=2, graph="line"))])
 def test_the_kept_nearby_order_changes_no_bit(scenario, overrides):
     """The few-bodies kernels keep each body's nearby order between steps and sort from it
-    (sensing._sort_hinted): stepping with it kept, forgotten before every step (every sort a
-    rank count, sensing._k_nearest) or scrambled among the same bodies gives the same state bit
-    for bit, over 40 steps with auto-resets."""
+    (sensing._sort_hinted): stepping with it kept, with none kept (an empty order: every sort
+    a rank count, sensing._k_nearest) or with it scrambled among the same bodies gives the same
+    state bit for bit, over 40 steps with auto-resets."""
     cfg = make_config(scenario, **overrides)
     sims = [BatchSim(cfg, 6, threads=1) for _ in range(3)]
     assert sims[0]._order.shape == (6, cfg.n_agents, 1 + min(cfg.n_nearby, cfg.n_agents - 1))
+    sims[1]._order = np.zeros((6, 0, 0), np.int64)  # the kernels' type: none kept
     for s in sims:
         s.reset([seeded_rng(100 + e) for e in range(6)])
     rng = np.random.default_rng(5)
@@ -187,7 +188,6 @@ def test_the_kept_nearby_order_changes_no_bit(scenario, overrides):
     for step in range(40):
         a = rng.uniform(-1, 1, (6, cfg.n_agents, 6))
         kept_any |= bool((sims[0]._order[..., 0] > 1).any())
-        sims[1]._order[:] = 0
         o = sims[2]._order
         for e, i in np.ndindex(o.shape[:2]):
             o[e, i, 1:1 + o[e, i, 0]] = rng.permutation(o[e, i, 1:1 + o[e, i, 0]])

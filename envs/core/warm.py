@@ -87,9 +87,10 @@ def leaves(kind: str):
              lambda: _insert(otop_d, otop_j, 0, k_obs, 1.0, 0),
              lambda: _k_nearest(buf_j, buf_d2, 0, k_near, 1.0, sel_j, sel_d2, rank, top_d,
                                 top_j)]
-    if kind == "small":  # the kept nearby order: the all-pairs search only
-        order = np.zeros((n, 1 + k_near), np.int64)
-        calls.append(lambda: _sort_hinted(buf_j, 0, sws[14], order[0], top_d, top_j))
+    # the kept nearby order's sort: run on the all-pairs search only, but compiled into every
+    # kernel that inlines the sensing
+    order = np.zeros((n, 1 + k_near), np.int64)
+    calls.append(lambda: _sort_hinted(buf_j, 0, sws[14], order[0], top_d, top_j))
     if kind == "full":  # the few-bodies kernels' all-pairs visit is inlined
         calls.append(lambda: visit(0, 0, p, search_structure(p, 1.0, False), lo, hi, nb, nid,
                                    npos, 0))
