@@ -85,6 +85,34 @@ def test_an_env_never_reset_is_not_stepped():
     assert list(sim.t) == [2, 1, 2]
 
 
+def test_a_batch_pickled_before_the_kept_order_steps_after_unpickling():
+    """A pickle from before the kept nearby order and the never-reset guard (neither in its
+    state) loads as a batch that keeps no order and steps as a freshly stepped twin does."""
+    import pickle
+
+    sim = BatchSim(make_config("crowd", n_agents=10), num_envs=2)
+    sim.reset([seeded_rng(1), seeded_rng(2)])
+    twin = pickle.loads(pickle.dumps(sim))
+    old = pickle.loads(pickle.dumps(sim))
+    state = dict(old.__dict__)
+    for key in ("_order", "_never_reset", "_all_reset"):
+        state.pop(key)
+    old = BatchSim.__new__(BatchSim)
+    old.__setstate__(state)
+    assert old._order.shape == (2, 0, 0) and old._all_reset
+    a = np.random.default_rng(0).uniform(-1, 1, (2, 10, 6))
+    for s in (twin, old):
+        s.step(a)
+    assert all(np.array_equal(x, y) for x, y in zip(twin._state_arrays()[:-1],
+                                                    old._state_arrays()[:-1]))
+
+
+def test_ragged_positions_are_refused_naming_the_field():
+    sim = BatchSim(make_config("sync"), num_envs=1)
+    with pytest.raises(ValueError, match="reset: positions must be an array of real numbers"):
+        sim.reset(seeded_rng(0), positions=[[0, 0, 0], [1, 0], [0, 1, 0], [1, 1, 0]])
+
+
 def _nan_at(e, i):
     a = np.zeros((2, 4, 6))
     a[e, i, 3] = np.nan

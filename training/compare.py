@@ -113,9 +113,11 @@ def check_unseen_seeds(names: list, seeds: range) -> None:
     ``reset(seed=T + e)``, so evaluation seeds ``T .. T + E - 1`` replay training episodes."""
     from .config import load_config
 
+    policies = shipped_policies()
     for name in names:
-        path = os.path.join(shipped_policies()[name][2], "config.yaml")
-        what = f"policy {name!r} (--run {shipped_policies()[name][2]!r})" if name in _RUNS else \
+        folder = policies[name][2]
+        path = os.path.join(folder, "config.yaml")
+        what = f"policy {name!r} (--run {folder!r})" if name in _RUNS else \
             f"shipped policy {name!r}"
         try:
             cfg = load_config(path)

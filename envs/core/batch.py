@@ -688,6 +688,16 @@ class BatchSim:
                 mine[ids] = theirs
         return self.obs
 
+    def __setstate__(self, state):
+        # a batch pickled before the kept nearby order and the never-reset guard: none kept,
+        # every env taken as reset (it was stepped or reset when pickled)
+        self.__dict__.update(state)
+        if "_order" not in state:
+            self._order = np.zeros((self.num_envs, 0, 0), np.int64)
+        if "_never_reset" not in state:
+            self._never_reset = np.zeros(self.num_envs, dtype=np.bool_)
+            self._all_reset = True
+
     def _state_arrays(self, m=None):
         """The arrays a kernel call fills, in its order: this batch's, or fresh ones for ``m``
         envs (where a reset senses its candidates: the state is unchanged until all pass)."""
@@ -815,7 +825,10 @@ def _real_array(name, x):
     its entries are real numbers (complex ones would lose their imaginary part)."""
     if x is None:
         return None
-    a = np.asarray(x)
+    try:
+        a = np.asarray(x)
+    except ValueError:  # ragged nesting
+        raise ValueError(f"reset: {name} must be an array of real numbers, got {x!r}") from None
     if a.dtype.kind == "O":  # Python numbers in an object array: real ones convert
         try:
             a = np.array(a, dtype=float)

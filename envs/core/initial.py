@@ -62,8 +62,9 @@ def start_problem(cfg, sites=None):
 
 
 def _ring_never_fits(cfg):
-    """A message when no ring start can be valid, else ``None``: the best case of
-    :func:`start_always_valid`'s worst one. Neighbours' angles are at most ``(2 pi / n)(1 + 2 j)``
+    """A message when no ring start can be valid (SPEC 4: no two bodies within ``r``, none
+    within ``r`` of an obstacle), else ``None``: the best case of :func:`start_always_valid`'s
+    worst one. Neighbours' angles are at most ``(2 pi / n)(1 + 2 j)``
     apart, at radii within ``init_radius (1 +- j)`` and heights at most ``2 j init_radius``
     apart (planar: 0), so at most ``D`` apart; with collisions on, ``D <= r`` overlaps every draw.
     And if the solid annulus of every position a body may take lies within ``r`` of one
@@ -302,8 +303,8 @@ def _rotations(cfg, axis, angle):
 
 
 def sample_rotations(cfg, rngs):
-    """Rotations (m, n, 3, 3) of ``len(rngs)`` envs, env ``e``'s drawn from ``rngs[e]`` as a
-    start's attitudes are (module docstring; a generator that appears several times is drawn
+    """Rotations (m, n, 3, 3) in SO(3) (SPEC 1) of ``len(rngs)`` envs, env ``e``'s drawn from
+    ``rngs[e]`` as a start's attitudes are (module docstring; a generator that appears several times is drawn
     from env after env): the rotations of a reset given its positions, which draws nothing
     else. Always valid."""
     m = len(rngs)

@@ -134,12 +134,13 @@ def _k_nearest(buf_j, buf_d2, c, k, S2, sel_j, sel_d2, rank, top_d, top_j):
 
 @njit(**LEAF)
 def _sort_hinted(buf_j, c, d2, order, top_d, top_j):
-    """Every one of the ``c`` candidates ``buf_j`` (all kept: ``c <= k``; all-pairs, so body
-    ``j``'s ``d^2`` is ``d2[j]``) into ``top_d``/``top_j``, sorted as :func:`_k_nearest` sorts
-    (by ``d^2``, ties by smaller ``j``): by insertion, from ``order[1:1 + order[0]]``, the order
-    of the step before, when it holds the same bodies (a mask of up to 64), else from index order.
-    Bodies move little in a step, so the order is mostly sorted already: about one compare a
-    body instead of a rank count. ``order`` is written when it changed. Returns ``c``."""
+    """SPEC 4's nearby slots when every one of the ``c`` candidates ``buf_j`` is kept (``c <=
+    k``; all-pairs, so body ``j``'s ``d^2`` is ``d2[j]``): into ``top_d``/``top_j``, sorted as
+    :func:`_k_nearest` sorts (by ``d^2``, ties by smaller ``j``), by insertion from
+    ``order[1:1 + order[0]]``, the order of the step before, when it holds the same bodies (a
+    mask of up to 64), else from index order. Bodies move little in a step, so the order is
+    mostly sorted already: about one compare a body instead of a rank count. ``order`` is
+    written when it changed. Returns ``c``."""
     one = np.int64(1)
     mask = np.int64(0)
     for q in range(c):

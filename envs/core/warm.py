@@ -4,9 +4,8 @@ Numba types a kernel's callees one after another, on one core. When a kernel's f
 starts (the first-run notice fires), :func:`start` launches ``python -m envs.core.warm KIND``,
 which compiles the callees the kernel reaches last and calls rather than inlines (the errors of
 SPEC 7 first, then the obstacles' insertion, the nearest-k selection, the kept nearby order's
-sort and the grid's visit) with
-the argument types the kernel passes, into the same cache; the kernel, reaching them, loads them
-instead of compiling them. A callee that both processes compile is compiled twice, which costs
+sort and the grid's visit) with the argument types the kernel passes, into the same cache; the
+kernel, reaching them, loads them instead of compiling them. A callee that both processes compile is compiled twice, which costs
 time and nothing else (numba writes its cache files atomically). Results never depend on it. It
 is skipped on one core, with ``NUMBA_DISABLE_JIT=1``, and when
 ``RIGID_BODY_SYNC_COMPILE_HELPER=0``.
