@@ -32,10 +32,14 @@ import numpy as np
 from numba import njit
 
 from envs.config import real_array
-from envs.core import compile_notice, noticed
+from envs.core import compile_notice, noticed, serve_with_core
 from envs.core.so3 import exp_coefficients
 
 from .base import GainRange, Policy, require_sensing, twist
+
+# its kernels call so3.exp_coefficients: cached with the core's digest, so an edit of so3.py
+# recompiles them
+serve_with_core(__file__)
 
 _NOTICE = "safety filter"  # its first-call compile notice (~5 s cold)
 _NO_NOTICE = contextlib.nullcontext()

@@ -35,6 +35,34 @@ def test_the_cache_follows_numba_cache_dir():
     assert not str(envs.core.CACHE_DIR).startswith(str(ROOT / "envs"))
 
 
+_TWO_COPIES = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import core_copy.potentials  # a second copy of the core first, as benchmarks/core_ab.py does
+import envs.core
+from envs.core.potentials import avoidance_1
+from baselines.safety import displacement_row
+def served_by(f):
+    return getattr(type(f._cache._impl.locator), "_rigid_body_sync", None)
+print(envs.core.CACHE_DIR is not None, served_by(core_copy.potentials.avoidance_1))
+print(served_by(avoidance_1), served_by(displacement_row))
+"""
+
+
+def test_each_copy_of_the_core_has_its_own_cache_locator(tmp_path):
+    """A copy of the core imported before this one (core_ab.py's other revision) leaves this
+    one's kernels, and the safety filter's, stamped with this core's digest: not with numba's
+    per-file stamps, which kept a stale step after an edit of sensing.py alone."""
+    shutil.copytree(ROOT / "envs" / "core", tmp_path / "core_copy",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    out = subprocess.run([sys.executable, "-c", _TWO_COPIES, str(tmp_path)], capture_output=True,
+                         text=True, cwd=ROOT, timeout=300)
+    assert out.returncode == 0, out.stderr
+    first, second = out.stdout.splitlines()[-2:]
+    assert first == f"True {tmp_path / 'core_copy'}"
+    assert second == f"{ROOT / 'envs' / 'core'} {ROOT / 'envs' / 'core'}"
+
+
 # Root writes anywhere, whatever the modes: the probe also refuses, as the OS would for any other
 # user, every write under the paths in RBS_READ_ONLY (numba writes through open, os.makedirs and
 # tempfile.TemporaryFile).

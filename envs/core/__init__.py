@@ -2,9 +2,10 @@
 
 Numba's on-disk cache (``cache=True``) stamps a kernel with its own file only, so editing a
 function that a kernel calls from another file (``so3.py`` for the step) would leave the stale
-compiled step in use. The locators below, which serve only this package's files, add a digest of
-every source here to the stamp, so any edit of the core recompiles what depends on it; numba's
-handling of every other package is left as it was.
+compiled step in use. The locators below, which serve only this package's files (and the folders
+named with :func:`serve_with_core`), add a digest of every source here to the stamp, so any edit
+of the core recompiles what depends on it; numba's handling of every other package is left as it
+was.
 
 They also keep the cache out of the source tree (a read-only install, a container image): it
 goes to ``NUMBA_CACHE_DIR`` when set, else to the user's cache directory
@@ -22,6 +23,9 @@ from contextlib import contextmanager
 
 _HERE = pathlib.Path(__file__).resolve().parent
 _APP = "rigid-body-sync"
+#: folders whose numba-cached kernels the locator below serves: this one, and those named with
+#: :func:`serve_with_core`
+_SERVED = {str(_HERE)}
 #: numba's cache folder for this package's kernels (see the module docstring)
 CACHE_DIR = None
 
@@ -65,16 +69,20 @@ def _install_cache_locators() -> None:
         getattr(caching, "_UserProvidedCacheLocator", None)
     if impl is None or base is None:
         return  # numba moved its internals: numba's own locators and per-file stamps only
-    if any(getattr(c, "_rigid_body_sync", False) for c in impl._locator_classes):
+    here = str(_HERE)
+    # one locator per copy of this package: a second copy (benchmarks/core_ab.py imports another
+    # revision's core beside this one) gets its own, not the first's, which serves only the
+    # first's files and would leave the second's to numba's per-file stamps (stale kernels
+    # after an edit in another file, measured as no change)
+    if any(getattr(c, "_rigid_body_sync", None) == here for c in impl._locator_classes):
         return
     digest = _sources_digest()
-    here = str(_HERE)
     CACHE_DIR = root = _cache_root()
 
     class CoreCacheLocator(base):
         """Numba's user-provided-directory locator, pointed at :data:`CACHE_DIR`."""
 
-        _rigid_body_sync = True
+        _rigid_body_sync = here
 
         def __init__(self, py_func, py_file):
             super().__init__(py_func, py_file)
@@ -85,7 +93,7 @@ def _install_cache_locators() -> None:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            if os.path.dirname(os.path.abspath(py_file)) != here:
+            if os.path.dirname(os.path.abspath(py_file)) not in _SERVED:
                 return None
             # base.from_function returns None unless NUMBA_CACHE_DIR is set: skip that test
             self = cls(py_func, py_file)
@@ -99,6 +107,14 @@ def _install_cache_locators() -> None:
 
 
 _install_cache_locators()
+
+
+def serve_with_core(file: str) -> None:
+    """Cache the kernels of ``file``'s folder as this package's are (in :data:`CACHE_DIR`,
+    stamped with the digest of the core's sources too), for kernels that call core functions from
+    their own file (``baselines/safety.py`` calls ``so3.exp_coefficients``): an edit of the core
+    then recompiles them. Call it before they are defined."""
+    _SERVED.add(os.path.dirname(os.path.abspath(file)))
 
 
 def _leaf_options() -> dict:
