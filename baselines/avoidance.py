@@ -50,9 +50,11 @@ class Avoidance(_AvoidanceBase):
     """SPEC 5.4: ``v_i = u_i`` (``K_i = k I``), ``w_i = w_c + k_e sum_j w_ij sk(R_i^T R_j)``.
 
     With ``v_c = 0`` this is ``-(k/2) grad V_c`` in positions and a descent direction of the
-    attitude term, and the env's direction-preserving saturation only rescales each body's twist
-    by a positive factor, so ``V_c`` does not increase (up to the ZOH discretisation). It can stop
-    where attraction and repulsion balance (SPEC 5.4's deadlocks). Needs ``m_i = 0``.
+    attitude term. The env's direction-preserving saturation rescales each body's linear and
+    angular velocity by a positive factor each, which keeps both descent directions (the two
+    parts of ``V_c`` are separate: positions, attitudes), so ``V_c`` does not increase (up to the
+    ZOH discretisation). It can stop where attraction and repulsion balance (SPEC 5.4's
+    deadlocks). Needs ``m_i = 0``.
     """
 
     name = "avoidance"

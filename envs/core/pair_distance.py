@@ -78,7 +78,8 @@ def _dist(x, a, b, angular):
     quaternions."""
     if angular:
         # angle between rotations from unit quaternions, with the half-angle form
-        # 2 atan2(|qa - qb|, |qa + qb|) (sign-folded) that keeps full precision near 0
+        # 4 atan2(|qa - qb|, |qa + qb|) (sign-folded; the atan2 is a quarter of the rotation
+        # angle, as qa . qb = cos(angle / 2)) that keeps full precision near 0
         dm, dp = _fold(x, a, b)
         return 4.0 * math.atan2(math.sqrt(dm), math.sqrt(dp))
     s = 0.0
