@@ -138,6 +138,12 @@ def main(argv=None) -> int:
     new, old = times.values()
     print(f"  this tree / revision: {min(new) / min(old):.3f} (min), "
           f"{statistics.median(new) / statistics.median(old):.3f} (median)")
+    # each round times both back to back: the ratio within a round drifts less with the host
+    # than either version's times across rounds
+    paired = sorted(x / y for x, y in zip(new, old))
+    if len(paired) >= 4:
+        q1, q2, q3 = statistics.quantiles(paired, n=4)
+        print(f"  per round, this tree / revision: median {q2:.3f}, quartiles {q1:.3f}-{q3:.3f}")
     print(f"  final states identical bit for bit: {'yes' if same else 'NO'}")
     return 0
 
