@@ -1,5 +1,7 @@
 """SPEC 7 errors (envs/core/metrics.py): the pruned diameter kernels return the exact maxima over
 all pairs, on clouds built to defeat the pruning, and e_R stays accurate near 0 and near pi."""
+import math
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -8,7 +10,6 @@ from envs.core.metrics import (
     SMALL_BODIES,
     _diameter,
     _diameter_dense,
-    _quat,
     errors_env,
     errors_env_parallel,
     errors_env_small,
@@ -18,6 +19,7 @@ from envs.core.metrics import (
     sync_errors,
     sync_errors_dense,
 )
+from envs.core.pair_distance import _quat
 from envs.core.so3 import exp_so3, random_rotations
 
 
@@ -250,3 +252,46 @@ def test_e_r_of_cube_rotations_is_at_most_pi_and_the_same_on_every_kernel(turned
         assert got[0] == got[1] and got[0] <= np.pi, (seed, got)
         if seed == 0:
             assert got[0] == np.pi
+
+
+def _shepperd_branches(R):
+    """The quaternion of SPEC 7's points as Shepperd's method branches to it, in plain Python
+    floats (the kernels' operations, one case taken)."""
+    (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = (map(float, row) for row in R)
+    tr = R00 + R11 + R22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (R21 - R12) / s, (R02 - R20) / s, (R10 - R01) / s]
+    elif R00 > R11 and R00 > R22:
+        s = 2.0 * math.sqrt(1.0 + R00 - R11 - R22)
+        q = [(R21 - R12) / s, 0.25 * s, (R01 + R10) / s, (R02 + R20) / s]
+    elif R11 > R22:
+        s = 2.0 * math.sqrt(1.0 + R11 - R00 - R22)
+        q = [(R02 - R20) / s, (R01 + R10) / s, 0.25 * s, (R12 + R21) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + R22 - R00 - R11)
+        q = [(R10 - R01) / s, (R02 + R20) / s, (R12 + R21) / s, 0.25 * s]
+    nrm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [x / nrm for x in q]
+
+
+def test_quaternions_selected_are_shepperds_branches_bit_for_bit():
+    """quat_scalars selects Shepperd's case instead of branching to it: the same bits, on random
+    rotations and on those at the cases' boundaries (trace 0, equal diagonal entries, half turns,
+    quarter turns, the identity)."""
+    from envs.core.metrics import _quats
+
+    rng = np.random.default_rng(7)
+    special = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+               np.diag([-1.0, -1.0, 1.0])]
+    for axis in np.eye(3).tolist() + [[1, 1, 0], [1, 1, 1], [0, 1, 1], [1, 0, 1]]:
+        for angle in (np.pi / 2, 2 * np.pi / 3, np.pi, -np.pi / 2):
+            special.append(Rotation.from_rotvec(angle * np.array(axis) / np.linalg.norm(axis))
+                           .as_matrix())
+    R = np.concatenate([np.array(special), Rotation.random(5000, random_state=rng).as_matrix(),
+                        exp_so3(rng.normal(size=(500, 3)) * 1e-9)])
+    expected = np.array([_shepperd_branches(Ri) for Ri in R])
+    got = np.empty_like(expected)
+    _quats(np.ascontiguousarray(R), got)
+    assert np.array_equal(got, expected)
+    assert np.array_equal(quats(R), expected)

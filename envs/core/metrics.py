@@ -26,7 +26,7 @@ from numba import njit, prange
 
 from . import LEAF
 from .neighbours import radix_argsort
-from .pair_distance import _EVAL, _dist, _quat
+from .pair_distance import _EVAL, _dist, quat_scalars
 from .so3 import rotation_angle
 from .spread_search import _spread_angle, _spread_angle_threads
 
@@ -253,8 +253,18 @@ def _points(p, R, offsets, z_buf, quat_buf, idx):
     for i in range(p.shape[0]):
         for k in range(3):
             z_buf[i, k] = p[i, k] + offsets[i, k]
-        _quat(R[i], quat_buf[i])
         idx[i] = i
+    _quats(R, quat_buf)
+
+
+@njit(**LEAF)
+def _quats(R, quat_buf):
+    """Each ``R_i``'s unit quaternion into row ``i`` of ``quat_buf``, in one loop that runs in
+    vector lanes (:func:`~envs.core.pair_distance.quat_scalars`)."""
+    for i in range(R.shape[0]):
+        (quat_buf[i, 0], quat_buf[i, 1], quat_buf[i, 2], quat_buf[i, 3]) = quat_scalars(
+            R[i, 0, 0], R[i, 0, 1], R[i, 0, 2], R[i, 1, 0], R[i, 1, 1], R[i, 1, 2], R[i, 2, 0],
+            R[i, 2, 1], R[i, 2, 2])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -393,8 +403,7 @@ def errors_attitudes(R, ws):
     of ``q`` gives ``e_R``). Its scratch (``qt``'s rows and ``idx2``) is not the other part's."""
     quat_buf, z_buf, rad, idx, keys, q, qt, idx2, pairs = ws
     n = R.shape[0]
-    for i in range(n):
-        _quat(R[i], quat_buf[i])
+    _quats(R, quat_buf)
     if n < 2:
         return 0.0, True
     angular = quat_buf.shape[1] == 4

@@ -15,38 +15,44 @@ from . import LEAF
 _EVAL = 1e-10
 
 
+@njit(cache=True, nogil=True, inline="always")
+def quat_scalars(R00, R01, R02, R10, R11, R12, R20, R21, R22):
+    """Unit quaternion ``(q0, q1, q2, q3)`` of the rotation with these entries (Shepperd's
+    method, sign arbitrary; SPEC 7's attitudes as points). Written here because scipy's
+    ``Rotation.from_matrix`` cannot be called from a numba kernel. Shepperd's four cases are
+    selected, not branched to: each case computes what the branch would (the same operations,
+    the same bits), and a loop over bodies then runs in vector lanes (10 bodies: 11.8 against
+    26 ns a body, benchmarks/README.md run 18); with random attitudes the branches mispredict."""
+    tr = R00 + R11 + R22
+    c0 = tr > 0.0
+    c1 = (not c0) & (R00 > R11) & (R00 > R22)
+    c2 = (not c0) & (not c1) & (R11 > R22)
+    c3 = (not c0) & (not c1) & (not c2)
+    arg = tr + 1.0 if c0 else ((1.0 + R00 - R11 - R22) if c1 else
+                               ((1.0 + R11 - R00 - R22) if c2 else (1.0 + R22 - R00 - R11)))
+    s = 2.0 * math.sqrt(arg)
+    h = 0.25 * s
+    # the off-diagonal combinations: case 0 (tr > 0) takes a, b, c; case 1 a, d, f; case 2
+    # b, d, g; case 3 c, f, g
+    a = R21 - R12
+    b = R02 - R20
+    c = R10 - R01
+    d = R01 + R10
+    f = R02 + R20
+    g = R12 + R21
+    q0 = h if c0 else (a if c1 else (b if c2 else c)) / s
+    q1 = h if c1 else (a if c0 else (d if c2 else f)) / s
+    q2 = h if c2 else (b if c0 else (d if c1 else g)) / s
+    q3 = h if c3 else (c if c0 else (f if c1 else g)) / s
+    nrm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    return q0 / nrm, q1 / nrm, q2 / nrm, q3 / nrm
+
+
 @njit(**LEAF)
 def _quat(R, q):
-    """Unit quaternion of rotation ``R`` (Shepperd's method; sign arbitrary). Written here because
-    scipy's ``Rotation.from_matrix`` cannot be called from a numba kernel."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q[0] = 0.25 * s
-        q[1] = (R[2, 1] - R[1, 2]) / s
-        q[2] = (R[0, 2] - R[2, 0]) / s
-        q[3] = (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q[0] = (R[2, 1] - R[1, 2]) / s
-        q[1] = 0.25 * s
-        q[2] = (R[0, 1] + R[1, 0]) / s
-        q[3] = (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q[0] = (R[0, 2] - R[2, 0]) / s
-        q[1] = (R[0, 1] + R[1, 0]) / s
-        q[2] = 0.25 * s
-        q[3] = (R[1, 2] + R[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q[0] = (R[1, 0] - R[0, 1]) / s
-        q[1] = (R[0, 2] + R[2, 0]) / s
-        q[2] = (R[1, 2] + R[2, 1]) / s
-        q[3] = 0.25 * s
-    nrm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    for k in range(4):
-        q[k] /= nrm
+    """:func:`quat_scalars` of rotation ``R`` (3, 3) into ``q`` (4,)."""
+    q[0], q[1], q[2], q[3] = quat_scalars(R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2],
+                                          R[2, 0], R[2, 1], R[2, 2])
 
 
 @njit(cache=True, nogil=True, inline="always")
