@@ -45,22 +45,30 @@ from baselines.safety import displacement_row
 def served_by(f):
     return getattr(type(f._cache._impl.locator), "_rigid_body_sync", None)
 print(envs.core.CACHE_DIR is not None, served_by(core_copy.potentials.avoidance_1))
-print(served_by(avoidance_1), served_by(displacement_row))
+print(served_by(avoidance_1), served_by(displacement_row), envs.core.__file__)
 """
 
 
-def test_each_copy_of_the_core_has_its_own_cache_locator(tmp_path):
+@pytest.mark.parametrize("through_a_link", [False, True])
+def test_each_copy_of_the_core_has_its_own_cache_locator(tmp_path, through_a_link):
     """A copy of the core imported before this one (core_ab.py's other revision) leaves this
     one's kernels, and the safety filter's, stamped with this core's digest: not with numba's
-    per-file stamps, which kept a stale step after an edit of sensing.py alone."""
+    per-file stamps, which kept a stale step after an edit of sensing.py alone. So does a
+    checkout imported through a symbolic link."""
     shutil.copytree(ROOT / "envs" / "core", tmp_path / "core_copy",
                     ignore=shutil.ignore_patterns("__pycache__"))
+    cwd, env = ROOT, None
+    if through_a_link:  # imported as <link>/envs/core/...: the cwd would be resolved
+        (tmp_path / "link").symlink_to(ROOT, target_is_directory=True)
+        cwd, env = tmp_path, dict(os.environ, PYTHONPATH=str(tmp_path / "link"))
     out = subprocess.run([sys.executable, "-c", _TWO_COPIES, str(tmp_path)], capture_output=True,
-                         text=True, cwd=ROOT, timeout=300)
+                         text=True, cwd=cwd, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     first, second = out.stdout.splitlines()[-2:]
     assert first == f"True {tmp_path / 'core_copy'}"
-    assert second == f"{ROOT / 'envs' / 'core'} {ROOT / 'envs' / 'core'}"
+    core = ROOT / "envs" / "core"
+    imported = (tmp_path / "link" if through_a_link else ROOT) / "envs" / "core" / "__init__.py"
+    assert second == f"{core} {core} {imported}"
 
 
 # Root writes anywhere, whatever the modes: the probe also refuses, as the OS would for any other

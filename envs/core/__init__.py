@@ -93,7 +93,7 @@ def _install_cache_locators() -> None:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            if os.path.dirname(os.path.abspath(py_file)) not in _SERVED:
+            if os.path.dirname(os.path.realpath(py_file)) not in _SERVED:
                 return None
             # base.from_function returns None unless NUMBA_CACHE_DIR is set: skip that test
             self = cls(py_func, py_file)
@@ -114,7 +114,7 @@ def serve_with_core(file: str) -> None:
     stamped with the digest of the core's sources too), for kernels that call core functions from
     their own file (``baselines/safety.py`` calls ``so3.exp_coefficients``): an edit of the core
     then recompiles them. Call it before they are defined."""
-    _SERVED.add(os.path.dirname(os.path.abspath(file)))
+    _SERVED.add(os.path.dirname(os.path.realpath(file)))
 
 
 def _leaf_options() -> dict:

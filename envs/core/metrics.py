@@ -259,8 +259,8 @@ def _points(p, R, offsets, z_buf, quat_buf, idx):
 
 @njit(**LEAF)
 def _quats(R, quat_buf):
-    """Each ``R_i``'s unit quaternion into row ``i`` of ``quat_buf``, in one loop that runs in
-    vector lanes (:func:`~envs.core.pair_distance.quat_scalars`)."""
+    """Each ``R_i``'s unit quaternion into row ``i`` of ``quat_buf``, in one loop without
+    branches (:func:`~envs.core.pair_distance.quat_scalars`)."""
     for i in range(R.shape[0]):
         (quat_buf[i, 0], quat_buf[i, 1], quat_buf[i, 2], quat_buf[i, 3]) = quat_scalars(
             R[i, 0, 0], R[i, 0, 1], R[i, 0, 2], R[i, 1, 0], R[i, 1, 1], R[i, 1, 2], R[i, 2, 0],

@@ -21,8 +21,8 @@ def quat_scalars(R00, R01, R02, R10, R11, R12, R20, R21, R22):
     method, sign arbitrary; SPEC 7's attitudes as points). Written here because scipy's
     ``Rotation.from_matrix`` cannot be called from a numba kernel. Shepperd's four cases are
     selected, not branched to: each case computes what the branch would (the same operations,
-    the same bits), and a loop over bodies then runs in vector lanes (10 bodies: 11.8 against
-    26 ns a body, benchmarks/README.md run 18); with random attitudes the branches mispredict."""
+    the same bits), so a loop over bodies has no branch to mispredict on random attitudes (10
+    bodies: 12.5 against 25.6 ns a body, scalar code either way; benchmarks/README.md run 18)."""
     tr = R00 + R11 + R22
     c0 = tr > 0.0
     c1 = (not c0) & (R00 > R11) & (R00 > R22)
