@@ -243,6 +243,37 @@ def test_out_folder_is_checked_first_and_resume_continues(tiny_run, tmp_path, ca
     assert after[:len(before)] == before and len(after) > len(before)
 
 
+def test_overwrite_replaces_only_a_run_this_tool_wrote(tiny_run, tmp_path, capsys):
+    """Files named like a run's (a model.zip, an eval.json, a hand-written config.yaml) are not
+    a run's: --overwrite refuses them, deleting nothing; a run's config.yaml carries the mark."""
+    assert open(os.path.join(tiny_run, "config.yaml")).readline().rstrip() == tc.RUN_MARK
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    files = {"model.zip": "x", "eval.json": '{"mine": 1}', "config.yaml": "# mine\nnum_envs: 4\n"}
+    for name, text in files.items():
+        (mine / name).write_text(text)
+    rc = train_main(["--config", str(mine / "config.yaml"), "--out", str(mine), "--timesteps",
+                     "512", "--overwrite"] + TINY)
+    assert rc == 2 and "holds no run this tool wrote" in capsys.readouterr().err
+    assert {p.name: p.read_text() for p in mine.iterdir()} == files
+
+
+def test_an_empty_scenario_name_is_refused_not_the_defaults(tmp_path, capsys):
+    rc = train_main(["--scenario", "", "--out", str(tmp_path / "x"), "--timesteps", "512"] + TINY)
+    assert rc == 2 and "config name ''" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_key_given_twice_in_a_config_is_refused(tmp_path):
+    path = tmp_path / "twice.yaml"
+    path.write_text("scenario: sync\nnum_envs: 4\nppo:\n  n_steps: 64\nnum_envs: 64\n")
+    with pytest.raises(ValueError, match=r"line 5, column 1: key 'num_envs' is given twice"):
+        tc.load_config(str(path))
+    path.write_text("scenario: sync\nppo:\n  n_steps: 64\n  n_steps: 32\n")
+    with pytest.raises(ValueError, match=r"line 4, column 3: key 'n_steps' is given twice"):
+        tc.load_config(str(path))
+
+
 def _tiny(out, *extra):
     return train_main(["--scenario", "sync", "--out", str(out), "--timesteps", "1024",
                        "--override", "max_steps=40"] + TINY + list(extra))

@@ -274,7 +274,7 @@ def read_yaml(path: str):
 
     try:
         with open(path, encoding="utf-8") as f:
-            return yaml.safe_load(f)
+            return yaml.load(f, Loader=_unique_key_loader())  # a SafeLoader subclass
     except (OSError, UnicodeDecodeError) as err:
         why = getattr(err, "strerror", None) or err
         raise ValueError(f"training config {path!r} cannot be read: {why}") from None
@@ -304,9 +304,51 @@ def config_path(name: str) -> str:
     return path
 
 
+def _unique_key_loader():
+    """PyYAML's SafeLoader refusing a key given twice in one mapping (it keeps the last one, so
+    the first would go silently unused)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    again = key in seen
+                except TypeError:  # an unhashable key: SafeLoader's own error follows
+                    break
+                if again:
+                    raise yaml.constructor.ConstructorError(
+                        "while reading a mapping", node.start_mark,
+                        f"key {key!r} is given twice (the first would be ignored)",
+                        key_node.start_mark)
+                seen.add(key)
+            return super().construct_mapping(node, deep)
+
+    return UniqueKeyLoader
+
+
+#: first line of every config.yaml a training run writes (:func:`dump`): ``--overwrite`` replaces
+#: only a folder whose config.yaml begins with it, so never a folder of the user's own files
+RUN_MARK = "# the settings of a training run, as run (written by python -m training.train)"
+
+
+def written_by_training(path: str) -> bool:
+    """Whether ``path`` is a config.yaml that :func:`dump` wrote (its first line
+    :data:`RUN_MARK`)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.readline().rstrip("\n") == RUN_MARK
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
 def dump(cfg: dict, path: str) -> None:
-    """Write ``cfg`` as YAML (the file a trained model is saved with)."""
+    """Write ``cfg`` as YAML (the file a trained model is saved with), marked as a run's
+    (:data:`RUN_MARK`)."""
     import yaml
 
     with open(path, "x", encoding="utf-8") as f:  # never replaces a saved config
+        f.write(RUN_MARK + "\n")
         yaml.safe_dump(cfg, f, sort_keys=False)

@@ -43,7 +43,15 @@ import warnings
 
 import numpy as np
 
-from .config import RULES, config_path, dump, learning_rate, load_config
+from .config import (
+    RULES,
+    RUN_MARK,
+    config_path,
+    dump,
+    learning_rate,
+    load_config,
+    written_by_training,
+)
 
 #: what this tool writes into --out (all that --overwrite may clear)
 OUTPUTS = ("config.yaml", "curve.csv", "curve_discarded.csv", "tb", "checkpoints", "model.zip",
@@ -64,11 +72,16 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
 
     if resume and not overwrite and not os.path.exists(os.path.join(out, "config.yaml")):
         raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
-    if overwrite and os.path.isdir(out):
+    if overwrite and os.path.isdir(out) and os.listdir(out):
         foreign = [p for p in sorted(os.listdir(out)) if p not in OUTPUTS]
         if foreign:
             raise ValueError(f"--overwrite: {out!r} holds files this tool did not write "
                              f"({', '.join(foreign[:5])}); choose another --out")
+        # files named like a run's are a run's only if its config.yaml is one this tool wrote
+        if not written_by_training(os.path.join(out, "config.yaml")):
+            raise ValueError(f"--overwrite: {out!r} holds no run this tool wrote (no config.yaml "
+                             f"beginning {RUN_MARK!r}), so its files may be yours; choose "
+                             "another --out, or remove them yourself")
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
@@ -659,7 +672,7 @@ def main(argv=None) -> int:
     try:
         from .config import dotted
 
-        path = config_path(args.scenario) if args.scenario else args.config
+        path = config_path(args.scenario) if args.scenario is not None else args.config
         overrides = dotted(args.override, "--override")
         top = dict(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs,
                    seed=args.seed, residual=args.residual, safety_filter=args.safety_filter)
