@@ -20,7 +20,12 @@ from envs.config import real_array
 from envs.core.so3 import sk
 
 
-class GainError(ValueError):
+class PolicyInputError(ValueError):
+    """Bad input to a policy (a gain, a policy file): the evaluation raises it as it is, not as a
+    policy that does not fit the env (:class:`baselines.evaluate.PolicyNotApplicable`)."""
+
+
+class GainError(PolicyInputError):
     """A gain is not a value its law allows: bad input, not a policy that does not fit the env."""
 
 

@@ -46,13 +46,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .base import GainError, Policy
+from .base import Policy, PolicyInputError
 from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, padded, summarize
-from .output import OutputError, prepare_out_dir, safe_component  # noqa: F401
-from .report import (NotApplicable, markdown_table, plain, progress_line, seed_text,
-                     strict_json, summary_lines, write_text)
+from .output import OutputError, file_sha256, prepare_out_dir, safe_component  # noqa: F401
+from .report import (
+    NotApplicable,
+    markdown_table,
+    plain,
+    progress_line,
+    seed_text,
+    strict_json,
+    summary_lines,
+    write_text,
+)
 
 #: what ``run.json`` of a table (``--table``, several pairs) names as its tool
 TABLE_TOOL = "baselines.evaluate --table"
@@ -294,6 +302,15 @@ def resolve_policy(policy, env, gains: dict | None = None):
                     f"with act(observations, infos); got {type(policy).__name__}")
 
 
+def spec_source(spec: str) -> str:
+    """What a ``"pkg.module:attr"`` policy was loaded from, for a run's identity: the spec and
+    the SHA-256 of its module's file (two specs, or one module edited, whose policies share a
+    name are two runs, which a resume must not mix)."""
+    path = getattr(sys.modules.get(spec.split(":", 1)[0]), "__file__", None)
+    digest = file_sha256(path) if path else None
+    return spec if digest is None else f"{spec} (module sha256 {digest})"
+
+
 def _refuse_abstract(spec, cls) -> None:
     """``TypeError`` naming ``spec`` if ``cls`` is a :class:`baselines.base.Policy` whose ``act``
     computes nothing (:meth:`~baselines.base.Policy.implements_act`): refused when resolved, not
@@ -420,13 +437,15 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
     try:
         try:
             pol = resolve_policy(policy, env, gains)
-        except GainError:
-            raise  # bad input, whatever the env
+        except PolicyInputError:
+            raise  # bad input (a gain, a policy file), whatever the env
         except ValueError as err:
             raise PolicyNotApplicable(str(err)) from err
         name = label or policy_label(policy, pol)
         cfg = env.unwrapped.config
         out = None if out_for is None else out_for(name)
+        if source is None and isinstance(policy, str) and ":" in policy:
+            source = spec_source(policy)
         identity = run_identity(scenario, name, overrides, gains, source)
         log = None if out is None else EpisodeLog(out, identity, seeds, overwrite=overwrite,
                                                   resume=resume)
@@ -543,6 +562,9 @@ def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: in
     (``series.npz`` has them). ``workers``/``ray_address``: as in :func:`evaluate`."""
     from envs import SCENARIOS
 
+    from .parallel import check_workers
+
+    check_workers(workers, ray_address)  # before run.json marks out as this table's
     scenarios = list(SCENARIOS) if not scenarios else list(scenarios)
     policies = policy_names() if not policies or "all" in policies else list(policies)
     seeds = checked_seeds(range(seed, seed + episodes))
@@ -617,7 +639,7 @@ def _check_pairs(scenarios, policies, overrides: dict, gains: dict) -> None:
             for p in policies:
                 try:
                     resolve_policy(p, env, gains)
-                except GainError:
+                except PolicyInputError:
                     raise
                 except ValueError:  # not applicable here: the table says so
                     pass

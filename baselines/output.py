@@ -152,10 +152,19 @@ def _run_tool(path: str):
     return held.get("tool") if isinstance(held, dict) else None
 
 
+#: longest :func:`safe_component` (file systems take 255 bytes; room is left for a ``-2`` suffix)
+SAFE_COMPONENT_MAX = 200
+
+
 def safe_component(name: str) -> str:
     """``name`` as one path component: every character but letters, digits, ``.``, ``_`` and
-    ``-`` becomes ``_``, and leading dots go (no ``..``, no hidden file, never empty)."""
+    ``-`` becomes ``_``, and leading dots go (no ``..``, no hidden file, never empty); a longer
+    one than :data:`SAFE_COMPONENT_MAX` keeps its start and ends with a digest of the whole
+    name, so that it can be written and two long names stay apart."""
     text = re.sub(r"[^A-Za-z0-9._-]", "_", str(name)).lstrip(".")
+    if len(text) > SAFE_COMPONENT_MAX:
+        digest = hashlib.sha256(str(name).encode("utf-8", "surrogatepass")).hexdigest()[:16]
+        text = f"{text[:SAFE_COMPONENT_MAX - 17]}-{digest}"
     return text or "_"
 
 

@@ -17,11 +17,11 @@ def check_workers(workers, ray_address=None) -> None:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate: workers (--workers) must be an integer >= 1, got "
                          f"{workers!r}")
+    _ray()  # before any output is written: not a run.json left behind by a run that cannot run
 
 
-def connect(ray_address: str | None, num_cpus: int):
-    """The ``ray`` module, initialised: the running Ray if there is one, else the cluster at
-    ``ray_address``, else a local Ray with ``num_cpus`` CPUs (left running for later calls)."""
+def _ray():
+    """The ``ray`` module; ``ImportError`` with the install line if it is not installed."""
     try:
         import ray
 
@@ -29,6 +29,13 @@ def connect(ray_address: str | None, num_cpus: int):
     except (ImportError, AttributeError):
         raise ImportError("Ray is not installed: pip install -e '.[rllib]' (the rllib extra "
                           "brings ray)") from None
+    return ray
+
+
+def connect(ray_address: str | None, num_cpus: int):
+    """The ``ray`` module, initialised: the running Ray if there is one, else the cluster at
+    ``ray_address``, else a local Ray with ``num_cpus`` CPUs (left running for later calls)."""
+    ray = _ray()
     if not ray.is_initialized():
         if ray_address:
             ray.init(address=ray_address)

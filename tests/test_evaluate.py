@@ -1071,3 +1071,56 @@ def test_a_source_that_is_not_a_string_is_refused_before_any_run(tmp_path):
         ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 5}, out=str(out),
                     source=123)
     assert not out.exists()
+
+
+class TowardAgain(TowardNeighbours):
+    """Another policy of the same name (the label a run.json keeps)."""
+
+
+def test_a_resume_with_another_spec_of_the_same_name_is_refused(tmp_path):
+    """Two "module:attr" specs whose policies share a name are two runs: a resume must not mix
+    their episodes (run.json keeps the spec and its module file's digest)."""
+    kw = dict(overrides={"max_steps": 5}, out=str(tmp_path / "r"))
+    first = ev.evaluate("sync", "test_evaluate:TowardNeighbours", range(2), **kw)
+    assert first.policy == TowardNeighbours.name
+    assert "test_evaluate:TowardNeighbours (module sha256 " in json.loads(
+        (tmp_path / "r" / "run.json").read_text())["source"]
+    with pytest.raises(ValueError, match="run"):
+        ev.evaluate("sync", "test_evaluate:TowardAgain", range(4), resume=True, **kw)
+    assert ev.evaluate("sync", "test_evaluate:TowardNeighbours", range(4), resume=True,
+                       **kw).fresh == 2
+
+
+def test_a_damaged_policy_input_is_raised_not_taken_for_not_applicable():
+    from training.policy import PolicyFileError
+
+    def damaged(env):
+        raise PolicyFileError("p.npz", "w0", "be finite", "nan")
+
+    with pytest.raises(PolicyFileError, match="policy file p.npz"):
+        ev.evaluate("sync", damaged, range(1), overrides={"max_steps": 5})
+
+
+def test_a_table_with_workers_but_no_ray_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray: ImportError
+    with pytest.raises(ImportError, match="Ray is not installed"):
+        ev.results_table(["sync"], ["passivity"], episodes=1, out=str(tmp_path / "t"),
+                         workers=2, progress=False, plots=False)
+    assert not (tmp_path / "t").exists() or not os.listdir(tmp_path / "t")
+
+
+def test_a_long_policy_name_becomes_a_component_that_can_be_written(tmp_path):
+    from baselines.output import SAFE_COMPONENT_MAX, safe_component
+
+    long_a, long_b = "a" * 300, "a" * 299 + "b"
+    for name in (long_a, long_b):
+        assert len(safe_component(name)) <= SAFE_COMPONENT_MAX
+    assert safe_component(long_a) != safe_component(long_b)
+    assert safe_component("a" * SAFE_COMPONENT_MAX) == "a" * SAFE_COMPONENT_MAX
+
+    class Long(TowardNeighbours):
+        name = "x" * 300
+
+    ev.results_table(["sync"], [Long], episodes=1, overrides={"max_steps": 5},
+                     out=str(tmp_path / "t"), plots=False, progress=False)
+    assert (tmp_path / "t" / "sync" / safe_component("x" * 300) / "summary.json").exists()

@@ -917,3 +917,20 @@ def test_a_batch_size_that_does_not_divide_the_rollout_is_noted_once(tmp_path, c
     assert err.count("not a multiple of ppo.batch_size 300") == 1
     assert "1 mini-batch(es) of 300 and one of 212" in err
     assert not [w for w in recwarn if "mini-batch size" in str(w.message)]
+
+
+def test_compare_stops_on_a_damaged_policy_file_naming_it(tiny_run, tmp_path, capsys):
+    """A learned policy whose file is damaged (a NaN weight) is an error naming the file, exit 2:
+    not a "not applicable" footnote beside an exit 0."""
+    from training import compare
+
+    mine = tmp_path / "damaged"
+    shutil.copytree(tiny_run, mine)
+    with np.load(mine / "policy.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["w0"] = arrays["w0"].copy()
+    arrays["w0"].flat[0] = np.nan
+    np.savez(mine / "policy.npz", **arrays)
+    assert compare.main(["--run", str(mine), "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "\nerror: policy file" in err and "policy.npz: w0 must be finite" in err, err

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 import baselines
-from baselines.base import Policy
+from baselines.base import Policy, PolicyInputError
 from envs.core.layout import ObservationLayout
 
 #: the hidden layers' activations, by their code in :func:`_dense`
@@ -105,7 +105,7 @@ class MLP:
         return np.clip(x, -1.0, 1.0).reshape(lead + (x.shape[-1],))
 
 
-class PolicyFileError(ValueError):
+class PolicyFileError(PolicyInputError):
     """A policy file that is not what :mod:`training.export` writes: ``"policy file <path>:
     <what> must <rule>, got <got>"``."""
 
