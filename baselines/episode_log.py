@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 
 from .episode_metrics import ROW_FIELDS, EpisodeSeries, row_from_strings
 from .output import OutputError, append_csv_row, clear_run, prepare_out_dir, read_csv_rows
@@ -74,7 +75,7 @@ class EpisodeLog:
             for rec in read_csv_rows(self.csv, ROW_FIELDS):
                 try:
                     row = row_from_strings(rec)
-                except (KeyError, ValueError) as err:
+                except (KeyError, ValueError, TypeError) as err:  # TypeError: a missing field
                     raise OutputError(f"{self.csv!r}: unreadable row {rec} ({err})") from None
                 self.done[row["seed"]] = row
             extra = sorted(s for s in self.done if s not in seeds)
@@ -97,7 +98,8 @@ class EpisodeLog:
                               "the settings of the first run, or --overwrite")
         try:
             return row, EpisodeSeries.load(path)
-        except (OSError, ValueError, KeyError, TypeError) as err:  # not a series save() wrote
+        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as err:
+            # not a series save() wrote (a truncated file: zipfile's own error)
             raise OutputError(f"{path!r} (finished seed {seed}) cannot be read as an episode "
                               f"series: {err}; delete it and its row, or --overwrite") from None
 

@@ -1124,3 +1124,19 @@ def test_a_long_policy_name_becomes_a_component_that_can_be_written(tmp_path):
     ev.results_table(["sync"], [Long], episodes=1, overrides={"max_steps": 5},
                      out=str(tmp_path / "t"), plots=False, progress=False)
     assert (tmp_path / "t" / "sync" / safe_component("x" * 300) / "summary.json").exists()
+
+
+def test_a_damaged_row_or_truncated_series_stops_a_resume_naming_the_file(tmp_path, registry):
+    kw = dict(overrides={"max_steps": 5}, out=str(tmp_path / "r"))
+    ev.evaluate("sync", "toward", range(2), **kw)
+    csv_path = tmp_path / "r" / "episodes.csv"
+    good = csv_path.read_text()
+    lines = good.splitlines()
+    csv_path.write_text("\n".join(lines[:-1] + [lines[-1].rsplit(",", 1)[0]]) + "\n")
+    with pytest.raises(ev.OutputError, match="episodes.csv.*unreadable row"):
+        ev.evaluate("sync", "toward", range(3), resume=True, **kw)
+    csv_path.write_text(good)
+    series = tmp_path / "r" / "series" / "seed_1.npz"
+    series.write_bytes(series.read_bytes()[:50])
+    with pytest.raises(ev.OutputError, match="seed_1.npz.*cannot be read"):
+        ev.evaluate("sync", "toward", range(3), resume=True, **kw)

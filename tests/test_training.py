@@ -5,6 +5,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -841,6 +842,7 @@ def test_each_shipped_policy_was_trained_by_its_shipped_config():
 def test_training_without_its_extra_says_what_to_install(backend, module, tmp_path):
     code = f"""
 import sys
+from pathlib import Path
 sys.modules[{module!r}] = None
 import importlib.util
 find = importlib.util.find_spec
@@ -860,6 +862,7 @@ sys.exit(main(['--backend', {backend!r}, '--scenario', 'sync', '--out', {str(tmp
 def test_make_vec_env_without_sb3_says_what_to_install():
     code = """
 import sys
+from pathlib import Path
 sys.modules['stable_baselines3'] = None
 from training import load_policy  # numpy only: fine
 from training import make_vec_env
@@ -934,3 +937,43 @@ def test_compare_stops_on_a_damaged_policy_file_naming_it(tiny_run, tmp_path, ca
     assert compare.main(["--run", str(mine), "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "\nerror: policy file" in err and "policy.npz: w0 must be finite" in err, err
+
+
+def test_a_resume_of_a_run_with_damaged_records_changes_nothing(tiny_run, tmp_path, capsys):
+    """A damaged train_info.json, curve.csv row or checkpoint stops a resume with one line
+    naming the file, before any file of the run is written."""
+    from training.train import latest_checkpoint
+
+    def damaged(name, edit):
+        run = tmp_path / name
+        shutil.copytree(tiny_run, run)
+        edit(run)
+        before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+        rc = train_main(["--scenario", "sync", "--out", str(run), "--timesteps", "4096",
+                         "--resume"] + TINY)
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and err.startswith("error: --resume"), err
+        assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+        return err
+
+    def cut(path, keep=40):
+        path.write_bytes(path.read_bytes()[:keep])
+
+    assert "train_info.json cannot be read" in damaged(
+        "info", lambda run: cut(run / "train_info.json"))
+    assert "curve.csv, row 1: timesteps 'abc512'" in damaged(
+        "curve", lambda run: (run / "curve.csv").write_text(
+            (run / "curve.csv").read_text().replace("\n", "\nabc", 1)))
+    assert "cannot be read (" in damaged(
+        "ckpt", lambda run: cut(Path(latest_checkpoint(str(run))[2])))
+
+
+def test_compare_names_a_truncated_policy_file(tiny_run, tmp_path, capsys):
+    from training import compare
+
+    mine = tmp_path / "cut"
+    shutil.copytree(tiny_run, mine)
+    (mine / "policy.npz").write_bytes((mine / "policy.npz").read_bytes()[:100])
+    assert compare.main(["--run", str(mine), "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "policy file" in err and "policy.npz: meta must" in err, err

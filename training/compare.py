@@ -387,7 +387,11 @@ def run(args) -> int:
 
 
 def _run(args, runs: dict) -> int:
-    shipped = shipped_policies()
+    try:
+        shipped = shipped_policies()
+    except ValueError as err:  # a damaged policy file (PolicyFileError), named
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if not shipped:
         print("error: no shipped policies under training/policies/", file=sys.stderr)
         return 2

@@ -120,8 +120,12 @@ def export_checkpoint(run: str, out: str, steps: int | None = None,
         if not (os.path.exists(model_path) and os.path.exists(norm_path)):
             raise FileNotFoundError(f"export: no checkpoint at {steps} agent-steps in {run!r}")
     venv = make_vec_env(cfg["scenario"], 1, seed=cfg["seed"], **cfg["overrides"])
-    norm = VecNormalize.load(norm_path, venv)
-    model = PPO.load(model_path, device="cpu")
+    try:
+        norm = VecNormalize.load(norm_path, venv)
+        model = PPO.load(model_path, device="cpu")
+    except Exception as err:  # noqa: BLE001 (a damaged file: pickle, zip, torch raise their own)
+        raise ValueError(f"export: the checkpoint at {steps} agent-steps in {run!r} cannot be "
+                         f"read ({type(err).__name__}: {err})") from None
     return export_policy(model, norm, policy_meta(cfg, venv, steps), out, overwrite=overwrite)
 
 

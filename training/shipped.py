@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import zipfile
 from contextlib import contextmanager
 
 import numpy as np
@@ -21,8 +22,22 @@ _RUNS: dict = {}
 
 
 def _meta(path: str) -> dict:
-    with np.load(path, allow_pickle=False) as data:
-        return json.loads(str(data["meta"]))
+    """The ``meta`` record of the policy file ``path``; ``PolicyFileError`` naming the file if it
+    is no policy file of :mod:`training.export` (damaged, or without a whole record)."""
+    from .policy import PolicyFileError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise PolicyFileError(path, "meta", "be the JSON record training.export writes",
+                              f"{type(err).__name__}: {err}") from None
+    missing = [k for k in ("scenario", "overrides", "baseline") if not isinstance(meta, dict)
+               or k not in meta]
+    if missing:
+        raise PolicyFileError(path, "meta", "name the scenario, overrides and baseline",
+                              f"a record without {', '.join(missing)}")
+    return meta
 
 
 def shipped_policies() -> dict:

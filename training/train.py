@@ -167,6 +167,40 @@ def _rewind_curve(out: str, steps: int) -> float:
     return float(keep[-1]["wall_s"]) if keep and keep[-1]["wall_s"] else 0.0
 
 
+def check_run_records(out: str) -> None:
+    """Before a resume changes anything in ``out``: ``ValueError`` naming the file (and the row)
+    if the run's ``train_info.json`` or ``curve.csv`` cannot be read as this tool writes them
+    (a resume adds to both, after training: a damaged one failed only then, with the model files
+    already rewritten)."""
+    from baselines.output import read_csv_rows
+
+    path = os.path.join(out, "train_info.json")
+    if os.path.exists(path):
+        try:
+            with open(path, encoding="utf-8") as f:
+                info = json.load(f)
+            ok = isinstance(info, dict) and isinstance(info.get("segments", []), list)
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise ValueError(f"--resume: {path} cannot be read ({err}); restore it, or start a "
+                             "new run in another --out") from None
+        if not ok:
+            raise ValueError(f"--resume: {path} is not a train_info.json of this tool (a JSON "
+                             "object with a list of segments)")
+    path = os.path.join(out, "curve.csv")
+    if os.path.exists(path):
+        for k, row in enumerate(read_csv_rows(path, CURVE_FIELDS)):
+            if any(row[f] is None for f in CURVE_FIELDS) or None in row:
+                raise ValueError(f"--resume: {path}, row {k + 1}: expected the "
+                                 f"{len(CURVE_FIELDS)} fields of its header")
+            try:
+                int(row["timesteps"])
+                float(row["wall_s"] or 0.0)
+            except (TypeError, ValueError):
+                raise ValueError(f"--resume: {path}, row {k + 1}: timesteps {row['timesteps']!r}"
+                                 f" and wall_s {row['wall_s']!r} must be an integer and a "
+                                 "number") from None
+
+
 def check_env_config(cfg: dict) -> None:
     """``KeyError``/``ValueError`` naming the key if ``cfg`` does not fit its env or this machine:
     the env config (scenario and overrides), ``env_threads`` (at most numba's thread count), and
@@ -444,6 +478,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         check_env_config(cfg)  # the run may come from another machine (env_threads)
     prepare_out(out, resume=resume, overwrite=overwrite)
     if resume:
+        check_run_records(out)
         done = finished_run(out, cfg)
         if done is not None:  # trained to its target: keep every file as it is
             return dict(done, kept=True)
@@ -469,8 +504,13 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         raise ValueError(f"--resume: {out!r} has no checkpoint to resume from")
     wall0 = 0.0
     if ckpt is not None:
-        norm = VecNormalize.load(ckpt[2], venv)
-        model = PPO.load(ckpt[1], env=norm, device="cpu")
+        try:
+            norm = VecNormalize.load(ckpt[2], venv)
+            model = PPO.load(ckpt[1], env=norm, device="cpu")
+        except Exception as err:  # noqa: BLE001 (a damaged file: pickle, zip, torch raise their own)
+            raise ValueError(f"--resume: the checkpoint at {ckpt[0]} agent-steps cannot be read "
+                             f"({type(err).__name__}: {err}); remove {ckpt[1]} and {ckpt[2]} to "
+                             "resume from the one before") from None
         wall0 = _rewind_curve(out, model.num_timesteps)
     else:
         norm = VecNormalize(venv, gamma=ppo["gamma"], **cfg["vec_normalize"])
