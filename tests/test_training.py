@@ -977,3 +977,25 @@ def test_compare_names_a_truncated_policy_file(tiny_run, tmp_path, capsys):
     assert compare.main(["--run", str(mine), "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "policy file" in err and "policy.npz: meta must" in err, err
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("torch_threads=100000", "torch_threads must be an integer"),
+    ("policy.net_arch=[100000000000]", "policy.net_arch must be a non-empty list"),
+    ("ppo.n_steps=99999999999", "ppo.n_steps must be an integer"),
+])
+def test_huge_training_settings_are_refused_naming_them(setting, words, tmp_path, capsys):
+    rc = train_main(["--scenario", "sync", "--out", str(tmp_path / "x"), "--timesteps", "512"]
+                    + TINY + ["--set", setting])  # after TINY's, which it would override
+    assert rc == 2 and words in capsys.readouterr().err
+
+
+def test_a_rollout_larger_than_the_memory_is_refused_before_training(tmp_path, capsys,
+                                                                    monkeypatch):
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 16}  # a machine of 64 KiB
+    monkeypatch.setattr(os, "sysconf", lambda name: pages[name])
+    rc = train_main(["--scenario", "sync", "--out", str(tmp_path / "x"), "--timesteps", "512"]
+                    + TINY)
+    err = capsys.readouterr().err
+    assert rc == 2 and "the rollout buffer would take" in err and "ppo.n_steps" in err, err
+    assert not (tmp_path / "x").exists() or not os.listdir(tmp_path / "x")

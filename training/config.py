@@ -147,6 +147,9 @@ _POLICY = Rule(lambda v: v is None or (isinstance(v, str) and v in _policies()),
 
 #: every key of :data:`DEFAULTS` but ``overrides`` (checked as the env's config, by
 #: ``envs.scenarios.make_config``), dotted; ranges are the libraries' meaning of the setting
+#: widest layer of the policy network
+MAX_WIDTH = 1 << 14
+
 RULES: dict = {
     "name": Rule(lambda v: v is None or (isinstance(v, str) and v != ""),
                  "a non-empty string or null"),
@@ -159,7 +162,8 @@ RULES: dict = {
     "num_envs": _integer(1, 1 << 16),
     # SB3 seeds numpy's legacy generator, which takes seeds below 2**32
     "seed": _integer(0, 2**32 - 1),
-    "torch_threads": _integer(1),
+    # far above any machine's cores (100,000 threads crashed torch, once with a segfault)
+    "torch_threads": _integer(1, 1024),
     "env_threads": _integer(1),  # numba's thread count caps it: training.train checks that
     "residual": _POLICY,
     "residual_scale": _real(0, open_lo=True),
@@ -171,7 +175,8 @@ RULES: dict = {
     # clip_obs <= 0 clips every normalised observation to one value: the policy would train blind
     "vec_normalize.clip_obs": _real(0, open_lo=True),
     "vec_normalize.clip_reward": _real(0, open_lo=True),
-    "ppo.n_steps": _integer(1),
+    # the rollout's memory, n_steps x num_envs x n_agents entries, is checked by training.train
+    "ppo.n_steps": _integer(1, 1 << 24),
     # SB3 asserts batch_size > 1 (advantages are normalised per mini-batch)
     "ppo.batch_size": _integer(2),
     "ppo.n_epochs": _integer(1),
@@ -184,8 +189,10 @@ RULES: dict = {
     "ppo.vf_coef": _real(0),
     "ppo.max_grad_norm": _real(0, open_lo=True),
     "ppo.target_kl": _real(0, open_lo=True, null=True),
+    # a width of 16,384 is a GB a layer of float32 weights; 1e11 failed in torch, a traceback
     "policy.net_arch": Rule(lambda v: isinstance(v, list) and v != [] and all(
-        _is_int(h) and h > 0 for h in v), "a non-empty list of layer widths (integers >= 1)"),
+        _is_int(h) and 0 < h <= MAX_WIDTH for h in v),
+        f"a non-empty list of layer widths (integers 1 .. {1 << 14})"),
     "policy.activation": _one_of(ACTIVATIONS),
     "policy.log_std_init": _real(),
 }

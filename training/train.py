@@ -445,6 +445,25 @@ def policy_meta(cfg: dict, venv, timesteps: int) -> dict:
             "timesteps": int(timesteps), "seed": int(cfg["seed"])}
 
 
+def check_rollout_memory(n_steps: int, venv) -> None:
+    """``ValueError`` naming ``ppo.n_steps`` if SB3's rollout buffer for ``venv`` (``n_steps`` x
+    its agent slots entries of float32 observation, action, reward, value, log-probability,
+    return, advantage and episode start) would take more than half of this machine's memory:
+    numpy's MemoryError, or the machine swapping, otherwise."""
+    obs = int(np.prod(venv.observation_space.shape))
+    act = int(np.prod(venv.action_space.shape))
+    need = n_steps * venv.num_envs * (obs + act + 6) * 4
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows): no check
+        return
+    if need > total // 2:
+        raise ValueError(f"training config: ppo.n_steps {n_steps} x {venv.num_envs} agent slots "
+                         f"(num_envs x n_agents): the rollout buffer would take "
+                         f"{need / 1e9:,.1f} GB, more than half of this machine's "
+                         f"{total / 1e9:,.1f} GB; lower ppo.n_steps or num_envs")
+
+
 def minibatch_note(n_steps: int, slots: int, batch_size: int, n_agents: int) -> str | None:
     """What SB3's PPO warns about at construction, in this tool's terms, or ``None``: a rollout
     (``n_steps`` x ``slots``, the vec env's agent slots, ``num_envs`` x ``n_agents``) that is not
@@ -497,6 +516,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"],
                         threads=cfg["env_threads"], **cfg["overrides"])
     venv.action_filter = action_filter(cfg, venv)
+    check_rollout_memory(cfg["ppo"]["n_steps"], venv)
     ppo = dict(cfg["ppo"])
     ppo["learning_rate"] = learning_rate(ppo["learning_rate"])
     ckpt = latest_checkpoint(out) if resume else None
