@@ -56,11 +56,13 @@ def draw(steps: int, size: int = 400) -> tuple:
     from envs import rigid_body_sync_v0
     from envs.render import Renderer
 
-    if steps < 1:
-        raise ValueError(f"steps: expected an integer >= 1, got {steps}")
     env = rigid_body_sync_v0.parallel_env("formation_obstacles")
     raw = env.unwrapped
     cfg = raw.config
+    if not 1 <= steps <= cfg.max_steps:  # beyond, the episode ends first: frames would be missing
+        env.close()
+        raise ValueError(f"steps: expected an integer from 1 to the scenario's max_steps "
+                         f"({cfg.max_steps}), got {steps}")
     env.reset(seed=0)
     p, R = raw.poses()
     renderer = Renderer(cfg, p, size=(size, size), dpi=72, elev=40.0)
@@ -121,12 +123,16 @@ def main(argv=None) -> int:
                         "(one line on stderr), 130 interrupted.")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
                     help=f"the .png to write, in an existing folder (default: {DEFAULT_OUT})")
-    ap.add_argument("--steps", type=int, default=200, help="steps to run (>= 1; default 200)")
+    ap.add_argument("--steps", type=int, default=200, help="steps to run (1 to the scenario's max_steps, 600; default 200)")
     ap.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = ap.parse_args(argv)
     try:
-        if args.steps < 1:
-            raise ValueError(f"--steps: expected an integer >= 1, got {args.steps}")
+        from envs import make_config
+
+        top = make_config("formation_obstacles").max_steps
+        if not 1 <= args.steps <= top:
+            raise ValueError(f"--steps: expected an integer from 1 to the scenario's max_steps "
+                             f"({top}), got {args.steps}")
         check_out(args.out, args.overwrite)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

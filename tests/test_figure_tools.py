@@ -168,11 +168,11 @@ def test_make_figure_bad_out_refused(mf, tmp_path, capsys, monkeypatch, case):
     assert str(out) in err and "expected a .png path in an existing folder" in err
 
 
-@pytest.mark.parametrize("steps", ["0", "-5"])
-def test_make_figure_steps_below_1_refused(mf, tmp_path, capsys, monkeypatch, steps):
+@pytest.mark.parametrize("steps", ["0", "-5", "601", "99999999999"])
+def test_make_figure_steps_outside_the_episode_refused(mf, tmp_path, capsys, monkeypatch, steps):
     err = _refused(mf, ["--out", str(tmp_path / "f.png"), "--steps", steps], capsys,
                    monkeypatch, tmp_path)
-    assert "--steps" in err and ">= 1" in err
+    assert "--steps" in err and "from 1 to the scenario's max_steps (600)" in err
 
 
 def test_make_figure_overwrite_replaces_whole(mf, tmp_path, capsys, monkeypatch):
