@@ -72,7 +72,7 @@ _THREADS = numba.config.NUMBA_NUM_THREADS
     (_SYNC + ["--set", "baseline=nosuch"], "baseline", "'passivity'"),
     (_SYNC + ["--set", "ppo.learning_rate=1e400"], "ppo.learning_rate", "finite number > 0"),
     (_SYNC + ["--set", "ppo.learning_rate=linear:1e400"], "ppo.learning_rate", "linear:"),
-    (_SYNC + ["--set", "ppo.n_steps=0"], "ppo.n_steps", ">= 1"),
+    (_SYNC + ["--set", "ppo.n_steps=0"], "ppo.n_steps", "an integer in [1, 16777216]"),
     (_SYNC + ["--set", "ppo.batch_size=abc"], "ppo.batch_size", ">= 2"),
     (_SYNC + ["--set", "ppo.batch_size=1"], "ppo.batch_size", ">= 2"),
     (_SYNC + ["--set", "ppo.n_epochs=0"], "ppo.n_epochs", ">= 1"),
