@@ -999,3 +999,17 @@ def test_a_rollout_larger_than_the_memory_is_refused_before_training(tmp_path, c
     err = capsys.readouterr().err
     assert rc == 2 and "the rollout buffer would take" in err and "ppo.n_steps" in err, err
     assert not (tmp_path / "x").exists() or not os.listdir(tmp_path / "x")
+
+
+def test_a_run_named_like_an_n_agents_folder_is_refused_with_that_count(tiny_run, tmp_path,
+                                                                        capsys):
+    """out/n<k>/ holds the tables at n_agents = k: a run folder named n<k> would write there too
+    (its entry's files beside another run's table), so the two are refused together."""
+    from training import compare
+
+    mine = tmp_path / "n6"
+    shutil.copytree(tiny_run, mine)
+    assert compare.main(["--run", str(mine), "--n-agents", "6", "--episodes", "1", "--quiet",
+                         "--out", str(tmp_path / "cmp")]) == 2
+    assert "would share its folder with the tables at n_agents = 6" in capsys.readouterr().err
+    assert not (tmp_path / "cmp").exists()

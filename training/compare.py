@@ -76,8 +76,9 @@ def out_layout() -> tuple:
 
 def check_n_agents(names: list, counts: list) -> None:
     """``ValueError`` unless each of ``counts`` (``--n-agents``) is given once, is a number of
-    bodies the config allows, and is one that the scenario of every shipped policy of ``names``
-    accepts (a fixed graph refuses any other count)."""
+    bodies the config allows, is one that the scenario of every shipped policy of ``names``
+    accepts (a fixed graph refuses any other count), and names no folder ``n<k>`` that a policy
+    of ``names`` writes too."""
     from envs.config import build_config
     from envs.scenarios import make_config
 
@@ -89,6 +90,9 @@ def check_n_agents(names: list, counts: list) -> None:
             build_config({"n_agents": k})
         except ValueError as err:
             raise ValueError(f"--n-agents {k}: {err}") from None
+        if f"n{k}" in names:  # out/n<k>/ holds the n_agents = k tables
+            raise ValueError(f"--n-agents {k}: the policy or run named 'n{k}' would share its "
+                             f"folder with the tables at n_agents = {k}; rename the run's folder")
     for name in names:
         scenario, overrides, _, _ = shipped_policies()[name]
         own = make_config(scenario, **overrides).n_agents
