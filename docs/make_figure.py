@@ -49,6 +49,17 @@ def avoidance_twists(cfg, p, R, k=1.0, k_e=1.0) -> np.ndarray:
     return np.concatenate([v, w], axis=-1)
 
 
+def check_steps(steps: int, what: str) -> None:
+    """``ValueError`` unless ``steps`` is 1 to the scenario's ``max_steps``: beyond, the episode
+    ends first and frames would be missing."""
+    from envs import make_config
+
+    top = make_config("formation_obstacles").max_steps
+    if not 1 <= steps <= top:
+        raise ValueError(f"{what}: expected an integer from 1 to the scenario's max_steps "
+                         f"({top}), got {steps}")
+
+
 def draw(steps: int, size: int = 400) -> tuple:
     """Run the episode and return ``(png bytes, number of frames, last info of body_0)``."""
     import imageio.v3 as iio
@@ -56,13 +67,10 @@ def draw(steps: int, size: int = 400) -> tuple:
     from envs import rigid_body_sync_v0
     from envs.render import Renderer
 
+    check_steps(steps, "steps")
     env = rigid_body_sync_v0.parallel_env("formation_obstacles")
     raw = env.unwrapped
     cfg = raw.config
-    if not 1 <= steps <= cfg.max_steps:  # beyond, the episode ends first: frames would be missing
-        env.close()
-        raise ValueError(f"steps: expected an integer from 1 to the scenario's max_steps "
-                         f"({cfg.max_steps}), got {steps}")
     env.reset(seed=0)
     p, R = raw.poses()
     renderer = Renderer(cfg, p, size=(size, size), dpi=72, elev=40.0)
@@ -123,16 +131,12 @@ def main(argv=None) -> int:
                         "(one line on stderr), 130 interrupted.")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
                     help=f"the .png to write, in an existing folder (default: {DEFAULT_OUT})")
-    ap.add_argument("--steps", type=int, default=200, help="steps to run (1 to the scenario's max_steps, 600; default 200)")
+    ap.add_argument("--steps", type=int, default=200,
+                    help="steps to run (1 to the scenario's max_steps, 600; default 200)")
     ap.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = ap.parse_args(argv)
     try:
-        from envs import make_config
-
-        top = make_config("formation_obstacles").max_steps
-        if not 1 <= args.steps <= top:
-            raise ValueError(f"--steps: expected an integer from 1 to the scenario's max_steps "
-                             f"({top}), got {args.steps}")
+        check_steps(args.steps, "--steps")
         check_out(args.out, args.overwrite)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

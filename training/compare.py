@@ -93,8 +93,9 @@ def check_n_agents(names: list, counts: list) -> None:
         if f"n{k}" in names:  # out/n<k>/ holds the n_agents = k tables
             raise ValueError(f"--n-agents {k}: the policy or run named 'n{k}' would share its "
                              f"folder with the tables at n_agents = {k}; rename the run's folder")
+    policies = shipped_policies()
     for name in names:
-        scenario, overrides, _, _ = shipped_policies()[name]
+        scenario, overrides, _, _ = policies[name]
         own = make_config(scenario, **overrides).n_agents
         for k in counts:
             try:

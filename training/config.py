@@ -145,11 +145,11 @@ _FLAG = Rule(lambda v: isinstance(v, bool), "true or false")
 _POLICY = Rule(lambda v: v is None or (isinstance(v, str) and v in _policies()),
                lambda: f"null or one of {list(_policies())} (baselines.POLICIES)")
 
-#: every key of :data:`DEFAULTS` but ``overrides`` (checked as the env's config, by
-#: ``envs.scenarios.make_config``), dotted; ranges are the libraries' meaning of the setting
 #: widest layer of the policy network
 MAX_WIDTH = 1 << 14
 
+#: every key of :data:`DEFAULTS` but ``overrides`` (checked as the env's config, by
+#: ``envs.scenarios.make_config``), dotted; ranges are the libraries' meaning of the setting
 RULES: dict = {
     "name": Rule(lambda v: v is None or (isinstance(v, str) and v != ""),
                  "a non-empty string or null"),
@@ -192,7 +192,7 @@ RULES: dict = {
     # a width of 16,384 is a GB a layer of float32 weights; 1e11 failed in torch, a traceback
     "policy.net_arch": Rule(lambda v: isinstance(v, list) and v != [] and all(
         _is_int(h) and 0 < h <= MAX_WIDTH for h in v),
-        f"a non-empty list of layer widths (integers 1 .. {1 << 14})"),
+        f"a non-empty list of layer widths (integers 1 .. {MAX_WIDTH})"),
     "policy.activation": _one_of(ACTIVATIONS),
     "policy.log_std_init": _real(),
 }

@@ -123,7 +123,8 @@ def export_checkpoint(run: str, out: str, steps: int | None = None,
     try:
         norm = VecNormalize.load(norm_path, venv)
         model = PPO.load(model_path, device="cpu")
-    except Exception as err:  # noqa: BLE001 (a damaged file: pickle, zip, torch raise their own)
+    # a damaged file: pickle, zip and torch each raise their own kind of error
+    except Exception as err:  # noqa: BLE001
         raise ValueError(f"export: the checkpoint at {steps} agent-steps in {run!r} cannot be "
                          f"read ({type(err).__name__}: {err})") from None
     return export_policy(model, norm, policy_meta(cfg, venv, steps), out, overwrite=overwrite)

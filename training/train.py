@@ -527,7 +527,8 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         try:
             norm = VecNormalize.load(ckpt[2], venv)
             model = PPO.load(ckpt[1], env=norm, device="cpu")
-        except Exception as err:  # noqa: BLE001 (a damaged file: pickle, zip, torch raise their own)
+        # a damaged file: pickle, zip and torch each raise their own kind of error
+        except Exception as err:  # noqa: BLE001
             raise ValueError(f"--resume: the checkpoint at {ckpt[0]} agent-steps cannot be read "
                              f"({type(err).__name__}: {err}); remove {ckpt[1]} and {ckpt[2]} to "
                              "resume from the one before") from None
