@@ -739,7 +739,8 @@ def test_policy_names_become_safe_path_components(tmp_path):
 
 # ---------------------------------------------------------------------- seeds
 @pytest.mark.parametrize("seeds", [[-1], [0, -3], [True], [1.5], ["2"], range(-3, 2),
-                                   iter([0, -1])], ids=repr)
+                                   iter([0, -1])],
+                         ids=lambda s: "iter([0, -1])" if iter(s) is s else repr(s))
 def test_bad_seeds_are_a_valueerror_naming_the_seed(seeds):
     with pytest.raises(ValueError, match=r"evaluate: seed must be an integer >= 0, got "):
         ev.evaluate("sync", TowardNeighbours, seeds, overrides={"max_steps": 3}, record=False)
