@@ -295,7 +295,9 @@ def test_a_resume_keeps_the_runs_own_settings_and_refuses_others(tmp_path, capsy
     before = _files(out)
     for extra, words in ((["--num-envs", "3"], "num_envs 3 (the run: 2)"),
                          (["--set", "ppo.learning_rate=0.5"], "ppo.learning_rate 0.5 (the run: "),
-                         (["--override", "max_steps=41"], "overrides.max_steps 41 (the run: 40)")):
+                         (["--override", "max_steps=41"], "overrides.max_steps 41 (the run: 40)"),
+                         # below the run's eval_seeds=2: the change is named, not that rule
+                         (["--seed", "1"], "seed 1 (the run: ")):
         rc = train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY + extra)
         err = capsys.readouterr().err
         assert rc == 2 and words in err and err.count("\n") == 1, err

@@ -97,8 +97,30 @@ def resumed_config(saved: dict, cfg: dict, given=None) -> dict:
     taken from ``cfg``. ``ValueError`` naming every other given setting (and the scenario)
     whose value in ``cfg`` differs from the run's: it would be ignored."""
     keys = set(RULES) | {"overrides"} if given is None else set(given) | {"scenario"}
+    _refuse_changes(saved, cfg, keys)
+    out = dict(saved)
+    for key in RESUME_MAY_CHANGE:
+        if given is None or key in given:
+            out[key] = cfg[key]
+    return out
+
+
+def refuse_given_changes(out: str, given_values: dict, given: list) -> None:
+    """Before the command line's config is validated: ``ValueError`` naming every setting of
+    ``given`` (dotted keys, values in ``given_values``, nested) that differs from the run's in
+    ``out`` (none there: nothing to check). A changed setting is refused on a resume anyway, and
+    its own rule could fail first with a message about something else (``--seed 1`` below the
+    run's ``eval_seeds``)."""
+    path = os.path.join(out, "config.yaml")
+    if os.path.exists(path):
+        _refuse_changes(load_config(path), given_values, set(given))
+
+
+def _refuse_changes(saved: dict, cfg: dict, keys) -> None:
+    """``ValueError`` naming each of ``keys`` but :data:`RESUME_MAY_CHANGE` whose value in
+    ``cfg`` differs from the run's ``saved`` one."""
     differ = []
-    for key in sorted(keys - set(RESUME_MAY_CHANGE)):
+    for key in sorted(set(keys) - set(RESUME_MAY_CHANGE)):
         new, old = _at(cfg, key), _at(saved, key)
         if new is not old and not (new is not _MISSING and old is not _MISSING and new == old):
             shown = "unset" if old is _MISSING else repr(old)
@@ -108,11 +130,6 @@ def resumed_config(saved: dict, cfg: dict, given=None) -> dict:
                          f"differ from it: {'; '.join(differ)}. Drop them (only "
                          f"{', '.join(RESUME_MAY_CHANGE)} may change), or start a new run in "
                          "another --out")
-    out = dict(saved)
-    for key in RESUME_MAY_CHANGE:
-        if given is None or key in given:
-            out[key] = cfg[key]
-    return out
 
 
 def _at(cfg: dict, key: str):
@@ -731,14 +748,18 @@ def main(argv=None) -> int:
         print(f"error: {missing}", file=sys.stderr)
         return 2
     try:
-        from .config import dotted
+        from .config import dotted, merge
 
         path = config_path(args.scenario) if args.scenario is not None else args.config
         overrides = dotted(args.override, "--override")
         top = dict(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs,
                    seed=args.seed, residual=args.residual, safety_filter=args.safety_filter)
-        cfg = load_config(path, sets=args.set, overrides=overrides, **top)
         given = given_keys(dotted(args.set), overrides, top)
+        if args.resume and not args.overwrite and args.backend == "sb3":
+            values = merge(dotted(args.set), {"overrides": overrides, **{
+                k: v for k, v in top.items() if v is not None}})
+            refuse_given_changes(args.out, values, given)
+        cfg = load_config(path, sets=args.set, overrides=overrides, **top)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
         check_env_config(cfg)  # before either backend makes --out
         if args.backend == "rllib":
