@@ -172,10 +172,11 @@ def _vec3(name, x):
 def real_array(x, kinds: str = "fiu"):
     """``np.asarray(x)`` if its dtype kind is in ``kinds`` (real numbers), else ``None``: strings,
     ragged lists, complex numbers, objects such as dicts (a float cast would take "0.5" and drop
-    imaginary parts)."""
+    imaginary parts), and anything whose own conversion fails (a torch tensor that requires
+    grad raises ``RuntimeError``)."""
     try:
         a = np.asarray(x)
-    except (TypeError, ValueError):
+    except Exception:  # noqa: BLE001 - whatever x.__array__ raises, x is not real numbers
         return None
     return a if a.dtype.kind in kinds else None
 
@@ -246,6 +247,12 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
             raise ValueError(f"config field 'graph': {err}") from None
     if graph.n != n:
         _fail("graph", f"an {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
+    if not isinstance(g, str) and weight != 1.0:
+        # it scales a named graph's edges; a matrix's or Graph's would be scaled or not
+        # without a word
+        raise ValueError(f"config field 'graph_weight': expected 1 with a weight matrix or Graph "
+                         f"as 'graph' (which carries its own weights; scale them instead), got "
+                         f"{weight}")
 
     # constraints
     m = c.get("constraints", None)

@@ -312,7 +312,7 @@ class raw_env(ParallelEnv):
         if self._uniform_size:
             try:
                 arr = np.asarray([actions[a] for a in self.possible_agents])
-            except (TypeError, ValueError):
+            except Exception:  # noqa: BLE001 - the slow path below names the agent
                 arr = None
             k = self._sizes[0]
             # dtype kind check: a float64 cast would accept "0.5" and drop imaginary parts

@@ -104,7 +104,15 @@ ACTION_CASES = {
     "complex": (_with(1, lambda k: np.full(k, 0.5 + 1j)), ValueError, ["real numbers", "SIZE"]),
     "none_inside": (_with(0, lambda k: [0.1] * (k - 1) + [None]), ValueError, ["real numbers"]),
     "ragged": (_with(1, lambda k: [0.1, [0.2]] + [0.0] * (k - 2)), ValueError, ["real numbers"]),
+    # numpy calls its __array__, which raises what it likes (torch: RuntimeError for a tensor
+    # that requires grad)
+    "unconvertible": (_with(2, lambda k: _Unconvertible()), ValueError, ["real numbers", "SIZE"]),
 }
+
+
+class _Unconvertible:
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("Can't call numpy() on Tensor that requires grad")
 
 
 @pytest.mark.parametrize("kind", list(ENVS))
@@ -290,6 +298,11 @@ def _sheared(p, R, cfg):
     return {"positions": p, "rotations": R}, ["body_0", "not a rotation"]
 
 
+def _huge_rotation(p, R, cfg):  # finite: its defect overflows to inf, without a warning
+    R[3] = R[3] * 1e200
+    return {"positions": p, "rotations": R}, ["'rotations' of body_3 is not a rotation matrix"]
+
+
 def _nan_rotation(p, R, cfg):
     R[5, 1, 1] = np.nan
     return {"positions": p, "rotations": R}, ["'rotations' of body_5 must be finite"]
@@ -336,7 +349,7 @@ def _bad_rotations_only(p, R, cfg):
 
 POSE_CASES = {f.__name__[1:]: f for f in (
     _overlap, _touching, _in_obstacle, _near_obstacle, _scaled_rotation, _reflection, _sheared,
-    _nan_rotation, _inf_position, _short_positions, _flat_positions, _flat_rotations,
+    _huge_rotation, _nan_rotation, _inf_position, _short_positions, _flat_positions, _flat_rotations,
     _string_positions, _ragged_rotations, _complex_positions, _overlap_positions_only,
     _bad_rotations_only)}
 

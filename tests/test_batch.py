@@ -127,6 +127,7 @@ def _nan_at(e, i):
     (np.full((2, 4, 6), np.inf), np.array([True, False]), r"env 0, body 0 must be finite"),
     (np.zeros((2, 4, 6)), np.ones(3, bool), r"active must be a bool array of shape \(2,\)"),
     (np.zeros((2, 4, 6)), np.full(2, 0.5), "active must be a bool array"),
+    (np.zeros((2, 4, 6)), np.array([7, 0]), "active must be a bool array"),  # no flags
 ])
 def test_bad_step_arguments_raise_and_change_nothing(actions, active, message):
     """The kernel reads the shape it was built for, and a NaN passes its clip: both refused
@@ -145,10 +146,22 @@ def test_bad_step_arguments_raise_and_change_nothing(actions, active, message):
         assert np.array_equal(x, y)
 
 
+def _read_only(a):
+    a = a.copy()
+    a.setflags(write=False)
+    return a
+
+
 def test_step_takes_any_real_actions_as_float64():
-    """float32, integer and non-contiguous actions step as their float64 copy does."""
+    """float32, integer, non-contiguous and read-only actions step as their float64 copy does;
+    read-only ones (another numba type) compile no kernel anew."""
     a = np.random.default_rng(3).uniform(-1, 1, (2, 4, 6)).astype(np.float32)
-    forms = [a, np.asfortranarray(a), a.astype(np.float64), np.round(a).astype(np.int64)]
+    forms = [a, np.asfortranarray(a), a.astype(np.float64), np.round(a).astype(np.int64),
+             _read_only(a.astype(np.float64))]
+    warm = BatchSim(make_config("sync"), num_envs=2)
+    warm.reset([seeded_rng(1), seeded_rng(2)])
+    warm.step(a.astype(np.float64))  # this kernel's signature, compiled or loaded
+    compiled = [len(k.signatures) for k in warm._kernels]
     runs = []
     for form in forms:
         sim = BatchSim(make_config("sync"), num_envs=2)
@@ -156,7 +169,9 @@ def test_step_takes_any_real_actions_as_float64():
         sim.step(form)
         runs.append(sim.p.copy())
     assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+    assert np.array_equal(runs[0], runs[4])
     assert not np.array_equal(runs[0], runs[3])  # the rounded actions are other actions
+    assert [len(k.signatures) for k in warm._kernels] == compiled
 
 
 # ---------------------------------------------------------------- parallel and scale (issue 8)

@@ -370,6 +370,7 @@ def test_a_step_whose_auto_reset_cannot_draw_a_start_raises_and_changes_nothing(
                 step(zero)
             except ValueError as err:
                 assert "could not draw valid initial poses" in str(err)
+                assert "the step was undone" in str(err) and "another seed" in str(err)
                 after = _vec_state(v)
                 assert after[1] == before[1]  # the generators
                 assert all(np.array_equal(a, b) for a, b in zip(after[0], before[0]))

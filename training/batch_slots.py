@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from envs.config import check_names
+from envs.config import check_names, real_array
 from envs.core.batch import REAL_KINDS, BatchSim, seeded_rng, thread_count
 from envs.rigid_body_sync import pose_options, raw_env
 
@@ -159,14 +159,17 @@ class BatchSlots:
         sim, n = self.sim, self.n_agents
         try:
             sim.reset([self._rngs[e] for e in ids], env_ids=ids)
-        except ValueError:
+        except ValueError as err:
             if self._undo is not None:  # else no start can fail
                 *state, returns = self._undo
                 for mine, kept in zip(sim._state_arrays(), state):
                     mine[...] = kept
                 self._returns[:] = returns
                 self._min_clear, self._first_sync = self._kept
-            raise
+            # the envs' streams are put back too, so the same step fails again: say how on
+            raise ValueError(f"{err} [auto-reset of env {int(ids[0])}: the step was undone and "
+                             "would fail again; reset(seed=...) with another seed, or change "
+                             "the config]") from None
         self._returns.reshape(-1, n)[ids] = 0.0
         self._min_clear[ids] = sim.clearance[ids].min(axis=1)
         self._first_sync[ids] = np.where(sim.synchronized[ids], 0, -1)
@@ -183,10 +186,12 @@ class BatchSlots:
         if not self._started:
             raise ValueError("step: call reset() before the first step")
         E, n, k = self.batch_size, self.n_agents, self.action_size
-        a = np.asarray(actions)
-        if a.shape != (E * n, k) or a.dtype.kind not in REAL_KINDS:
+        a = real_array(actions, REAL_KINDS)
+        if a is None or a.shape != (E * n, k):
+            got = (f"{a.dtype} {a.shape}" if a is not None else
+                   f"a {type(actions).__name__} that numpy cannot read as real numbers")
             raise ValueError(f"step: actions must be real numbers of shape ({E * n}, {k}) (one row "
-                             f"per slot e * n + i), got {a.dtype} {a.shape}")
+                             f"per slot e * n + i), got {got}")
         sim = self.sim
         waiting = sim.terminated | sim.truncated  # ended before this step: not stepped
         if not np.isfinite(a).all():

@@ -721,6 +721,8 @@ class BatchSim:
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray, active=None) -> None:
         """Advance the envs flagged in ``active`` (E,) bool (default: all not done) by one ``dt``.
+        A flagged env is stepped even if it is done (a benchmark keeps envs going through
+        collisions); the adapters never pass ``active``.
 
         ``actions`` (E, n, 6) real, padded (every row, stepped or not); values are clipped to
         [-1, 1]. Results land in the state arrays (``obs``, ``rewards``, ``t``, ``collisions``,
@@ -731,10 +733,12 @@ class BatchSim:
         auto = active is None
         if not auto:
             active = np.asarray(active)
-            if active.shape != (self.num_envs,) or active.dtype.kind not in "bi":
+            if active.shape != (self.num_envs,) or active.dtype != np.bool_:
+                # not ints: 7 is no flag (an index array meant as a mask would step others)
                 raise ValueError(f"BatchSim.step: active must be a bool array of shape "
                                  f"({self.num_envs},), got {active.dtype} {active.shape}")
-            active = active.astype(np.bool_, copy=False)
+            if not (active.flags.writeable and active.flags.c_contiguous):
+                active = active.copy()  # as the actions below: not another numba type
         if not self._all_reset:
             due = ~(self.terminated | self.truncated) if auto else active
             never = np.flatnonzero(due & self._never_reset)
@@ -749,12 +753,14 @@ class BatchSim:
         checked: the kernel reads the shape it was built for, and a NaN would pass its clip."""
         E, n = self.num_envs, self.n
         a = actions
-        if not isinstance(a, np.ndarray) or a.dtype != np.float64 or not a.flags.c_contiguous:
+        # a read-only or unaligned array is another numba type: copied, not compiled for anew
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64 or not (
+                a.flags.c_contiguous and a.flags.writeable and a.flags.aligned):
             a = np.asarray(a)
             if a.dtype.kind not in REAL_KINDS:
                 raise ValueError(f"BatchSim.step: actions must be real numbers of shape "
                                  f"({E}, {n}, 6), got dtype {a.dtype}")
-            a = np.ascontiguousarray(a, dtype=np.float64)
+            a = np.array(a, dtype=np.float64, order="C")
         if a.shape != (E, n, 6):
             raise ValueError(f"BatchSim.step: actions must have shape ({E}, {n}, 6) (envs, "
                              f"bodies, padded action), got {a.shape}")

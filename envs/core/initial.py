@@ -333,10 +333,14 @@ def pose_problem(cfg, p, R):
     if R.shape != (n, 3, 3):
         return f"'rotations' must have shape ({n}, 3, 3), got {R.shape}"
     for name, arr in (("positions", p), ("rotations", R)):
-        bad = ~(np.abs(arr.reshape(n, -1)) <= WORLD_LIMIT).all(axis=1)
+        flat = arr.reshape(n, -1)
+        bad = ~np.isfinite(flat).all(axis=1)
         if bad.any():
-            return (f"'{name}' of body_{int(np.flatnonzero(bad)[0])} must be finite, of "
-                    f"magnitude <= {WORLD_LIMIT:g}")
+            return f"'{name}' of body_{int(np.flatnonzero(bad)[0])} must be finite"
+    bad = ~(np.abs(p) <= WORLD_LIMIT).all(axis=1)
+    if bad.any():
+        return f"'positions' of body_{int(np.flatnonzero(bad)[0])} must be of magnitude <= " \
+               f"{WORLD_LIMIT:g}"
     defect = rotation_defect(R)
     if (defect > ROTATION_TOL).any():
         i = int(np.argmax(defect))

@@ -240,8 +240,9 @@ def random_rotations(rng: np.random.Generator, size: int, max_angle: float = np.
 def rotation_defect(R: np.ndarray) -> np.ndarray:
     """``max |R^T R - I|`` and ``|det R - 1|`` combined, per matrix: 0 for a rotation."""
     R = np.asarray(R, dtype=float)
-    orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
-    with np.errstate(invalid="ignore"):  # a non-finite matrix has a NaN defect, no warning
+    # a non-finite matrix has a NaN defect, a huge one an inf: no warning either way
+    with np.errstate(over="ignore", invalid="ignore"):
+        orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
         det = np.linalg.det(R)
     return np.maximum(orth, np.abs(det - 1.0))
 
