@@ -325,8 +325,10 @@ def test_supersuit_recipe_runs_on_the_parallel_env():
 
 
 #: a ring start that validates but often cannot be drawn: bodies 0.74 apart at most ~0.77
-_FRAGILE = dict(n_agents=8, graph="ring", collisions=True, collision_radius=0.74,
-                avoidance_radius=1.48, offsets="circle", formation_spacing=1.48, init="ring",
+# a start drawn for it is valid with probability ~0.19 % (20,000 draws), so that a reset's 1,000
+# tries fail ~16 % of seeds
+_FRAGILE = dict(n_agents=8, graph="ring", collisions=True, collision_radius=0.8,
+                avoidance_radius=1.6, offsets="circle", formation_spacing=1.6, init="ring",
                 init_radius=1.0, init_jitter=0.3, max_steps=3)
 
 
@@ -340,7 +342,7 @@ def _vec_state(v):
 
 @pytest.mark.parametrize("make", ["sb3", "gymnasium next_step", "gymnasium same_step"])
 def test_a_step_whose_auto_reset_cannot_draw_a_start_raises_and_changes_nothing(make):
-    """An env's restart that finds no valid start in 100 tries raises from ``step``; the step is
+    """An env's restart that finds no valid start in 1,000 tries raises from ``step``; the step is
     undone (every env's state, the episode records and the generators), so the same step fails
     again the same way instead of leaving envs stepped, or ended and never restarted."""
     from gymnasium.vector import AutoresetMode
@@ -359,6 +361,8 @@ def test_a_step_whose_auto_reset_cannot_draw_a_start_raises_and_changes_nothing(
 
     failed = 0
     for seed in range(40):
+        if failed == 3:  # a failed restart costs its 1,000 tries (~0.3 s)
+            break
         try:
             v, step = build(seed)
         except ValueError:
@@ -398,7 +402,9 @@ def test_a_seeded_reset_that_cannot_draw_a_start_changes_nothing(make):
             v.reset(seed=seed)
 
     works = []
-    for seed in range(60):  # which seeds' resets work
+    for seed in range(60):  # which seeds' resets work, until one of each
+        if True in works and False in works:
+            break
         try:
             reset(seed)
             works.append(True)

@@ -34,12 +34,17 @@ PLANAR_TOL = 1e-9
 WORLD_LIMIT = 1e9
 #: most lattice sites considered (beyond twice the ``ceil(n / init_fill)`` asked for)
 SITE_LIMIT = 4_000_000
-_TRIES = 100
+#: draws of a start before a reset gives up: a start that passes start_problem but is rarely
+#: valid (a ring crowded past start_always_valid, an obstacle across it) fails a seed's reset
+#: with probability (1 - q)^_TRIES for a draw valid with probability q (a review found configs
+#: with q near 2 %: 100 tries failed one seed in ten, which stops a vector env's training);
+#: seeds that found one within 100 find the same start
+_TRIES = 1000
 
 
 def start_problem(cfg, sites=None):
     """``None`` if sampling can succeed for ``cfg``, else a message naming the field to change;
-    decided without drawing (a ring start that passes may still rarely be valid, so that 100
+    decided without drawing (a ring start that passes may still rarely be valid, so that 1,000
     draws find none: the reset then says so). ``sites``:
     :func:`lattice_sites` if already computed."""
     c = float(np.abs(cfg.init_center).max())
