@@ -28,7 +28,10 @@ class Config:
     (n,) ints, ``offsets`` (n, 3), ``obstacles`` (K, 4) rows ``(x, y, z, radius)``.
 
     Build it with :func:`envs.make_config` or :func:`build_config`; ``Config(...)`` itself does not
-    validate (``Config(...).replace()`` does)."""
+    validate (``Config(...).replace()`` does). ``graph_weight`` scales a named graph's edges
+    only: a weight matrix or :class:`Graph` carries its own weights (a scenario's weight, as
+    ``gap_swap``'s 0.4, and :meth:`to_dict`'s already-scaled matrix beside its
+    ``graph_weight`` both rely on that)."""
 
     n_agents: int = 4
     graph: object = "ring"
@@ -247,12 +250,6 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
             raise ValueError(f"config field 'graph': {err}") from None
     if graph.n != n:
         _fail("graph", f"an {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
-    if not isinstance(g, str) and weight != 1.0:
-        # it scales a named graph's edges; a matrix's or Graph's would be scaled or not
-        # without a word
-        raise ValueError(f"config field 'graph_weight': expected 1 with a weight matrix or Graph "
-                         f"as 'graph' (which carries its own weights; scale them instead), got "
-                         f"{weight}")
 
     # constraints
     m = c.get("constraints", None)

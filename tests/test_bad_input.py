@@ -303,6 +303,12 @@ def _huge_rotation(p, R, cfg):  # finite: its defect overflows to inf, without a
     return {"positions": p, "rotations": R}, ["'rotations' of body_3 is not a rotation matrix"]
 
 
+def _overflowing_rotation(p, R, cfg):  # finite, but its det is NaN: no comparison refuses it
+    R[3] = [[9.04e307, -1.64e308, 1.69e308], [-8.29e307, -1.67e308, -1.06e308],
+            [-1.48e308, 1.15e308, 1.38e308]]
+    return {"positions": p, "rotations": R}, ["'rotations' of body_3 is not a rotation matrix"]
+
+
 def _nan_rotation(p, R, cfg):
     R[5, 1, 1] = np.nan
     return {"positions": p, "rotations": R}, ["'rotations' of body_5 must be finite"]
@@ -349,7 +355,7 @@ def _bad_rotations_only(p, R, cfg):
 
 POSE_CASES = {f.__name__[1:]: f for f in (
     _overlap, _touching, _in_obstacle, _near_obstacle, _scaled_rotation, _reflection, _sheared,
-    _huge_rotation, _nan_rotation, _inf_position, _short_positions, _flat_positions, _flat_rotations,
+    _huge_rotation, _overflowing_rotation, _nan_rotation, _inf_position, _short_positions, _flat_positions, _flat_rotations,
     _string_positions, _ragged_rotations, _complex_positions, _overlap_positions_only,
     _bad_rotations_only)}
 

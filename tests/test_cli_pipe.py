@@ -42,7 +42,9 @@ def test_evaluate_exits_141_quietly_with_its_run_written_whole(buffered, tmp_pat
                                   "passivity", "--episodes", "1", "--override", "max_steps=20",
                                   "--out", str(out), "--quiet"], buffered)
     _assert_quiet_broken_pipe(done)
-    assert done.stderr == ""
+    # nothing but the first-run compile notice (a worker of pytest -n can meet a cold cache)
+    assert [line for line in done.stderr.splitlines()
+            if not line.startswith("rigid-body-sync: compiling")] == [], done.stderr
     # the summary and plots come before the table: a closed stdout loses none of them
     summary = json.loads((out / "summary.json").read_text())
     assert summary["summary"]["episodes"] == 1

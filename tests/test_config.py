@@ -197,16 +197,16 @@ def test_graph_weight_scales_the_named_graph():
     assert np.array_equal(b.graph.weights, 2.5 * a.graph.weights)
 
 
-def test_graph_weight_other_than_1_with_a_matrix_or_graph_is_refused():
-    """A weight matrix or Graph carries its own weights: a graph_weight beside it would be
-    ignored (it was, silently), so it is refused unless it is 1."""
-    W = 2.0 * (np.ones((4, 4)) - np.eye(4))
-    for g in (W, Graph(W)):
-        assert make_config("sync", graph=g, graph_weight=1.0).graph.max_weight == 2.0
-        with pytest.raises(ValueError, match="'graph_weight': expected 1 with a weight matrix"):
-            make_config("sync", graph=g, graph_weight=5.0)
-    # a scenario's own graph_weight (gap_swap: 0.4) goes with its named graph
-    assert make_config("gap_swap").graph.max_weight == 0.4
+def test_graph_weight_scales_named_graphs_only_so_to_dict_round_trips():
+    """A weight matrix or Graph carries its own weights, whatever graph_weight says: a
+    scenario's own weight (gap_swap's 0.4) with a user's matrix, and to_dict's already-scaled
+    matrix beside its graph_weight, rebuild the same graph."""
+    W = 2.0 * (np.ones((2, 2)) - np.eye(2))
+    assert make_config("gap_swap", graph=W).graph == Graph(W)
+    for name, kw in (("gap_swap", {}), ("sync", {"graph_weight": 2.5})):
+        cfg = make_config(name, **kw)
+        d = cfg.to_dict()
+        assert make_config(d.pop("scenario"), **d).graph == cfg.graph
 
 
 def test_defaults_derived_from_other_fields():

@@ -86,7 +86,7 @@ def test_same_seed_same_poses(name):
 
 def test_sample_poses_reports_impossible_setup():
     """issue 7 item 18: a ring too small for its bodies names the field to change: refused with
-    the config when no draw can fit (neighbours never more than r apart), else when 100 draws
+    the config when no draw can fit (neighbours never more than r apart), else when 1,000 draws
     did not (here the ring is too small for any but a rare draw)."""
     kw = dict(init="ring", n_agents=8, graph="ring", collisions=True, offsets="circle")
     with pytest.raises(ValueError, match=r"init_radius = 0.1 .*never more than collision_radius"

@@ -60,7 +60,8 @@ COMBOS = {
        for g in ("ring", "complete", "line", "star", "grid")},
     "graph-seed_example-m1": dict(scenario="sync", graph="seed_example", constraints=1),
     "graph-directed-matrix": dict(scenario="nonholonomic", graph=_DIRECTED_CYCLE),
-    "graph-from-laplacian": dict(scenario="sync", graph=Graph.from_laplacian(SEED_LAPLACIAN)),
+    "graph-from-laplacian": dict(scenario="sync", graph=Graph.from_laplacian(SEED_LAPLACIAN),
+                                 graph_weight=3.0),
     # constraints: each m, and mixed per body
     **{f"m{m}": dict(scenario="sync", constraints=m) for m in (0, 1, 2)},
     "m-mixed": dict(scenario="nonholonomic", constraints=[0, 1, 2, 1, 2]),

@@ -20,6 +20,16 @@ from envs.core.batch import REAL_KINDS, BatchSim, seeded_rng, thread_count
 from envs.rigid_body_sync import pose_options, raw_env
 
 
+def _described(x) -> str:
+    """``x``'s dtype and shape as numpy reads it, or that numpy cannot (its ``__array__``
+    raised: a torch tensor that requires grad)."""
+    try:
+        a = np.asarray(x)
+    except Exception:  # noqa: BLE001 - whatever x.__array__ raises
+        return f"a {type(x).__name__} that numpy cannot read"
+    return f"{a.dtype} {a.shape}"
+
+
 class BatchSlots:
     """Mixin: see the module docstring. ``batch_size`` is the number of simulated envs,
     ``n_agents`` the bodies per env; ``slots`` is their product."""
@@ -167,9 +177,9 @@ class BatchSlots:
                 self._returns[:] = returns
                 self._min_clear, self._first_sync = self._kept
             # the envs' streams are put back too, so the same step fails again: say how on
-            raise ValueError(f"{err} [auto-reset of env {int(ids[0])}: the step was undone and "
-                             "would fail again; reset(seed=...) with another seed, or change "
-                             "the config]") from None
+            raise ValueError(f"{err} [auto-reset of envs {np.asarray(ids).tolist()}: the step was "
+                             "undone and would fail again; reset(seed=...) with another seed, "
+                             "or change the config]") from None
         self._returns.reshape(-1, n)[ids] = 0.0
         self._min_clear[ids] = sim.clearance[ids].min(axis=1)
         self._first_sync[ids] = np.where(sim.synchronized[ids], 0, -1)
@@ -188,8 +198,7 @@ class BatchSlots:
         E, n, k = self.batch_size, self.n_agents, self.action_size
         a = real_array(actions, REAL_KINDS)
         if a is None or a.shape != (E * n, k):
-            got = (f"{a.dtype} {a.shape}" if a is not None else
-                   f"a {type(actions).__name__} that numpy cannot read as real numbers")
+            got = f"{a.dtype} {a.shape}" if a is not None else _described(actions)
             raise ValueError(f"step: actions must be real numbers of shape ({E * n}, {k}) (one row "
                              f"per slot e * n + i), got {got}")
         sim = self.sim

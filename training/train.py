@@ -113,7 +113,9 @@ def refuse_given_changes(out: str, given_values: dict, given: list) -> None:
     run's ``eval_seeds``)."""
     path = os.path.join(out, "config.yaml")
     if os.path.exists(path):
-        _refuse_changes(load_config(path), given_values, set(given))
+        # a misspelt key is left to the validation after, which names the closest one
+        known = {k for k in given if k in RULES or k.startswith("overrides.")}
+        _refuse_changes(load_config(path), given_values, known)
 
 
 def _refuse_changes(saved: dict, cfg: dict, keys) -> None:

@@ -194,7 +194,7 @@ def _pose_check(cfg):
 def sample_starts(cfg, rngs, sites=None, check=None):
     """Starts of ``len(rngs)`` envs, ``(p (m, n, 3), R (m, n, 3, 3))``, env ``e`` drawn from
     ``rngs[e]`` (the same generator may appear for several envs: it is then drawn from env after
-    env, as :func:`sample_poses` would in turn). Each env is redrawn until valid, up to 100
+    env, as :func:`sample_poses` would in turn). Each env is redrawn until valid, up to 1,000
     tries; ``ValueError`` naming the field to change if impossible.
 
     ``sites`` caches :func:`lattice_sites`. ``check(idx, P, R)`` says which candidates
@@ -236,7 +236,7 @@ def sample_starts(cfg, rngs, sites=None, check=None):
 
 
 def _retry(cfg, rng, sites, check, e):
-    """Tries 2 to 100 of env ``e`` (its first failed), drawn from ``rng``."""
+    """Tries 2 to ``_TRIES`` of env ``e`` (its first failed), drawn from ``rng``."""
     for attempt in range(1, _TRIES):
         p, R = _build(cfg, draw_starts(cfg, [rng], sites), sites)
         if check(np.array([e]), p, R)[0]:
@@ -346,9 +346,16 @@ def pose_problem(cfg, p, R):
     if bad.any():
         return f"'positions' of body_{int(np.flatnonzero(bad)[0])} must be of magnitude <= " \
                f"{WORLD_LIMIT:g}"
+    # a rotation's entries are at most 1: bounded first, so that the defect's products cannot
+    # overflow (to inf, or to NaN, which no comparison refuses)
+    big = np.abs(R.reshape(n, -1)).max(axis=1)
+    if (big > 2.0).any():
+        i = int(np.argmax(big))
+        return (f"'rotations' of body_{i} is not a rotation matrix (an entry of magnitude "
+                f"{big[i]:.4g}; a rotation's are at most 1)")
     defect = rotation_defect(R)
-    if (defect > ROTATION_TOL).any():
-        i = int(np.argmax(defect))
+    if not (defect <= ROTATION_TOL).all():
+        i = int(np.argmax(defect))  # finite: the entries are bounded above
         # as many digits as show it above the tolerance: at 3, 1.00000025e-06 read "1e-06 > 1e-06"
         k = next((k for k in range(3, 17) if float(f"{defect[i]:.{k}g}") > ROTATION_TOL), 17)
         return (f"'rotations' of body_{i} is not a rotation matrix (|R^T R - I|, |det R - 1| = "
