@@ -209,7 +209,12 @@ def test_mixed_constraints_are_refused_with_the_bodies_named():
         make_vec_env("nonholonomic", 2, constraints=[0, 1, 2, 1, 0])
 
 
-@pytest.mark.parametrize("bad", ["nan", "shape", "type"])
+class _Unconvertible:
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("Can't call numpy() on Tensor that requires grad")
+
+
+@pytest.mark.parametrize("bad", ["nan", "shape", "type", "unconvertible"])
 def test_bad_actions_raise_and_change_nothing(bad):
     v = make_vec_env("sync", 2, seed=0)
     v.reset()
@@ -221,9 +226,12 @@ def test_bad_actions_raise_and_change_nothing(bad):
     elif bad == "shape":
         act = act[:, :3]
         match = "shape"
-    else:
+    elif bad == "type":
         act = act.astype(str)
-        match = "real numbers"
+        match = r"real numbers .*got <U\d+ \(8, 6\)"
+    else:  # its own conversion raises (a torch tensor that requires grad)
+        act = _Unconvertible()
+        match = "real numbers .*got a _Unconvertible that numpy cannot read"
     with pytest.raises(ValueError, match=match):
         v.step(act)
     assert np.array_equal(v.sim.p, p0) and np.array_equal(v.sim.t, t0)
