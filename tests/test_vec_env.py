@@ -78,6 +78,24 @@ def test_truncation_auto_resets_with_terminal_observation_and_timelimit_flag():
     assert not np.array_equal(obs[n:2 * n], ref_obs[0])
 
 
+@pytest.mark.parametrize("scenario", ["sync", "crowd", "formation_obstacles"])
+def test_an_episodes_min_clearance_is_nan_only_where_nothing_can_be_hit(scenario):
+    T = 3
+    v = make_vec_env(scenario, 1, seed=0, max_steps=T)
+    n = v.n_agents
+    v.reset()
+    clear = []
+    for _ in range(T):
+        clear.append(v.sim.clearance[0].min())  # before the auto-reset replaces it
+        obs, rew, dones, infos = v.step(np.zeros((n, v.action_size), np.float32))
+    got = infos[0]["metrics"]["min_clearance"]
+    if not v.config.collisions and len(v.config.obstacles) == 0:
+        assert np.isnan(got)  # not the env's cap, sensing_radius - r
+    else:
+        # the episode's minimum, the last step's (replaced by the auto-reset) included
+        assert np.isfinite(got) and got <= min(clear)
+
+
 def test_termination_by_collision_is_not_flagged_as_truncation():
     v = make_vec_env("formation_obstacles", 1, seed=0)
     n = v.n_agents

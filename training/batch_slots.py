@@ -11,6 +11,7 @@ It imports neither SB3 nor Gymnasium.
 from __future__ import annotations
 
 import inspect
+import math
 import time
 
 import numpy as np
@@ -78,6 +79,9 @@ class BatchSlots:
         self._padded = np.zeros((E, n, 6))
         self._returns = np.zeros(E * n)
         self._min_clear = np.full(E, np.inf)
+        # as baselines.episode_metrics: no clearance where nothing counts as a collision (else
+        # the env's cap, sensing_radius - r, would read as one)
+        self._can_hit = bool(cfg.collisions) or len(cfg.obstacles) > 0
         self._first_sync = np.full(E, -1, dtype=np.int64)
         # where a start may fail to draw, each step keeps what it overwrites, to be put back if
         # a restart fails (the copy costs ~18 % of a 6-body step)
@@ -252,9 +256,11 @@ class BatchSlots:
         """The record of env ``e``'s episode that just ended: ``truncated`` (the time limit, not a
         collision), ``success`` (synchronized at the end without a collision, SPEC 7),
         ``length``, ``returns`` (n,) per body, and ``metrics`` (the SPEC 7 figures, for
-        logging). ``metrics["first_sync_time"]`` (s) is NaN if the bodies never synchronized:
-        floats for numeric users (medians skip it); JSON has no NaN, so the writers make it (and
-        any aggregate that is NaN) ``null`` (:func:`baselines.report.strict_json`)."""
+        logging). ``metrics["first_sync_time"]`` (s) is NaN if the bodies never synchronized,
+        ``metrics["min_clearance"]`` (the env's, capped at ``sensing_radius - r``) NaN if nothing
+        can be hit (no obstacles, body collisions off): floats for numeric users (medians skip
+        them); JSON has no NaN, so the writers make them (and any aggregate that is NaN)
+        ``null`` (:func:`baselines.report.strict_json`)."""
         sim, cfg, n = self.sim, self.config, self.n_agents
         synced = bool(sim.synchronized[e])
         # a Python bool: Gymnasium's _add_info batches an np.bool_ into an object array
@@ -263,7 +269,8 @@ class BatchSlots:
         first = int(self._first_sync[e])
         metrics = {"success": float(success), "e_p": float(sim.e_p[e]),
                    "e_R": float(sim.e_R[e]), "collided": float(sim.collisions[e] > 0),
-                   "min_clearance": float(self._min_clear[e]), "length": length,
+                   "min_clearance": float(self._min_clear[e]) if self._can_hit else math.nan,
+                   "length": length,
                    "first_sync_time": first * cfg.dt if first >= 0 else float("nan")}
         return {"truncated": bool(sim.truncated[e] and not sim.terminated[e]),
                 "success": success, "length": length,

@@ -271,18 +271,25 @@ def train(cfg: dict, out: str, *, env_runners: int = 1, ray_address: str | None 
                 x = [v for v in _series(spec.get(key)) if math.isfinite(v)]
                 return float(np.median(x)) if x else float("nan")
 
+            def low(key):  # NaN where nothing can be hit
+                x = [v for v in _series(spec.get(key)) if math.isfinite(v)]
+                return float(min(x)) if x else float("nan")
+
             row.update(success_rate=float(np.mean(eps)),
                        collision_rate=float(np.mean(_series(spec.get("collided")))),
                        e_p_median=med("e_p"), e_R_median=med("e_R"),
-                       min_clearance_min=float(min(_series(spec.get("min_clearance")))),
+                       min_clearance_min=low("min_clearance"),
                        first_sync_time_median=med("first_sync_time"))
         ret = runners.get("episode_return_mean")
         row["return_mean"] = None if ret is None else float(ret)
         with open(curve, "a", newline="") as f:
             csv.writer(f).writerow([_fmt(row.get(k)) for k in CURVE_FIELDS])
         if verbose:
-            print(f"[rllib] {steps} agent-steps, {row['agent_steps_per_s']} /s, success "
-                  f"{row.get('success_rate', float('nan')):.2f}", flush=True)
+            sr = row.get("success_rate")
+            done = "no episode ended yet" if sr is None or not math.isfinite(sr) else \
+                f"success {sr:.2f}"
+            print(f"[rllib] {steps} agent-steps, {row['agent_steps_per_s']} /s, {done}",
+                  flush=True)
         if next_ckpt is not None and steps >= next_ckpt:
             save(f"ts_{steps}", steps)
             next_ckpt = (steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]

@@ -424,10 +424,14 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
                     x = [e[key] for e in eps if math.isfinite(e[key])]
                     return float(np.median(x)) if x else float("nan")
 
+                def low(key):  # NaN where nothing can be hit
+                    x = [e[key] for e in eps if math.isfinite(e[key])]
+                    return float(min(x)) if x else float("nan")
+
                 row.update(success_rate=float(np.mean([e["success"] for e in eps])),
                            collision_rate=float(np.mean([e["collided"] for e in eps])),
                            e_p_median=med("e_p"), e_R_median=med("e_R"),
-                           min_clearance_min=float(min(e["min_clearance"] for e in eps)),
+                           min_clearance_min=low("min_clearance"),
                            first_sync_time_median=med("first_sync_time"),
                            return_mean=float(np.mean(self.returns)) if self.returns else None)
                 for key, name in (("success_rate", "success"), ("collision_rate", "collided"),
