@@ -2,9 +2,11 @@
 work (:func:`training.compare.compare_one`) is a stub wherever the test gets past the checks."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 
+import numpy as np
 import pytest
 import yaml
 
@@ -65,7 +67,11 @@ def test_training_seeds_are_read_from_the_policy_folders_config(tmp_path, monkey
     folder = tmp_path / "policies" / "mine"
     folder.mkdir(parents=True)
     src = shipped.shipped_policies()["sync"][2]
-    shutil.copy(os.path.join(src, "policy.npz"), folder)
+    with np.load(os.path.join(src, "policy.npz")) as data:
+        arrays = dict(data)
+    meta = dict(json.loads(str(arrays["meta"])), seed=50)  # its own record agrees
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(folder / "policy.npz", **arrays)
     with open(os.path.join(src, "config.yaml")) as f:
         cfg = yaml.safe_load(f)
     cfg.update(seed=50, num_envs=2, eval_seeds=2)

@@ -970,6 +970,102 @@ def test_a_resume_of_a_run_with_damaged_records_changes_nothing(tiny_run, tmp_pa
         "ckpt", lambda run: cut(Path(latest_checkpoint(str(run))[2])))
 
 
+def _files(run):
+    return {p: p.read_bytes() for p in Path(run).rglob("*") if p.is_file()}
+
+
+def test_a_run_whose_config_was_edited_is_refused_by_resume_export_and_compare(
+        tiny_run, tmp_path, capsys):
+    """config.yaml carries the digest of its settings: an edit (here the seed, of which SB3's
+    model file keeps its own) stops a resume, an export and compare's unseen-seed check, each
+    naming the file, before any work; the file as written passes."""
+    from training import compare
+    from training.export import main as export_main
+
+    assert tc.load_run_config(os.path.join(tiny_run, "config.yaml"))["scenario"] == "sync"
+    run = tmp_path / "edited"
+    shutil.copytree(tiny_run, run)
+    path = run / "config.yaml"
+    seed = tc.load_config(str(path))["seed"]
+    assert f"\nseed: {seed}\n" in path.read_text()
+    path.write_text(path.read_text().replace(f"\nseed: {seed}\n", "\nseed: 500\n"))
+    before = _files(run)
+    for call in (lambda: train_main(["--scenario", "sync", "--out", str(run), "--timesteps",
+                                     "4096", "--resume"] + TINY),
+                 lambda: export_main([str(run), "--out", str(tmp_path / "p.npz")]),
+                 lambda: compare.main(["--run", str(run), "--episodes", "1", "--quiet"])):
+        assert call() == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"{path} was edited after the run wrote it" in err, err
+    assert _files(run) == before and not (tmp_path / "p.npz").exists()
+
+
+def test_a_resume_whose_config_no_longer_fits_its_checkpoints_says_so(tiny_run, tmp_path,
+                                                                      capsys):
+    """A config without the digest line (written before it) that was edited to another
+    observation size: the checkpoint's spaces do not fit, and the message says the config is
+    not the run's, not that one checkpoint is damaged."""
+    import yaml
+
+    run = tmp_path / "old"
+    shutil.copytree(tiny_run, run)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["overrides"]["n_nearby"] = 2
+    (run / "config.yaml").write_text(tc.RUN_MARK + "\n" + yaml.safe_dump(cfg, sort_keys=False))
+    before = _files(run)
+    rc = train_main(["--scenario", "sync", "--out", str(run), "--timesteps", "4096",
+                     "--resume"] + TINY)
+    err = capsys.readouterr().err
+    assert rc == 2 and "does not fit the env" in err and "every checkpoint" in err, err
+    assert "remove" not in err  # not the advice for one damaged checkpoint
+    assert _files(run) == before
+
+
+def test_overwrite_refuses_a_rollout_too_big_for_memory_before_clearing_the_run(
+        tiny_run, tmp_path, capsys, monkeypatch):
+    import training.train as tt
+
+    run = tmp_path / "ow"
+    shutil.copytree(tiny_run, run)
+    before = _files(run)
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 4}  # a 16 kB machine
+    sysconf = os.sysconf
+    monkeypatch.setattr(tt.os, "sysconf", lambda name: pages.get(name) or sysconf(name))
+    rc = train_main(["--scenario", "sync", "--out", str(run), "--timesteps", "1024",
+                     "--overwrite"] + TINY)
+    err = capsys.readouterr().err
+    assert rc == 2 and "rollout buffer would take" in err, err
+    assert _files(run) == before
+
+
+def test_compare_refuses_a_run_folder_whose_policy_file_is_another_runs(tiny_run, tmp_path,
+                                                                         capsys):
+    """policy.npz records the seed and num_envs it trained with: beside a config.yaml that says
+    otherwise, the unseen-seed check would read the wrong starts, so compare refuses. A run
+    named like compare's own top-level files is refused too."""
+    from training import compare
+
+    run = tmp_path / "mixed"
+    shutil.copytree(tiny_run, run)
+    with np.load(run / "policy.npz") as data:
+        arrays = dict(data)
+    meta = json.loads(str(arrays["meta"]))
+    assert meta["num_envs"] == 2
+    meta["seed"] = 2
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(run / "policy.npz", **arrays)
+    assert compare.main(["--run", str(run), "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "its policy.npz was trained with seed 2, but the config.yaml beside it says" in err
+    named = tmp_path / "results.md"
+    shutil.copytree(tiny_run, named)
+    assert compare.main(["--run", str(named), "--episodes", "1", "--quiet", "--out",
+                         str(tmp_path / "cmp")]) == 2
+    err = capsys.readouterr().err
+    assert "the name 'results.md' is taken by this tool's own OUT/results.md" in err, err
+    assert not (tmp_path / "cmp").exists()
+
+
 def test_compare_names_a_truncated_policy_file(tiny_run, tmp_path, capsys):
     from training import compare
 

@@ -62,6 +62,8 @@ OVERLAY_CODE = ("training.compare", "baselines.evaluate", "baselines.episode_met
 
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
+#: the files this tool writes at the top of ``--out`` (each policy's go to ``OUT/<name>/``)
+TOP_FILES = ("run.json", "results.md")
 
 
 def out_layout() -> tuple:
@@ -70,7 +72,7 @@ def out_layout() -> tuple:
 
     per_policy = ("results.md", "results.json", "compare_*.png", "saved.json", ".tmp-*") + \
         tuple("*/" + p for p in RUN_LAYOUT)
-    return ("run.json", "results.md", ".tmp-*") + tuple("*/" + p for p in per_policy) + \
+    return TOP_FILES + (".tmp-*",) + tuple("*/" + p for p in per_policy) + \
         tuple("n*/*/" + p for p in per_policy)
 
 
@@ -115,8 +117,11 @@ def _span(lo: int, hi: int) -> str:
 def check_unseen_seeds(names: list, seeds: range) -> None:
     """``ValueError`` if ``seeds`` overlap the training starts of a shipped policy of ``names``:
     its run (``config.yaml``: ``seed`` T, ``num_envs`` E) started env ``e`` from
-    ``reset(seed=T + e)``, so evaluation seeds ``T .. T + E - 1`` replay training episodes."""
-    from .config import load_config
+    ``reset(seed=T + e)``, so evaluation seeds ``T .. T + E - 1`` replay training episodes. The
+    policy file's own record of ``seed`` (and ``num_envs``, in files exported since it was
+    kept) must agree with ``config.yaml``: a folder whose ``policy.npz`` came from another run
+    is refused, and so is a ``config.yaml`` edited after its run wrote it."""
+    from .config import load_run_config
 
     policies = shipped_policies()
     for name in names:
@@ -125,10 +130,17 @@ def check_unseen_seeds(names: list, seeds: range) -> None:
         what = f"policy {name!r} (--run {folder!r})" if name in _RUNS else \
             f"shipped policy {name!r}"
         try:
-            cfg = load_config(path)
+            cfg = load_run_config(path)
         except (KeyError, ValueError) as err:
             raise ValueError(f"{what}: {_message(err)}") from None
         first, count = cfg["seed"], cfg["num_envs"]
+        meta = shipped_meta(name)
+        for key in ("seed", "num_envs"):
+            if key in meta and meta[key] != cfg[key]:
+                raise ValueError(
+                    f"{what}: its policy.npz was trained with {key} {meta[key]!r}, but the "
+                    f"config.yaml beside it says {cfg[key]!r}: the two come from different "
+                    "runs; put the run's own config.yaml beside it")
         lo, hi = max(seeds.start, first), min(seeds.stop, first + count) - 1
         if lo <= hi:
             raise ValueError(
@@ -384,6 +396,11 @@ def run(args) -> int:
 
     try:
         runs = run_folders(args.run)
+        for name, folder in runs.items():
+            # its tables go to OUT/<name>/: not one of this tool's own top-level files
+            if name in TOP_FILES:
+                raise ValueError(f"--run {folder!r}: the name {name!r} is taken by this tool's "
+                                 f"own OUT/{name}; rename the folder")
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import copy
 import difflib
+import hashlib
 import math
 import os
 from collections.abc import Callable
@@ -351,11 +352,40 @@ def written_by_training(path: str) -> bool:
         return False
 
 
+#: the second line of a run's config.yaml, before the SHA-256 of the YAML after it
+DIGEST_MARK = "# sha256 of the settings below, to refuse an edited file: "
+
+
+def _digest(body: str) -> str:
+    return hashlib.sha256(body.encode("utf-8")).hexdigest()
+
+
 def dump(cfg: dict, path: str) -> None:
     """Write ``cfg`` as YAML (the file a trained model is saved with), marked as a run's
-    (:data:`RUN_MARK`)."""
+    (:data:`RUN_MARK`) and with the digest of its settings (:data:`DIGEST_MARK`)."""
     import yaml
 
-    with open(path, "x", encoding="utf-8") as f:  # never replaces a saved config
-        f.write(RUN_MARK + "\n")
-        yaml.safe_dump(cfg, f, sort_keys=False)
+    body = yaml.safe_dump(cfg, sort_keys=False)
+    with open(path, "x", encoding="utf-8", newline="") as f:  # never replaces a saved config
+        f.write(f"{RUN_MARK}\n{DIGEST_MARK}{_digest(body)}\n{body}")
+
+
+def load_run_config(path: str) -> dict:
+    """:func:`load_config` of a run's ``config.yaml``, ``ValueError`` if its settings were
+    edited after the run wrote them (their digest differs from the file's): a resume, an export
+    or a check of unseen seeds would then read settings the model was not trained with (SB3's
+    model file keeps its own seed and PPO settings, the env would take the edited ones). A file
+    without the digest line (written before it, or by hand) is read as it is."""
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            head = [f.readline(), f.readline()]
+            body = f.read()
+    except (OSError, UnicodeDecodeError):
+        return load_config(path)  # which names the file and why it cannot be read
+    if head[0].rstrip("\n") == RUN_MARK and head[1].startswith(DIGEST_MARK):
+        if head[1][len(DIGEST_MARK):].strip() != _digest(body):
+            raise ValueError(f"{path} was edited after the run wrote it (its settings no longer "
+                             "match the digest on its second line): the run's model was trained "
+                             "with the settings as written. Put the file back as it was, or "
+                             "train a new run into another --out")
+    return load_config(path)

@@ -103,12 +103,12 @@ def export_checkpoint(run: str, out: str, steps: int | None = None,
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .config import load_config
+    from .config import load_run_config
     from .train import latest_checkpoint, policy_meta
     from .vec_env import make_vec_env
 
     check_policy_path(out, overwrite)  # before any work
-    cfg = load_config(os.path.join(run, "config.yaml"))
+    cfg = load_run_config(os.path.join(run, "config.yaml"))
     if steps is None:
         found = latest_checkpoint(run)
         if found is None:

@@ -16,16 +16,17 @@ torch-free ``policy.npz`` (:mod:`training.export`), ``train_info.json`` (command
 versions) and, with ``eval_seeds``, ``eval.json`` (the harness on seeds ``0 .. eval_seeds - 1``,
 which training never starts from: env ``e`` trains from ``seeded_rng(seed + e)``, ``seed`` at
 least ``eval_seeds``). A non-empty ``--out`` is refused unless ``--resume`` (continue from the
-newest checkpoint, with the run's own ``config.yaml``: only :data:`RESUME_MAY_CHANGE` may be
-given anew, ``--timesteps`` a new target; curve rows beyond the checkpoint move to
+newest checkpoint, with the run's own ``config.yaml``, refused if edited since it was written
+(:func:`training.config.load_run_config`): only :data:`RESUME_MAY_CHANGE` may be given anew,
+``--timesteps`` a new target; curve rows beyond the checkpoint move to
 ``curve_discarded.csv``; a run already trained to its target is kept as it is, its
 ``eval.json`` made again only if missing) or ``--overwrite`` (clear what this tool wrote there).
 Ctrl-C stops training at the next env step (a second one at once) and keeps what was trained: a
 checkpoint at that step (the rollout in progress, not yet trained on, is dropped) and its segment
 of ``train_info.json`` (marked ``interrupted``), which a ``--resume`` continues; a resume with
 nothing left to train writes the final files from the newest checkpoint.
-Every setting is checked (:data:`training.config.RULES`, then against the env and this machine)
-before ``--out`` is made.
+Every setting is checked (:data:`training.config.RULES`, then against the env and this machine,
+the rollout buffer's memory included) before ``--out`` is made or cleared.
 
 Timesteps count agent-steps, as SB3 counts slots: one env step of ``n`` bodies is ``n``.
 """
@@ -50,6 +51,7 @@ from .config import (
     dump,
     learning_rate,
     load_config,
+    load_run_config,
     written_by_training,
 )
 
@@ -115,7 +117,7 @@ def refuse_given_changes(out: str, given_values: dict, given: list) -> None:
     if os.path.exists(path):
         # a misspelt key is left to the validation after, which names the closest one
         known = {k for k in given if k in RULES or k.startswith("overrides.")}
-        _refuse_changes(load_config(path), given_values, known)
+        _refuse_changes(load_run_config(path), given_values, known)
 
 
 def _refuse_changes(saved: dict, cfg: dict, keys) -> None:
@@ -225,10 +227,13 @@ def check_env_config(cfg: dict) -> None:
     the env config (scenario and overrides), ``env_threads`` (at most numba's thread count), and
     the ``residual``/``baseline`` policies and ``safety_filter`` built on the env. Called before
     ``--out`` is made, so a bad setting leaves nothing behind."""
-    from envs.core.batch import thread_count
+    from envs.core.batch import BatchSim, thread_count
     from envs.scenarios import make_config
 
-    make_config(cfg["scenario"], **cfg["overrides"])
+    env_cfg = make_config(cfg["scenario"], **cfg["overrides"])
+    probe = BatchSim(env_cfg, 1)  # its observation and action sizes (allocates, no compile)
+    check_rollout_memory(cfg["ppo"]["n_steps"], cfg["num_envs"] * env_cfg.n_agents,
+                         probe.layout.size, int(probe.action_model.sizes[0]))
     thread_count(cfg["env_threads"],
                  "training config: env_threads (at most numba.config.NUMBA_NUM_THREADS)")
     if not (cfg["residual"] or cfg["baseline"] or cfg["safety_filter"]):
@@ -465,23 +470,23 @@ def policy_meta(cfg: dict, venv, timesteps: int) -> dict:
             "action_size": int(venv.action_size), "residual": cfg["residual"],
             "residual_scale": float(cfg["residual_scale"]) if cfg["residual"] else 0.0,
             "safety_filter": bool(cfg["safety_filter"]), "baseline": cfg["baseline"],
-            "timesteps": int(timesteps), "seed": int(cfg["seed"])}
+            "timesteps": int(timesteps), "seed": int(cfg["seed"]),
+            "num_envs": int(cfg["num_envs"])}  # with seed: the starts it trained on
 
 
-def check_rollout_memory(n_steps: int, venv) -> None:
-    """``ValueError`` naming ``ppo.n_steps`` if SB3's rollout buffer for ``venv`` (``n_steps`` x
-    its agent slots entries of float32 observation, action, reward, value, log-probability,
-    return, advantage and episode start) would take more than half of this machine's memory:
-    numpy's MemoryError, or the machine swapping, otherwise."""
-    obs = int(np.prod(venv.observation_space.shape))
-    act = int(np.prod(venv.action_space.shape))
-    need = n_steps * venv.num_envs * (obs + act + 6) * 4
+def check_rollout_memory(n_steps: int, slots: int, obs: int, act: int) -> None:
+    """``ValueError`` naming ``ppo.n_steps`` if SB3's rollout buffer for a vec env of ``slots``
+    agent slots (``n_steps`` x ``slots`` entries of float32 observation of ``obs`` floats, action
+    of ``act``, reward, value, log-probability, return, advantage and episode start) would take
+    more than half of this machine's memory: numpy's MemoryError, or the machine swapping,
+    otherwise. Part of :func:`check_env_config`, before ``--out`` is touched."""
+    need = n_steps * slots * (obs + act + 6) * 4
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (AttributeError, ValueError, OSError):  # no sysconf (Windows): no check
         return
     if need > total // 2:
-        raise ValueError(f"training config: ppo.n_steps {n_steps} x {venv.num_envs} agent slots "
+        raise ValueError(f"training config: ppo.n_steps {n_steps} x {slots} agent slots "
                          f"(num_envs x n_agents): the rollout buffer would take "
                          f"{need / 1e9:,.1f} GB, more than half of this machine's "
                          f"{total / 1e9:,.1f} GB; lower ppo.n_steps or num_envs")
@@ -516,7 +521,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     check_env_config(cfg)
     if resume and not overwrite and os.path.exists(os.path.join(out, "config.yaml")):
         # before any change to out: a refused resume leaves the run as it was
-        cfg = resumed_config(load_config(os.path.join(out, "config.yaml")), cfg, given)
+        cfg = resumed_config(load_run_config(os.path.join(out, "config.yaml")), cfg, given)
         check_env_config(cfg)  # the run may come from another machine (env_threads)
     prepare_out(out, resume=resume, overwrite=overwrite)
     if resume:
@@ -539,7 +544,6 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     venv = make_vec_env(cfg["scenario"], cfg["num_envs"], seed=cfg["seed"],
                         threads=cfg["env_threads"], **cfg["overrides"])
     venv.action_filter = action_filter(cfg, venv)
-    check_rollout_memory(cfg["ppo"]["n_steps"], venv)
     ppo = dict(cfg["ppo"])
     ppo["learning_rate"] = learning_rate(ppo["learning_rate"])
     ckpt = latest_checkpoint(out) if resume else None
@@ -552,6 +556,13 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
             model = PPO.load(ckpt[1], env=norm, device="cpu")
         # a damaged file: pickle, zip and torch each raise their own kind of error
         except Exception as err:  # noqa: BLE001
+            if "space" in str(err).lower():  # SB3's and VecNormalize's space checks
+                raise ValueError(
+                    f"--resume: the checkpoint at {ckpt[0]} agent-steps does not fit the env "
+                    f"that {os.path.join(out, 'config.yaml')} describes ({type(err).__name__}: "
+                    f"{err}): that config is not the one the run trained with, and every "
+                    "checkpoint of the run would fail alike; put the run's config back, or "
+                    "train a new run into another --out") from None
             raise ValueError(f"--resume: the checkpoint at {ckpt[0]} agent-steps cannot be read "
                              f"({type(err).__name__}: {err}); remove {ckpt[1]} and {ckpt[2]} to "
                              "resume from the one before") from None

@@ -1,7 +1,8 @@
 """Parameter sharing across sizes: each shipped policy and its baseline at other n_agents, 20
 seeds each (docs/RESULTS.md). Writes ``--out`` (default ``docs/results/learned/transfer.json``),
 refused if it exists unless ``--overwrite``, checked before the minutes of work and written
-whole (strict JSON).
+whole (strict JSON) at the end; each row's figures go to stderr as it finishes (an interrupted
+run writes nothing).
 
     python docs/results/learned/transfer.py --out runs/transfer.json
 """
@@ -41,7 +42,7 @@ def measure() -> dict:
                 s = evaluate(sc, pol, range(20), overrides=o, record=False).summary
                 row[label] = {k: s[k] for k in FIELDS}
             out[f"{name} n={cfg.n_agents}"] = row
-            print(name, cfg.n_agents, json.dumps(row), flush=True)
+            print(name, cfg.n_agents, json.dumps(row), file=sys.stderr, flush=True)
     return out
 
 
@@ -55,9 +56,17 @@ def main(argv=None) -> int:
     except OutputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    write_atomic(args.out, strict_json(measure(), indent=1))
+    try:
+        rows = measure()
+    except KeyboardInterrupt:
+        print(f"interrupted: {args.out} not written", file=sys.stderr)
+        return 130
+    write_atomic(args.out, strict_json(rows, indent=1))
+    print(f"wrote {args.out}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from baselines.cli import run_main
+
+    sys.exit(run_main(main))
