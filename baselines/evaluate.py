@@ -50,7 +50,13 @@ from .base import Policy, PolicyInputError
 from .cli import reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, padded, summarize
-from .output import OutputError, file_sha256, prepare_out_dir, safe_component  # noqa: F401
+from .output import (  # noqa: F401
+    OutputError,
+    file_sha256,
+    prepare_out_dir,
+    releases_out_locks,
+    safe_component,
+)
 from .report import (
     NotApplicable,
     markdown_table,
@@ -209,6 +215,7 @@ class EvalResult:
             raise ValueError("gif: no episode poses recorded (record=True, keep_poses >= 1)")
         return plots.write_gif(first.positions, first.rotations, self.cfg, path, **kwargs)
 
+    @releases_out_locks
     def save(self, out: str, *, plots: bool = True, gif: bool = False,
              overwrite: bool = False) -> list:
         """``run.json``, ``summary.json``, ``episodes.csv``, ``series.npz`` (if recorded), plots
@@ -382,6 +389,7 @@ def checked_seeds(seeds, *, sized: bool = False):
     return seeds
 
 
+@releases_out_locks
 def evaluate(scenario: str, policy, seeds, *, overrides: dict | None = None,
              gains: dict | None = None, record: bool = True, keep_poses: int = 1,
              progress: bool = False, label: str | None = None, out: str | None = None,
@@ -545,6 +553,7 @@ def policy_names() -> list:
 
 
 # ---------------------------------------------------------------------- tables
+@releases_out_locks
 def results_table(scenarios=None, policies=None, *, episodes: int = 50, seed: int = 0,
                   overrides: dict | None = None, gains: dict | None = None,
                   out: str | None = None, plots: bool = True, gif: bool = False,

@@ -10,6 +10,10 @@ CLIs.
   refuses a directory holding anything but an earlier run of that tool, then deletes that run.
 - :func:`append_csv_row` adds one row and flushes it, so an interrupted run keeps every finished
   row; :func:`read_csv_rows` reads them back for a resume, dropping a torn last line.
+- :func:`prepare_out_dir` also locks the directory (``flock``), so that a second process
+  writing into it is refused instead of mixing its files with the first's; the lock holds until
+  the function decorated with :func:`releases_out_locks` that took it returns, or the process
+  ends, however it ends.
 - :func:`safe_component` turns a name (a policy's, a scenario's) into one path component that
   cannot leave its parent directory.
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import fnmatch
+import functools
 import hashlib
 import json
 import os
@@ -29,6 +34,53 @@ class OutputError(ValueError):
     """The output directory cannot take this run (the CLI prints it as one line, exit 2)."""
 
 
+#: the output directories this process holds locked: real path -> open descriptor
+_LOCKED: dict = {}
+
+
+def lock_out_dir(path: str) -> None:
+    """Lock the directory ``path`` for this process (``flock`` on a descriptor of it, which the
+    system drops when the process ends, a kill included); ``OutputError`` if another process
+    holds it. Again for a directory this process holds: nothing. Where ``fcntl`` is missing
+    (Windows), or the file system takes no ``flock``: nothing, the run goes on unlocked."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    key = os.path.realpath(path)
+    if key in _LOCKED:
+        return
+    try:
+        fd = os.open(key, os.O_RDONLY)
+    except OSError:  # a directory this user may write but not read: no lock
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise OutputError(f"output directory {path!r} is in use by another run (a process holds "
+                          "its lock); wait for that run to end, or choose another "
+                          "directory") from None
+    except OSError:  # a file system without flock (some network ones): no lock
+        os.close(fd)
+        return
+    _LOCKED[key] = fd
+
+
+def releases_out_locks(func):
+    """``func`` releases the output directory locks taken while it runs when it returns or
+    raises (those taken before stay)."""
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        before = set(_LOCKED)
+        try:
+            return func(*args, **kwargs)
+        finally:
+            for key in set(_LOCKED) - before:
+                os.close(_LOCKED.pop(key))
+    return wrapper
+
+
 def check_out_file(path: str, overwrite: bool, flag: str = "--out") -> None:
     """Refuse the one-file output ``path`` before any work (``OutputError``, one line naming
     ``flag``): a directory, an existing file without ``overwrite``, or a folder that cannot be
@@ -38,17 +90,20 @@ def check_out_file(path: str, overwrite: bool, flag: str = "--out") -> None:
     if os.path.lexists(path) and not overwrite:
         raise OutputError(f"{flag} {path!r} exists; give --overwrite to replace it, or another "
                           f"{flag}")
-    prepare_out_dir(os.path.dirname(os.path.abspath(path)), resume=True)  # created, writable
+    # created, writable; not locked: other tools' files may share the folder
+    prepare_out_dir(os.path.dirname(os.path.abspath(path)), resume=True, lock=False)
 
 
 def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
-                    patterns: tuple = (), depth: int = 0) -> str:
+                    patterns: tuple = (), depth: int = 0, lock: bool = True) -> str:
     """Check (and create) the output directory ``path`` before a run; returns ``path``.
 
     ``patterns`` are the shell patterns (``fnmatch``) of the files the tool writes, looked for
     in ``path`` and in its subdirectories down to ``depth`` levels; ``overwrite`` deletes exactly
     those (then the subdirectories it leaves empty). ``OutputError`` if ``path`` is a file, cannot
-    be created or written, or is not empty while neither ``overwrite`` nor ``resume`` is given.
+    be created or written, is not empty while neither ``overwrite`` nor ``resume`` is given,
+    or (``lock``) is locked by another process (:func:`lock_out_dir`, taken before anything in
+    it is deleted).
     """
     if overwrite and resume:
         raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
@@ -64,6 +119,8 @@ def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
     except OSError as err:
         raise OutputError(f"output directory {path!r} cannot be written: "
                           f"{err.strerror or err}") from None
+    if lock:
+        lock_out_dir(path)
     entries = sorted(os.listdir(path))
     if entries and overwrite:
         _clear(path, patterns, depth)

@@ -116,7 +116,7 @@ def check_out(out: Path, overwrite: bool) -> None:
             if not overwrite:
                 raise ValueError(f"--out {str(out)!r} exists; give --overwrite to replace it, "
                                  "or choose another path")
-        prepare_out_dir(str(folder), resume=True)  # writable (it exists: nothing is created)
+        prepare_out_dir(str(folder), resume=True, lock=False)  # writable (it exists)
     except OutputError as err:
         raise ValueError(f"--out {str(out)!r}: {err}") from None
     except OSError as err:  # e.g. a folder that cannot be searched

@@ -1141,3 +1141,36 @@ def test_a_damaged_row_or_truncated_series_stops_a_resume_naming_the_file(tmp_pa
     series.write_bytes(series.read_bytes()[:50])
     with pytest.raises(ev.OutputError, match="seed_1.npz.*cannot be read"):
         ev.evaluate("sync", "toward", range(3), resume=True, **kw)
+
+
+def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_ends_with_it(
+        tmp_path, capsys):
+    """An output directory is locked (flock) while a run writes into it: another process's
+    run is refused with nothing written (evaluate, and train before any work), and the lock is
+    released when the run returns."""
+    from baselines.output import _LOCKED
+    from training.train import main as train_main
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time\n"
+         "fd = os.open(sys.argv[1], os.O_RDONLY)\nfcntl.flock(fd, fcntl.LOCK_EX)\n"
+         "print('held', flush=True)\ntime.sleep(120)\n", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    args = ["--scenario", "sync", "--policy", "passivity", "--episodes", "1", "--out", str(out),
+            "--override", "max_steps=5", "--quiet", "--no-plots"]
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert ev.main(args) == 2
+        assert "is in use by another run" in capsys.readouterr().err
+        assert train_main(["--scenario", "sync", "--out", str(out), "--timesteps", "64",
+                           "--no-progress"]) == 2
+        assert "is in use by another run" in capsys.readouterr().err
+        assert os.listdir(out) == []
+    finally:
+        holder.kill()
+        holder.wait()
+    assert ev.main(args) == 0 and (out / "episodes.csv").exists()
+    assert os.path.realpath(out) not in _LOCKED  # released when the run returned
+    assert ev.main(args[:-2] + ["--resume", "--quiet", "--no-plots"]) == 0  # this process again

@@ -41,6 +41,8 @@ import sys
 
 import numpy as np
 
+from baselines.output import releases_out_locks
+
 from .shipped import _RUNS, shipped_meta, shipped_policies
 
 COLUMNS = (
@@ -390,6 +392,7 @@ def main(argv=None) -> int:
         return 130
 
 
+@releases_out_locks
 def run(args) -> int:
     """:func:`main` on parsed ``args``; returns the exit status."""
     from .shipped import extra_runs, run_folders

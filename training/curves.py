@@ -213,7 +213,7 @@ def main(argv=None) -> int:
             if os.path.exists(args.out) and not os.path.isdir(args.out):
                 raise OutputError(f"--out {args.out!r} is a file; expected a directory")
             check_targets(args.out, [j[3] for j in jobs], args.overwrite)
-            prepare_out_dir(args.out, resume=True)  # created if missing, writable; kept as is
+            prepare_out_dir(args.out, resume=True, lock=False)  # created, writable; kept as is
         except (CurveError, OutputError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

@@ -30,6 +30,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
+from baselines.output import releases_out_locks
+
 from .config import dump, load_config, parse_value
 
 ENV_NAME = "rigid_body_sync_gym_vec"
@@ -214,6 +216,7 @@ def _set_log_std(algo, value: float) -> None:
                                        inference_only=True)
 
 
+@releases_out_locks
 def train(cfg: dict, out: str, *, env_runners: int = 1, ray_address: str | None = None,
           resume: bool = False, overwrite: bool = False, command: str | None = None,
           verbose: bool = True) -> dict:

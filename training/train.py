@@ -44,6 +44,8 @@ import warnings
 
 import numpy as np
 
+from baselines.output import releases_out_locks
+
 from .config import (
     RULES,
     RUN_MARK,
@@ -511,6 +513,7 @@ def minibatch_note(n_steps: int, slots: int, batch_size: int, n_agents: int) -> 
                            f" (--set ppo.batch_size={div}, a factor of {rollout}, avoids this)"))
 
 
+@releases_out_locks
 def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
           progress_bar: bool = True, verbose: int = 0, command: str | None = None,
           given=None) -> dict:
