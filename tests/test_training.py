@@ -1111,3 +1111,35 @@ def test_a_run_named_like_an_n_agents_folder_is_refused_with_that_count(tiny_run
                          "--out", str(tmp_path / "cmp")]) == 2
     assert "would share its folder with the tables at n_agents = 6" in capsys.readouterr().err
     assert not (tmp_path / "cmp").exists()
+
+
+def test_a_run_killed_between_checkpoints_keeps_its_segment_up_to_the_last_one(tmp_path,
+                                                                              monkeypatch):
+    """train_info.json records the segment at each checkpoint (as interrupted there), so a run
+    that dies without its Ctrl-C handler (here: the second checkpoint's save fails; a SIGKILL
+    alike) keeps its command and steps, and a resume adds its own segment after them."""
+    import training.train as tt
+
+    out = tmp_path / "killed"
+    real, calls = tt.save_checkpoint, []
+
+    def dies_at_the_second(path, model):
+        calls.append(model.num_timesteps)
+        if len(calls) == 2:
+            raise RuntimeError("killed")
+        real(path, model)
+
+    monkeypatch.setattr(tt, "save_checkpoint", dies_at_the_second)
+    with pytest.raises(RuntimeError, match="killed"):
+        train_main(["--scenario", "sync", "--out", str(out), "--timesteps", "4096",
+                    "--override", "max_steps=40"] + TINY)
+    monkeypatch.setattr(tt, "save_checkpoint", real)
+    info = json.loads((out / "train_info.json").read_text())
+    (seg,) = info["segments"]
+    assert seg["from_timesteps"] == 0 and seg["to_timesteps"] == calls[0] == info["timesteps"]
+    assert seg["interrupted"] is True and "--timesteps 4096" in seg["command"]
+    assert train_main(["--scenario", "sync", "--out", str(out), "--resume"] + TINY) == 0
+    info = json.loads((out / "train_info.json").read_text())
+    first, second = info["segments"]
+    assert first == seg and second["from_timesteps"] == calls[0]
+    assert second["to_timesteps"] == info["timesteps"] >= 4096 and "interrupted" not in second

@@ -24,7 +24,9 @@ newest checkpoint, with the run's own ``config.yaml``, refused if edited since i
 Ctrl-C stops training at the next env step (a second one at once) and keeps what was trained: a
 checkpoint at that step (the rollout in progress, not yet trained on, is dropped) and its segment
 of ``train_info.json`` (marked ``interrupted``), which a ``--resume`` continues; a resume with
-nothing left to train writes the final files from the newest checkpoint.
+nothing left to train writes the final files from the newest checkpoint. The segment is also
+recorded at each checkpoint, as interrupted there, so a run killed outright keeps it up to the
+checkpoint a resume goes on from.
 Every setting is checked (:data:`training.config.RULES`, then against the env and this machine,
 the rollout buffer's memory included) before ``--out`` is made or cleared.
 
@@ -369,9 +371,10 @@ class _StopOnCtrlC:
 
 
 def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=None,
-                   wall0: float = 0.0, stop=None):
+                   wall0: float = 0.0, stop=None, on_checkpoint=None):
     """The training callback (built here: SB3's ``BaseCallback`` needs torch); ``wall_s`` of
-    the curve counts from ``wall0`` (a resumed run's wall time so far)."""
+    the curve counts from ``wall0`` (a resumed run's wall time so far); ``on_checkpoint(steps)``
+    after each checkpoint is saved."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class TrainingCallback(BaseCallback):
@@ -417,6 +420,8 @@ def _make_callback(out: str, checkpoint_every: int, t_start: float, max_minutes=
 
         def save_checkpoint(self) -> None:
             save_checkpoint(out, self.model)
+            if on_checkpoint is not None:
+                on_checkpoint(self.model.num_timesteps)
 
         def _on_rollout_end(self) -> None:
             eps = self.episodes
@@ -589,7 +594,15 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     start = model.num_timesteps
     remaining = max(cfg["timesteps"] - start, 0)
     stop = _StopOnCtrlC()
-    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0, stop)
+    before = _read_info(out)  # the earlier segments, which this one's records add to
+
+    def record(end, interrupted=False):
+        return _train_info(cfg, before, command, start, end, time.time() - t0, interrupted)
+
+    # at each checkpoint this segment is recorded as ending there (interrupted), so that a run
+    # killed outright keeps it; the end of the segment, or Ctrl-C, replaces the record
+    callback = _make_callback(out, cfg["checkpoint_every"], t0, cfg["max_minutes"], wall0, stop,
+                              lambda steps: write_info(out, record(steps, interrupted=True)))
     callbacks = [callback, _rollout_progress_bar(model.n_steps * venv.num_envs)] \
         if progress_bar else callback
     try:
@@ -607,8 +620,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
         # on, is dropped by a resume's fresh rollouts), and this segment in train_info.json
         if model.num_timesteps > start:
             save_checkpoint(out, model)
-            write_info(out, _train_info(cfg, out, command, start, model.num_timesteps,
-                                        time.time() - t0, interrupted=True))
+            write_info(out, record(model.num_timesteps, interrupted=True))
         raise
     wall = time.time() - t0
     save_checkpoint(out, model)
@@ -616,7 +628,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     norm.save(os.path.join(out, "vecnormalize.pkl"))
     export_policy(model, norm, policy_meta(cfg, venv, model.num_timesteps),
                   os.path.join(out, "policy.npz"), overwrite=True)
-    info = _train_info(cfg, out, command, start, model.num_timesteps, wall)
+    info = _train_info(cfg, before, command, start, model.num_timesteps, wall)
     info["eval_seeds"] = cfg["eval_seeds"]
     info["stopped_by_max_minutes"] = bool(callback.stopped_early)
     write_info(out, info)  # before the evaluation: a failure there must not lose the record
@@ -662,16 +674,22 @@ def finished_run(out: str, cfg: dict):
     return info
 
 
-def _train_info(cfg, out, command, start, end, wall, interrupted=False) -> dict:
+def _read_info(out: str) -> dict:
+    """``out/train_info.json`` as written (checked by :func:`check_run_records`), or ``{}``."""
+    path = os.path.join(out, "train_info.json")
+    if not os.path.exists(path):
+        return {}
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def _train_info(cfg, prev, command, start, end, wall, interrupted=False) -> dict:
+    """The run's record: the segments of ``prev`` (its record before this segment) and this
+    one, from ``start`` to ``end`` agent-steps in ``wall`` seconds."""
     import numba
     import stable_baselines3
     import torch
 
-    prev = {}
-    path = os.path.join(out, "train_info.json")
-    if os.path.exists(path):  # a resumed run adds to the earlier segments
-        with open(path, encoding="utf-8") as f:
-            prev = json.load(f)
     segments = prev.get("segments", []) + [{
         "command": command, "from_timesteps": int(start), "to_timesteps": int(end),
         "wall_s": round(wall, 1), "agent_steps_per_s": round((end - start) / max(wall, 1e-9)),
