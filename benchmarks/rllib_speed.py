@@ -107,7 +107,7 @@ def main(argv=None) -> int:
                      f"{vec[runners] / pz:.1f}x"))
     print(f"\nRLlib {ray.__version__} env-runner sampling, scenario sync ({n} bodies), "
           f"explore=True")
-    print(f"| path | env runners | agent-steps/s | vs ParallelPettingZooEnv |")
+    print("| path | env runners | agent-steps/s | vs ParallelPettingZooEnv |")
     print("|---|---:|---:|---:|")
     for name, r, rate, ratio in rows:
         print(f"| {name} | {r} | {rate:,.0f} | {ratio} |")

@@ -250,6 +250,13 @@ def main(argv=None) -> None:
     ap.add_argument("--no-peers", "--no-mpe", action="store_true",
                     help="skip mpe2 and VMAS (no ratios)")
     args = ap.parse_args(argv)
+    # before any timing: a bad count would fail minutes in, in the middle of a table
+    for flag, values, lo in (("--sizes", args.sizes, 2), ("--scale", args.scale, 2),
+                             ("--batch", [args.batch], 1), ("--envs", [args.envs], 0),
+                             ("--repeats", [] if args.repeats is None else [args.repeats], 1)):
+        bad = [v for v in values if v < lo]
+        if bad:
+            ap.error(f"{flag}: expected integers >= {lo}, got {bad[0]}")
     repeats = args.repeats or (3 if args.quick else 7)
     div = 4 if args.quick else 1
     import numba

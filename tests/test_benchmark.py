@@ -90,3 +90,18 @@ def test_the_rllib_benchmark_without_ray_names_the_extra_in_one_line(monkeypatch
     err = capsys.readouterr().err
     assert err.startswith("error: this benchmark needs 'ray'") and "[rllib]" in err
     assert err.count("\n") == 1
+
+
+def test_bad_counts_are_refused_before_any_timing(capsys):
+    import pytest
+
+    bench = _load()
+    for argv, says in ((["--sizes", "1"], "--sizes: expected integers >= 2, got 1"),
+                       (["--scale", "10", "0"], "--scale: expected integers >= 2, got 0"),
+                       (["--envs", "-1"], "--envs: expected integers >= 0, got -1"),
+                       (["--repeats", "0"], "--repeats: expected integers >= 1, got 0"),
+                       (["--batch", "0"], "--batch: expected integers >= 1, got 0")):
+        with pytest.raises(SystemExit) as exc:
+            bench.main(argv)
+        err = capsys.readouterr()
+        assert exc.value.code == 2 and says in err.err and err.out == "", (argv, err)

@@ -1143,3 +1143,21 @@ def test_a_run_killed_between_checkpoints_keeps_its_segment_up_to_the_last_one(t
     first, second = info["segments"]
     assert first == seg and second["from_timesteps"] == calls[0]
     assert second["to_timesteps"] == info["timesteps"] >= 4096 and "interrupted" not in second
+
+
+def test_overwrite_clears_an_rllib_runs_checkpoint_folders_whole(tiny_run, tmp_path):
+    """RLlib saves each checkpoint as a folder of its own files (checkpoints/ts_<N>/,
+    checkpoints/final/), nested deeper than SB3's: --overwrite removes them whole, not only the
+    file names it knows, so that none is left to mix with the new run's."""
+    from baselines.output import releases_out_locks
+    from training.train import prepare_out
+
+    run = tmp_path / "rl"
+    shutil.copytree(tiny_run, run)
+    for tag in ("ts_4096", "final"):
+        deep = run / "checkpoints" / tag / "learner_group" / "learner" / "rl_module"
+        deep.mkdir(parents=True)
+        (deep / "module_state.pkl").write_bytes(b"x")
+        (run / "checkpoints" / tag / "rllib_checkpoint.json").write_text("{}")
+    releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
+    assert os.listdir(run) == []

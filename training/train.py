@@ -26,7 +26,9 @@ checkpoint at that step (the rollout in progress, not yet trained on, is dropped
 of ``train_info.json`` (marked ``interrupted``), which a ``--resume`` continues; a resume with
 nothing left to train writes the final files from the newest checkpoint. The segment is also
 recorded at each checkpoint, as interrupted there, so a run killed outright keeps it up to the
-checkpoint a resume goes on from.
+checkpoint a resume goes on from. A resume is not the straight run: SB3 seeds the envs again
+when it loads the model, so each env's stream of starts begins anew from ``seed + e`` (the same
+training seeds, none of the evaluation's), and the rollout cut by the stop is not trained on.
 Every setting is checked (:data:`training.config.RULES`, then against the env and this machine,
 the rollout buffer's memory included) before ``--out`` is made or cleared.
 
@@ -40,6 +42,8 @@ import json
 import math
 import os
 import platform
+import re
+import shutil
 import sys
 import time
 import warnings
@@ -74,7 +78,7 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
     """Check ``out`` before any work (:func:`baselines.output.prepare_out_dir`): a directory
     (created), empty, unless ``resume`` (must hold a run) or ``overwrite`` (this tool's files
     in it are removed; a folder holding anything else is refused)."""
-    from baselines.output import prepare_out_dir
+    from baselines.output import lock_out_dir, prepare_out_dir
 
     if resume and not overwrite and not os.path.exists(os.path.join(out, "config.yaml")):
         raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
@@ -88,6 +92,15 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
             raise ValueError(f"--overwrite: {out!r} holds no run this tool wrote (no config.yaml "
                              f"beginning {RUN_MARK!r}), so its files may be yours; choose "
                              "another --out, or remove them yourself")
+        # an RLlib run's checkpoints are folders of RLlib's own files, at any depth: each goes
+        # whole (the patterns below know only SB3's)
+        lock_out_dir(out)
+        folder = os.path.join(out, "checkpoints")
+        if os.path.isdir(folder) and not os.path.islink(folder):
+            for entry in os.scandir(folder):
+                if entry.is_dir(follow_symlinks=False) and (
+                        re.fullmatch(r"ts_[0-9]+", entry.name) or entry.name == "final"):
+                    shutil.rmtree(entry.path)
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
