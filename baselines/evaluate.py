@@ -772,6 +772,7 @@ def _usage_error(args) -> str | None:
     return None
 
 
+@releases_out_locks  # one lock over the run and its save: none between them
 def main(argv=None) -> int:
     from .output import plots_need
 

@@ -28,28 +28,33 @@ import os
 import re
 import secrets
 import tempfile
+import threading
 
 
 class OutputError(ValueError):
     """The output directory cannot take this run (the CLI prints it as one line, exit 2)."""
 
 
-#: the output directories this process holds locked: real path -> open descriptor
+#: the output directories this process holds locked: real path -> (open descriptor, the
+#: thread that took the lock)
 _LOCKED: dict = {}
+_GUARD = threading.Lock()  # over _LOCKED's changes and reads
 
 
 def lock_out_dir(path: str) -> None:
     """Lock the directory ``path`` for this process (``flock`` on a descriptor of it, which the
     system drops when the process ends, a kill included); ``OutputError`` if another process
-    holds it. Again for a directory this process holds: nothing. Where ``fcntl`` is missing
+    holds it. Again for a directory this process already holds (from any thread): nothing, so
+    threads of one process writing one directory are not kept apart. Where ``fcntl`` is missing
     (Windows), or the file system takes no ``flock``: nothing, the run goes on unlocked."""
     try:
         import fcntl
     except ImportError:
         return
     key = os.path.realpath(path)
-    if key in _LOCKED:
-        return
+    with _GUARD:
+        if key in _LOCKED:
+            return
     try:
         fd = os.open(key, os.O_RDONLY)
     except OSError:  # a directory this user may write but not read: no lock
@@ -64,20 +69,25 @@ def lock_out_dir(path: str) -> None:
     except OSError:  # a file system without flock (some network ones): no lock
         os.close(fd)
         return
-    _LOCKED[key] = fd
+    with _GUARD:
+        _LOCKED[key] = (fd, threading.get_ident())
 
 
 def releases_out_locks(func):
-    """``func`` releases the output directory locks taken while it runs when it returns or
-    raises (those taken before stay)."""
+    """``func`` releases the output directory locks its thread took while it ran when it
+    returns or raises (those taken before, or by other threads, stay)."""
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        before = set(_LOCKED)
+        with _GUARD:
+            before = set(_LOCKED)
         try:
             return func(*args, **kwargs)
         finally:
-            for key in set(_LOCKED) - before:
-                os.close(_LOCKED.pop(key))
+            me = threading.get_ident()
+            with _GUARD:
+                for key in set(_LOCKED) - before:
+                    if _LOCKED[key][1] == me:
+                        os.close(_LOCKED.pop(key)[0])
     return wrapper
 
 

@@ -2,13 +2,16 @@
 
 .ci/run runs the suite a second time in the rllib venv, whose Ray pins an older Gymnasium; the
 files marked here are skipped there when numpy, scipy and numba are the same versions in both
-venvs. A file is ``gym_free`` when every import in it, at module level or inside a test, is of
-the standard library (less ``subprocess`` and ``importlib``, which could run or load anything,
-and with no ``exec`` or ``eval``),
-numpy, scipy, numba, pytest, or the array core and config (``envs.core``, ``envs.config``,
-``envs.scenarios``, ``envs.graph`` and the names ``envs`` itself exports besides the adapter),
-none of which imports Gymnasium or PettingZoo (tests/test_layering.py). Read from the file's
-syntax tree, so a test that adds another import takes its file out by itself.
+venvs (numpy, scipy, numba and llvmlite). A file is ``gym_free`` when every import in it, at
+module level or inside a test, is of the standard library (less ``subprocess``, ``importlib``,
+``runpy`` and ``multiprocessing``, which could run or load anything), numpy, scipy, numba,
+pytest, or the array core and config (``envs.core``, ``envs.config``, ``envs.scenarios``,
+``envs.graph`` and the names ``envs`` itself exports besides the adapter), none of which imports
+Gymnasium or PettingZoo (tests/test_layering.py); and when it calls no ``exec``, ``eval``,
+``compile``, ``__import__``, ``importorskip``, ``import_module`` or ``os.system``/``popen``/
+``exec*``/``spawn*``, and reads no other attribute of ``envs`` (``envs.rigid_body_sync_v0``
+loads the adapter without an import statement). Read from the file's syntax tree, so a test
+that adds another import takes its file out by itself.
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ _FROM_ENVS = {"Config", "Graph", "ObservationLayout", "SCENARIOS", "make_config"
               "config", "scenarios", "graph"}
 _RUNS_ANYTHING = {"subprocess", "importlib", "runpy", "multiprocessing"}
 _RUNS_CODE = {"__import__", "exec", "eval", "compile"}
+#: attribute calls that import or run code: pytest.importorskip, importlib's, os's
+_RUNS_ATTR = {"importorskip", "import_module", "system", "popen", "startfile"}
 
 
 def _module_ok(name: str) -> bool:
@@ -54,6 +59,12 @@ def gym_free(path: str) -> bool:
                 return False
         elif isinstance(node, ast.Call) and getattr(node.func, "id", None) in _RUNS_CODE:
             return False
+        elif isinstance(node, ast.Attribute):
+            if node.attr in _RUNS_ATTR or node.attr.startswith(("exec", "spawn")):
+                return False
+            if isinstance(node.value, ast.Name) and node.value.id == "envs" and \
+                    node.attr not in _FROM_ENVS:
+                return False
     return True
 
 

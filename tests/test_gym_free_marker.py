@@ -23,6 +23,10 @@ _NOT_FREE = [
     "def test_x():\n    exec('import gymnasium')\n",
     "def test_x():\n    __import__('pettingzoo')\n",
     "from .helpers import thing\n",
+    "import pytest\ngym = pytest.importorskip('gymnasium')\n",
+    "import envs.core\ndef test_x():\n    envs.rigid_body_sync_v0.parallel_env()\n",
+    "import os\ndef test_x():\n    os.system('python -c 1')\n",
+    "import os\ndef test_x():\n    os.execv('/bin/true', [])\n",
 ]
 
 

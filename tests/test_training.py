@@ -998,6 +998,14 @@ def test_a_run_whose_config_was_edited_is_refused_by_resume_export_and_compare(
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"{path} was edited after the run wrote it" in err, err
     assert _files(run) == before and not (tmp_path / "p.npz").exists()
+    # the same file with CRLF line ends (git's autocrlf) is the same settings; edited, refused
+    crlf = tmp_path / "crlf.yaml"
+    crlf.write_bytes(open(os.path.join(tiny_run, "config.yaml"), "rb").read().replace(
+        b"\n", b"\r\n"))
+    assert tc.load_run_config(str(crlf))["seed"] == seed
+    crlf.write_bytes(crlf.read_bytes().replace(f"seed: {seed}".encode(), b"seed: 500"))
+    with pytest.raises(ValueError, match="was edited after the run wrote it"):
+        tc.load_run_config(str(crlf))
 
 
 def test_a_resume_whose_config_no_longer_fits_its_checkpoints_says_so(tiny_run, tmp_path,
@@ -1057,6 +1065,13 @@ def test_compare_refuses_a_run_folder_whose_policy_file_is_another_runs(tiny_run
     assert compare.main(["--run", str(run), "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "its policy.npz was trained with seed 2, but the config.yaml beside it says" in err
+    meta.update(seed=json.loads(str(np.load(tiny_run + "/policy.npz")["meta"]))["seed"],
+                num_envs=3)
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(run / "policy.npz", **arrays)
+    assert compare.main(["--run", str(run), "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "its policy.npz was trained with num_envs 3, but the config.yaml beside it says 2" in err
     named = tmp_path / "results.md"
     shutil.copytree(tiny_run, named)
     assert compare.main(["--run", str(named), "--episodes", "1", "--quiet", "--out",
@@ -1159,5 +1174,9 @@ def test_overwrite_clears_an_rllib_runs_checkpoint_folders_whole(tiny_run, tmp_p
         deep.mkdir(parents=True)
         (deep / "module_state.pkl").write_bytes(b"x")
         (run / "checkpoints" / tag / "rllib_checkpoint.json").write_text("{}")
+    before = _files(run)
+    with pytest.raises(ValueError, match="not both"):  # refused before anything is deleted
+        releases_out_locks(prepare_out)(str(run), resume=True, overwrite=True)
+    assert _files(run) == before
     releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
     assert os.listdir(run) == []

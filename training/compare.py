@@ -401,7 +401,7 @@ def run(args) -> int:
         runs = run_folders(args.run)
         for name, folder in runs.items():
             # its tables go to OUT/<name>/: not one of this tool's own top-level files
-            if name in TOP_FILES:
+            if name.lower() in TOP_FILES:  # (a case-blind file system has one of each)
                 raise ValueError(f"--run {folder!r}: the name {name!r} is taken by this tool's "
                                  f"own OUT/{name}; rename the folder")
     except ValueError as err:

@@ -382,8 +382,9 @@ def load_run_config(path: str) -> dict:
             body = f.read()
     except (OSError, UnicodeDecodeError):
         return load_config(path)  # which names the file and why it cannot be read
-    if head[0].rstrip("\n") == RUN_MARK and head[1].startswith(DIGEST_MARK):
-        if head[1][len(DIGEST_MARK):].strip() != _digest(body):
+    # line ends as written, or turned into CRLF (git's autocrlf): the same settings
+    if head[0].rstrip("\r\n") == RUN_MARK and head[1].startswith(DIGEST_MARK):
+        if head[1][len(DIGEST_MARK):].strip() != _digest(body.replace("\r\n", "\n")):
             raise ValueError(f"{path} was edited after the run wrote it (its settings no longer "
                              "match the digest on its second line): the run's model was trained "
                              "with the settings as written. Put the file back as it was, or "

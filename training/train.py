@@ -78,8 +78,10 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
     """Check ``out`` before any work (:func:`baselines.output.prepare_out_dir`): a directory
     (created), empty, unless ``resume`` (must hold a run) or ``overwrite`` (this tool's files
     in it are removed; a folder holding anything else is refused)."""
-    from baselines.output import lock_out_dir, prepare_out_dir
+    from baselines.output import OutputError, lock_out_dir, prepare_out_dir
 
+    if overwrite and resume:  # before anything below deletes
+        raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
     if resume and not overwrite and not os.path.exists(os.path.join(out, "config.yaml")):
         raise ValueError(f"--resume: {out!r} holds no training run (no config.yaml)")
     if overwrite and os.path.isdir(out) and os.listdir(out):
@@ -239,18 +241,20 @@ def check_run_records(out: str) -> None:
                                  "number") from None
 
 
-def check_env_config(cfg: dict) -> None:
+def check_env_config(cfg: dict, backend: str = "sb3") -> None:
     """``KeyError``/``ValueError`` naming the key if ``cfg`` does not fit its env or this machine:
-    the env config (scenario and overrides), ``env_threads`` (at most numba's thread count), and
-    the ``residual``/``baseline`` policies and ``safety_filter`` built on the env. Called before
+    the env config (scenario and overrides), ``env_threads`` (at most numba's thread count), for
+    ``backend`` sb3 the rollout buffer's memory (:func:`check_rollout_memory`), and the
+    ``residual``/``baseline`` policies and ``safety_filter`` built on the env. Called before
     ``--out`` is made, so a bad setting leaves nothing behind."""
     from envs.core.batch import BatchSim, thread_count
     from envs.scenarios import make_config
 
     env_cfg = make_config(cfg["scenario"], **cfg["overrides"])
-    probe = BatchSim(env_cfg, 1)  # its observation and action sizes (allocates, no compile)
-    check_rollout_memory(cfg["ppo"]["n_steps"], cfg["num_envs"] * env_cfg.n_agents,
-                         probe.layout.size, int(probe.action_model.sizes[0]))
+    if backend == "sb3":  # SB3's rollout buffer (RLlib sizes its batches otherwise)
+        probe = BatchSim(env_cfg, 1)  # its observation and action sizes (no compile)
+        check_rollout_memory(cfg["ppo"]["n_steps"], cfg["num_envs"] * env_cfg.n_agents,
+                             probe.layout.size, int(probe.action_model.sizes[0]))
     thread_count(cfg["env_threads"],
                  "training config: env_threads (at most numba.config.NUMBA_NUM_THREADS)")
     if not (cfg["residual"] or cfg["baseline"] or cfg["safety_filter"]):
@@ -577,7 +581,9 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
             model = PPO.load(ckpt[1], env=norm, device="cpu")
         # a damaged file: pickle, zip and torch each raise their own kind of error
         except Exception as err:  # noqa: BLE001
-            if "space" in str(err).lower():  # SB3's and VecNormalize's space checks
+            why = str(err)
+            # SB3's check of the env's spaces against the model's, and VecNormalize's
+            if "spaces do not match" in why or "spaces must have the same shape" in why:
                 raise ValueError(
                     f"--resume: the checkpoint at {ckpt[0]} agent-steps does not fit the env "
                     f"that {os.path.join(out, 'config.yaml')} describes ({type(err).__name__}: "
@@ -812,7 +818,7 @@ def main(argv=None) -> int:
             refuse_given_changes(args.out, values, given)
         cfg = load_config(path, sets=args.set, overrides=overrides, **top)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
-        check_env_config(cfg)  # before either backend makes --out
+        check_env_config(cfg, args.backend)  # before either backend makes --out
         if args.backend == "rllib":
             from .rllib_train import train as train_rllib
 
