@@ -292,7 +292,12 @@ def resolve_policy(policy, env, gains: dict | None = None):
     if isinstance(policy, type):
         _refuse_abstract(spec, policy)  # before building: not "not applicable" from check_env
     if isinstance(policy, type) or (callable(policy) and not hasattr(policy, "act")):
-        built = policy(env, **gains)
+        try:
+            built = policy(env, **gains)
+        except TypeError as err:  # its own, or a callable that is no factory env -> policy
+            raise TypeError(f"evaluate: policy factory {_key(spec)!r} raised TypeError when "
+                            f"called as factory(env{', **gains' if gains else ''}): "
+                            f"{err}") from None
         if not callable(getattr(built, "act", None)):
             raise TypeError(f"evaluate: policy factory {_key(policy)!r} returned a "
                             f"{type(built).__name__}, not an object with act(observations, "

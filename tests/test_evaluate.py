@@ -839,6 +839,8 @@ _ABSTRACT = ("policy 'baselines.base:Policy' is abstract: baselines.base.Policy 
      "policy factory 'str' returned a str, not an object with act"),
     (["--scenario", "sync", "--policy", "builtins:str"], "returned a str"),
     (["--scenario", "sync", "--policy", ":x"], "policy ':x': expected 'pkg.module:attr'"),
+    (["--scenario", "sync", "--policy", "baselines.evaluate:main"],
+     "policy factory 'baselines.evaluate:main' raised TypeError when called as factory(env): "),
     (["--scenario", "sync", "--policy", "baselines.base:Policy"], _ABSTRACT),
     (["--table", "--scenario", "sync", "--policy", "baselines.base:Policy"], _ABSTRACT),
 ])
