@@ -12,8 +12,8 @@ CLIs.
   row; :func:`read_csv_rows` reads them back for a resume, dropping a torn last line.
 - :func:`prepare_out_dir` also locks the directory (``flock``), so that a second process
   writing into it is refused instead of mixing its files with the first's; the lock holds until
-  the function decorated with :func:`releases_out_locks` that took it returns, or the process
-  ends, however it ends.
+  the outermost call decorated with :func:`releases_out_locks` during which it was taken
+  returns, or the process ends, however it ends.
 - :func:`safe_component` turns a name (a policy's, a scenario's) into one path component that
   cannot leave its parent directory.
 """
@@ -73,21 +73,30 @@ def lock_out_dir(path: str) -> None:
         _LOCKED[key] = (fd, threading.get_ident())
 
 
+_DEPTH = threading.local()  # a thread's decorated calls in progress
+
+
 def releases_out_locks(func):
     """``func`` releases the output directory locks its thread took while it ran when it
-    returns or raises (those taken before, or by other threads, stay)."""
+    returns or raises, if it is the outermost such call of the thread: a CLI that runs, then
+    saves (each decorated too), holds its lock between them. Locks taken before, or by other
+    threads, stay."""
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        depth = getattr(_DEPTH, "n", 0)
         with _GUARD:
             before = set(_LOCKED)
+        _DEPTH.n = depth + 1
         try:
             return func(*args, **kwargs)
         finally:
-            me = threading.get_ident()
-            with _GUARD:
-                for key in set(_LOCKED) - before:
-                    if _LOCKED[key][1] == me:
-                        os.close(_LOCKED.pop(key)[0])
+            _DEPTH.n = depth
+            if depth == 0:
+                me = threading.get_ident()
+                with _GUARD:
+                    for key in set(_LOCKED) - before:
+                        if _LOCKED[key][1] == me:
+                            os.close(_LOCKED.pop(key)[0])
     return wrapper
 
 

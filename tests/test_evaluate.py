@@ -1173,6 +1173,16 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
     finally:
         holder.kill()
         holder.wait()
-    assert ev.main(args) == 0 and (out / "episodes.csv").exists()
+    held = []
+    save = ev.EvalResult.save
+
+    def save_checking_the_lock(self, path, **kwargs):
+        held.append(os.path.realpath(path) in _LOCKED)  # still held from the run before it
+        return save(self, path, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ev.EvalResult, "save", save_checking_the_lock)
+        assert ev.main(args) == 0 and (out / "episodes.csv").exists()
+    assert held == [True]
     assert os.path.realpath(out) not in _LOCKED  # released when the run returned
     assert ev.main(args[:-2] + ["--resume", "--quiet", "--no-plots"]) == 0  # this process again
