@@ -119,25 +119,10 @@ def time_vmas(scenario: str, num_envs: int, threads: int, steps: int, repeats: i
 
 
 def crowd_config(n: int):
-    """The ``crowd`` preset at ``n`` bodies. Above 4,096 bodies it is assembled around
-    ``make_config``, whose check of the formation offsets builds an n x n distance matrix."""
+    """The ``crowd`` preset at ``n`` bodies, with no horizon in the way of a timing."""
     from envs import make_config
 
-    if n <= 4096:
-        return make_config("crowd", n_agents=n, max_steps=10**9)
-    import dataclasses
-
-    from envs.core.graph import Graph
-
-    base = make_config("crowd", n_agents=16, max_steps=10**9)
-    cols = int(np.ceil(np.sqrt(n)))
-    idx = np.arange(n)
-    d = np.zeros((n, 3))
-    d[:, 0] = base.formation_spacing * (idx % cols)
-    d[:, 1] = base.formation_spacing * (idx // cols)
-    d[:, :2] -= d[:, :2].mean(axis=0)
-    return dataclasses.replace(base, n_agents=n, graph=Graph.named("grid", n),
-                               constraints=np.zeros(n, np.int64), offsets=d)
+    return make_config("crowd", n_agents=n, max_steps=10**9)
 
 
 def time_parallel_env(n: int, steps: int, repeats: int) -> float:

@@ -453,16 +453,8 @@ def test_n_nearby_is_capped_at_n_minus_1():
 def test_a_100000_body_env_resets_and_steps():
     """issue 8: 100,000 bodies (cell grid, sparse graph) reset and take one step; the state
     stays finite and every body senses its neighbours."""
-    import dataclasses
-
-    from envs.core.graph import Graph
-
     n = 100_000
-    small = make_config("crowd", n_agents=16)
-    # the crowd preset at 100,000 bodies, built around the config's all-pairs offset check
-    cfg = dataclasses.replace(small, n_agents=n, graph=Graph.named("grid", n),
-                              constraints=np.zeros(n, np.int64),
-                              offsets=_lattice_offsets(n, small.formation_spacing))
+    cfg = make_config("crowd", n_agents=n)  # validated in ~0.3 s: no n x n matrix on the way
     sim = BatchSim(cfg, 1, metrics_every=10)
     sim.reset(seeded_rng(0))
     assert not sim.hit.any() and np.isfinite(sim.V).all()
@@ -472,14 +464,25 @@ def test_a_100000_body_env_resets_and_steps():
     assert sim.t[0] == 1 and np.isfinite(sim.p).all() and np.isfinite(sim.obs).all()
 
 
-def _lattice_offsets(n, spacing):
-    cols = int(np.ceil(np.sqrt(n)))
-    idx = np.arange(n)
-    d = np.zeros((n, 3))
-    d[:, 0] = spacing * (idx % cols)
-    d[:, 1] = spacing * (idx // cols)
-    d[:, :2] -= d[:, :2].mean(axis=0)
-    return d
+@pytest.mark.parametrize("change, field", [
+    (dict(dt=-1.0), "dt"),
+    (dict(collision_radius=5.0), "avoidance_radius"),  # R <= r
+    (dict(n_agents=3), "graph"),  # a 16-body graph for 3 bodies
+    (dict(u_cap=float("nan")), "u_cap"),
+])
+def test_a_config_that_skipped_validation_is_validated_by_batchsim(change, field):
+    """``dataclasses.replace`` builds a Config without ``build_config``'s checks; BatchSim
+    validates it before any kernel sees it, naming the field, and keeps validated ones as given."""
+    import dataclasses
+
+    good = make_config("crowd")
+    assert BatchSim(good, 1).cfg is good
+    with pytest.raises(ValueError, match=f"config field '{field}'"):
+        BatchSim(dataclasses.replace(good, **change), 1)
+    same = BatchSim(dataclasses.replace(good), 1).cfg  # unchanged fields: validated, equal
+    assert same is not good and same.to_dict() == good.to_dict()
+    with pytest.raises(TypeError, match="must be an envs.config.Config"):
+        BatchSim(good.to_dict(), 1)
 
 
 def test_every_core_kernel_releases_the_gil():

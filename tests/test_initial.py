@@ -288,9 +288,8 @@ def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
     msg = lattice_sites(cfg)
     assert isinstance(msg, str) and "init_center" in msg and "obstacles" in msg
     assert f"within {SITE_LIMIT} sites" in msg
-    sim = BatchSim(cfg, 1)
     with pytest.raises(ValueError, match="fewer than n_agents = 4 lattice sites"):
-        sim.reset(seeded_rng(0))
+        BatchSim(cfg, 1)  # validated where the simulation is built
     # radius 100 took 6.7 s to grow into; now the first sides past the ball are tried at once
     cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 100.0)])
     p, R = sample_poses(cfg, np.random.default_rng(0))

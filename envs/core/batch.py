@@ -521,6 +521,18 @@ def seeded_rng(seed: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
 
 
+def _validated(cfg):
+    """``cfg`` if ``build_config`` validated it, else a validated copy of its fields:
+    ``Config(...)`` and ``dataclasses.replace`` skip the checks the kernels rely on (a negative
+    ``dt``, a graph of other size than ``n_agents`` would be stepped unchecked)."""
+    if getattr(cfg, "_raw", None) is not None:  # set by build_config only
+        return cfg
+    if not callable(getattr(cfg, "replace", None)) or not hasattr(cfg, "n_agents"):
+        raise TypeError(f"BatchSim: cfg must be an envs.config.Config (build it with "
+                        f"envs.make_config), got {type(cfg).__name__}")
+    return cfg.replace()
+
+
 class BatchSim:
     """State and dynamics of ``num_envs`` copies of one :class:`envs.config.Config`.
 
@@ -537,11 +549,13 @@ class BatchSim:
     ``force_grid``: the cell-grid neighbour search at any body count (else from
     ``GRID_MIN_BODIES``): the same results but for the last bits of ``V`` and the rewards,
     whose avoidance terms it adds in another order (:mod:`envs.core.sensing`).
+    A config not built by :func:`envs.make_config` / ``build_config`` (``Config(...)``,
+    ``dataclasses.replace``) is validated first (``ValueError`` names the field).
     """
 
     def __init__(self, cfg, num_envs: int = 1, force_grid: bool = False, threads=None,
                  metrics_every: int = 1):
-        self.cfg = cfg
+        self.cfg = cfg = _validated(cfg)
         self.num_envs = E = _count("num_envs", num_envs, 1)
         self.n = n = cfg.n_agents
         self.threads = thread_count(threads)
