@@ -1180,3 +1180,23 @@ def test_overwrite_clears_an_rllib_runs_checkpoint_folders_whole(tiny_run, tmp_p
     assert _files(run) == before
     releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
     assert os.listdir(run) == []
+
+
+def test_overwrite_names_a_checkpoint_folder_it_cannot_remove(tiny_run, tmp_path, monkeypatch):
+    """A checkpoint folder that cannot be removed (a read-only file system; root ignores
+    permission bits, so the failure is injected) ends in the tool's OutputError naming it, not
+    in a traceback of shutil's."""
+    from baselines.output import OutputError, releases_out_locks
+    from training.train import prepare_out
+
+    run = tmp_path / "rl"
+    shutil.copytree(tiny_run, run)
+    (run / "checkpoints" / "final").mkdir(parents=True)
+
+    def refuse(path, *a, **k):
+        raise PermissionError(13, "Permission denied", path)
+
+    monkeypatch.setattr(shutil, "rmtree", refuse)
+    with pytest.raises(OutputError, match=r"cannot remove .*final.*Permission denied"):
+        releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
+    assert (run / "config.yaml").exists()  # nothing of the run went before the failure

@@ -78,7 +78,7 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
     """Check ``out`` before any work (:func:`baselines.output.prepare_out_dir`): a directory
     (created), empty, unless ``resume`` (must hold a run) or ``overwrite`` (this tool's files
     in it are removed; a folder holding anything else is refused)."""
-    from baselines.output import OutputError, lock_out_dir, prepare_out_dir
+    from baselines.output import OutputError, prepare_out_dir
 
     if overwrite and resume:  # before anything below deletes
         raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
@@ -96,13 +96,17 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
                              "another --out, or remove them yourself")
         # an RLlib run's checkpoints are folders of RLlib's own files, at any depth: each goes
         # whole (the patterns below know only SB3's)
-        lock_out_dir(out)
+        prepare_out_dir(out, resume=True)  # writable and locked, before anything goes
         folder = os.path.join(out, "checkpoints")
         if os.path.isdir(folder) and not os.path.islink(folder):
             for entry in os.scandir(folder):
                 if entry.is_dir(follow_symlinks=False) and (
                         re.fullmatch(r"ts_[0-9]+", entry.name) or entry.name == "final"):
-                    shutil.rmtree(entry.path)
+                    try:
+                        shutil.rmtree(entry.path)
+                    except OSError as err:
+                        raise OutputError(f"--overwrite: cannot remove {entry.path!r}: "
+                                          f"{err.strerror or err}") from None
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
