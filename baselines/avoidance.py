@@ -4,8 +4,9 @@ avoidance, symmetric graphs (SA2/SA3).
 Body-frame form of SPEC 5.4 (``g`` is rotation-equivariant, ``R^T g(x) = g(R^T x)``):
 ``u_i = R_i^T v_c - k [ -sum_j w_ij offset_ij + sum_{nearby j} g(-position_ij)
 + sum_{obstacles k} g(-point_ik) ]``, each ``g`` from :func:`envs.core.potentials.avoidance_g`
-(zero outside ``r < d < R``). Every body within ``R`` must fit in the ``nearby`` slots for this to
-equal the SPEC sum (nearest first, so any dropped body is the farthest).
+(zero outside ``r < d < R``). Every body within ``R`` must fit in the ``nearby`` slots, and every
+obstacle within ``R`` in the ``obstacles`` slots (``n_obstacle_slots``, default ``min(K, 4)``), for
+this to equal the SPEC sums (nearest first, so any dropped one is the farthest).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 from envs.core.potentials import avoidance_g
 
 from .base import (Policy, attitude_term, consensus_term, project, require_holonomic,
-                   require_sensing, steering, twist)
+                   require_no_reference, require_sensing, steering, twist)
 from .nonholonomic import LocallySwitched, LocalSwitch
 
 
@@ -81,7 +82,8 @@ class NonholonomicAvoidance(LocallySwitched, _AvoidanceBase):
     increase and no collision occurs (continuous time). Steering alone leaves attitudes wherever
     it put them; the step-2 switch is the local :class:`baselines.nonholonomic.LocalSwitch`
     (``switch_on = 0`` disables it). A body in step 2 stands still, which cannot create a
-    collision: the moving bodies still repel it.
+    collision: the moving bodies still repel it; it would drop a reference motion, so tasks with
+    ``v_c`` or ``w_c`` are refused, as 5.2's are.
     """
 
     name = "nonholonomic_avoidance"
@@ -90,6 +92,10 @@ class NonholonomicAvoidance(LocallySwitched, _AvoidanceBase):
     @classmethod
     def default_gains(cls) -> dict:
         return {"k": 1.0, "k_w": 1.0, **LocalSwitch.GAINS}
+
+    def check_env(self) -> None:
+        require_no_reference(self, "SPEC 5.5 (5.2's step 2)")
+        super().check_env()
 
     def twists(self, obs, infos=None):
         L, g = self.layout, self.gains

@@ -204,6 +204,16 @@ def require_holonomic(policy, spec: str) -> None:
             + (" (planar variant)" if policy.config.planar else ""))
 
 
+def require_no_reference(policy, spec: str) -> None:
+    """Raise ``ValueError`` unless the task has no reference motion (``v_c = w_c = 0``): a law
+    whose step 2 stands still (SPEC 5.2, and 5.5 after it) would drop it."""
+    c = policy.config
+    if np.any(c.v_c != 0) or np.any(c.w_c != 0):
+        raise ValueError(f"{policy.name}: {spec} is stated without reference motion (its step 2 "
+                         f"stands still); expected v_c = w_c = 0, got v_c = {c.v_c.tolist()}, "
+                         f"w_c = {c.w_c.tolist()}")
+
+
 def require_sensing(policy, purpose: str) -> None:
     """Raise ``ValueError`` unless the observation has ``nearby`` slots where bodies collide and
     ``obstacles`` slots where there are obstacles: what ``purpose`` (e.g. "SPEC 5.4 repels")

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.sparse.csgraph import shortest_path
 
 from .base import (GainRange, Policy, attitude_term, consensus_term, local_disagreement, project,
-                   steering, twist)
+                   require_no_reference, steering, twist)
 
 
 class _TwoStep(Policy):
@@ -25,10 +25,7 @@ class _TwoStep(Policy):
             raise ValueError(
                 f"{self.name}: SPEC 5.2 needs symmetric weights (SA2/SA3: an undirected, "
                 f"connected graph); this env's graph is directed ({self.config.graph!r})")
-        if np.any(self.config.v_c != 0) or np.any(self.config.w_c != 0):
-            raise ValueError(f"{self.name}: SPEC 5.2 is stated without reference motion; expected "
-                             f"v_c = w_c = 0, got v_c = {self.config.v_c.tolist()}, "
-                             f"w_c = {self.config.w_c.tolist()}")
+        require_no_reference(self, "SPEC 5.2")
 
     def step2_mask(self, obs, infos, u) -> np.ndarray:
         """Boolean (..., n): which bodies apply step 2 (``u = -a``, (..., n, 3))."""
@@ -138,10 +135,38 @@ class LocalSwitch:
         return self.step2
 
 
+#: graphs up to this many bodies get their exact diameter (a search from every body: ~1.7 s at
+#: 4,096, ~10 s at 10,000); larger ones an upper bound from a few searches
+EXACT_DIAMETER_BODIES = 4096
+
+
 def graph_diameter(graph) -> int:
-    """Largest hop distance between two bodies of ``graph`` (a design constant)."""
-    hops = shortest_path(graph.weights > 0, unweighted=True)
-    return max(1, int(hops.max()))
+    """Largest hop distance between two bodies of ``graph`` (a design constant of
+    :class:`LocalSwitch`), exact up to :data:`EXACT_DIAMETER_BODIES` bodies.
+
+    Above, an upper bound ``2 ecc(c) >= diam(G)`` (``ecc``: a body's largest hop distance), the
+    least over up to eight bodies ``c``, each the one nearest to every body searched from before
+    (the ends of a double sweep, then each ``c`` and the body farthest from it): exact on lines
+    and square grids of odd sides, at most twice the diameter (a ring). An upper bound keeps
+    LocalSwitch's guarantee, its thresholds being the smaller for it."""
+    adj = graph.weights_sparse > 0
+    if graph.n <= EXACT_DIAMETER_BODIES:
+        return max(1, int(shortest_path(adj, unweighted=True).max()))
+
+    def hops(s):
+        return shortest_path(adj, unweighted=True, indices=s)
+
+    from_a = hops(int(np.argmax(hops(0))))
+    far = np.maximum(from_a, hops(int(np.argmax(from_a))))
+    lower, upper = int(from_a.max()), np.inf
+    for _ in range(8):
+        from_c = hops(int(np.argmin(far)))
+        ecc = int(from_c.max())
+        lower, upper = max(lower, ecc), min(upper, 2 * ecc)
+        if upper <= lower:
+            break
+        far = np.maximum(far, np.maximum(from_c, hops(int(np.argmax(from_c)))))
+    return max(1, int(upper))
 
 
 class LocallySwitched:

@@ -439,6 +439,12 @@ def test_act_for_100_bodies(name, overrides):
      ["SPEC 5.5", "symmetric", "SA2/SA3"]),
     ("unicycle", dict(scenario="nonholonomic"), ["SPEC 5.3", "planar"]),
     ("nonholonomic", dict(scenario="nonholonomic", v_c=(0.1, 0.0, 0.0)), ["SPEC 5.2", "v_c"]),
+    ("nonholonomic_local", dict(scenario="nonholonomic", w_c=(0.0, 0.0, 0.1)), ["SPEC 5.2", "w_c"]),
+    # its step 2 stands still, which would drop the reference motion (constraints 0 or not)
+    ("nonholonomic_avoidance", dict(scenario="formation_obstacles", v_c=(0.1, 0.0, 0.0)),
+     ["SPEC 5.5", "v_c", "step 2"]),
+    ("nonholonomic_avoidance", dict(scenario="formation_obstacles", constraints=1,
+                                    w_c=(0.0, 0.0, 0.1)), ["SPEC 5.5", "w_c"]),
     # one line at any n: the first non-holonomic body named, not every m_i
     ("passivity", dict(scenario="sync", n_agents=3000, graph="ring", constraints=[0] * 2999 + [1]),
      ["SPEC 5.1", "for 1 of 3000 bodies (first body_2999, m = 1)"]),
@@ -505,3 +511,38 @@ def test_safety_filter_gains_keep_its_bounds():
         with pytest.raises(GainError, match=words):
             SafetyFilter(env, **gains)
     assert SafetyFilter(env, rate=1, rounds=0).gains["rate"] == 1
+
+
+def test_graph_diameter_above_the_exact_bound_is_an_upper_bound_within_twice(monkeypatch):
+    """Above EXACT_DIAMETER_BODIES, graph_diameter is an upper bound of the exact diameter, at
+    most twice it, exact on lines and square grids of odd sides; checked against the exact search by lowering the
+    bound, on named and random connected graphs."""
+    import scipy.sparse as sp
+
+    import baselines.nonholonomic as nh
+    from envs.core.graph import Graph
+
+    rng = np.random.default_rng(5)
+    graphs = [(name, Graph.named(name, n)) for name in ("grid", "ring", "line", "star")
+              for n in (17, 64, 81, 101)]
+    for _ in range(6):  # a random tree plus random chords: connected, symmetric
+        n = int(rng.integers(20, 200))
+        rows = np.arange(1, n)
+        cols = np.array([rng.integers(0, i) for i in rows])
+        extra = rng.integers(0, n, (2, int(rng.integers(0, n))))
+        keep = extra[0] != extra[1]
+        i = np.concatenate([rows, extra[0][keep]])
+        j = np.concatenate([cols, extra[1][keep]])
+        w = sp.coo_matrix((np.ones(i.size), (i, j)), shape=(n, n)).tocsr()
+        graphs.append(("random", Graph(((w + w.T) > 0).astype(float).toarray())))
+    for name, g in graphs:
+        exact = graph_diameter(g)
+        monkeypatch.setattr(nh, "EXACT_DIAMETER_BODIES", 8)
+        bound = graph_diameter(g)
+        monkeypatch.undo()
+        assert exact <= bound <= 2 * exact, (name, g, exact, bound)
+        if g.n % 2 and (name == "line" or (name == "grid" and g.n == 81)):  # odd sides
+            assert bound == exact, (name, g, exact, bound)
+    # a 5,000-body ring builds its local switch from the bound (the dense view stops at 4,096)
+    env = rigid_body_sync_v0.parallel_env("nonholonomic", n_agents=5000, graph="ring")
+    assert baselines.make("nonholonomic_local", env).switch.off > 0
