@@ -594,3 +594,48 @@ def test_every_observation_entry_is_written_each_step(scenario, n):
         b.step(act, active=np.ones(2, bool))
         assert np.isfinite(a.obs).all() and np.array_equal(a.obs, b.obs)
     assert (a.obs == 0).any()  # some slots were empty, so the zeroing was exercised
+
+
+_PLAIN_PYTHON_RUN = """
+import sys
+import numpy as np
+import baselines
+from envs import make_config, rigid_body_sync_v0
+from envs.core.batch import BatchSim, seeded_rng
+out = []
+for scenario, name in (("sync", "passivity"), ("crowd", "avoidance"),
+                       ("formation_obstacles", "nonholonomic_avoidance"), ("unicycle", "unicycle")):
+    env = rigid_body_sync_v0.parallel_env(scenario, max_steps=4)
+    obs, infos = env.reset(seed=1)
+    policy = baselines.make(name, env)
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step(policy.act(obs, infos))
+        out += [np.ravel(list(obs.values())), list(rew.values())]
+sim = BatchSim(make_config("crowd"), 3, threads=2)
+sim.reset([seeded_rng(s) for s in range(3)])  # the compiled draws' path (2 envs or more)
+sim.step(np.random.default_rng(1).uniform(-1, 1, (3, 16, 6)))
+out += [sim.obs, sim.p, sim.R, sim.rewards, sim.e_p, sim.e_R]
+np.save(sys.argv[1], np.concatenate([np.ravel(o).astype(np.float64) for o in out]))
+"""
+
+
+def test_numba_disable_jit_runs_the_env_as_plain_python_with_the_same_bits(tmp_path):
+    """README: ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (to debug or trace
+    it). The env, a policy and a batched reset and step on two threads then give the compiled
+    run's numbers bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "run.py"
+    script.write_text(_PLAIN_PYTHON_RUN)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    results = {}
+    for jit in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit,
+                   PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+        subprocess.run([sys.executable, str(script), str(tmp_path / f"{jit}.npy")], env=env,
+                       check=True, cwd=tmp_path, timeout=600)
+        results[jit] = np.load(tmp_path / f"{jit}.npy")
+    assert results["0"].size > 1000 and np.isfinite(results["0"]).all()
+    assert np.array_equal(results["0"], results["1"])

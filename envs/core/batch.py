@@ -360,10 +360,13 @@ def _env_step_split(e, chunks, sense_only, p, R, actions, fc, ic, arrs, twist, o
 # (and cached with it). Not cached on their own: numba's cache index keys an entry on the
 # function's bytecode and signature, not its options, so a copy compiled standalone would share
 # entries with its LEAF original.
-_move_inl = njit(nogil=True, inline="always")(_move.py_func)
-_sense_all_pairs_inl = njit(nogil=True, inline="always")(_sense_all_pairs.py_func)
-_errors_small_inl = njit(nogil=True, inline="always")(errors_env_small_ws.py_func)
-_score_inl = njit(nogil=True, inline="always")(_score.py_func)
+# (getattr: under NUMBA_DISABLE_JIT njit returns the plain function, which has no py_func)
+_move_inl = njit(nogil=True, inline="always")(getattr(_move, "py_func", _move))
+_sense_all_pairs_inl = njit(nogil=True, inline="always")(
+    getattr(_sense_all_pairs, "py_func", _sense_all_pairs))
+_errors_small_inl = njit(nogil=True, inline="always")(
+    getattr(errors_env_small_ws, "py_func", errors_env_small_ws))
+_score_inl = njit(nogil=True, inline="always")(getattr(_score, "py_func", _score))
 
 
 @njit(**LEAF)

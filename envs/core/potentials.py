@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import config, njit, vectorize
 
 from . import LEAF
 from .so3 import phi
@@ -37,14 +37,17 @@ def avoidance_coef_1(d2, r2, R2):
     return (R2 - r2) * (d2 - R2) / (e * e * e)
 
 
-@vectorize(["float64(float64, float64, float64)"], cache=True)
-def _avoidance_vec(d2, r2, R2):
-    return avoidance_1(d2, r2, R2)
+if config.DISABLE_JIT:  # numba's vectorize compiles even then, and cannot call plain functions
+    _avoidance_vec = np.vectorize(avoidance_1, otypes=[float])
+    _avoidance_coef_vec = np.vectorize(avoidance_coef_1, otypes=[float])
+else:
+    @vectorize(["float64(float64, float64, float64)"], cache=True)
+    def _avoidance_vec(d2, r2, R2):
+        return avoidance_1(d2, r2, R2)
 
-
-@vectorize(["float64(float64, float64, float64)"], cache=True)
-def _avoidance_coef_vec(d2, r2, R2):
-    return avoidance_coef_1(d2, r2, R2)
+    @vectorize(["float64(float64, float64, float64)"], cache=True)
+    def _avoidance_coef_vec(d2, r2, R2):
+        return avoidance_coef_1(d2, r2, R2)
 
 
 def avoidance(d, r: float, R: float) -> np.ndarray:

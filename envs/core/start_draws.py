@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import config, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -226,7 +226,7 @@ def draw_starts(cfg, rngs, sites):
                          f"between n_agents and 2**32 - 2")
     out = (np.zeros((m, n), np.int64), np.zeros((m, n, 3)), np.zeros(m), np.zeros((m, 3, n)),
            np.zeros((m, n, 3)), np.zeros((m, n)))
-    if m < COMPILED_MIN_ENVS:
+    if m < COMPILED_MIN_ENVS or config.DISABLE_JIT:  # (intrinsics have no plain-Python form)
         for e, rng in enumerate(rngs):
             _numpy_draws(cfg, rng, len(sites) if lattice else 0, e, *out)
         return out
