@@ -324,12 +324,12 @@ class raw_env(ParallelEnv):
             out[i, : self._sizes[i]] = self._one_action(a, actions[a], self._sizes[i])
         return out
 
-    def check_action(self, agent, action) -> None:
+    def check_action(self, agent, action) -> np.ndarray:
         """Raise as :meth:`step` would on ``agent``'s ``action`` alone (the AEC env's check at
-        the agent's own turn)."""
+        the agent's own turn); returns it checked, as a float64 copy of its own."""
         if agent not in self._index:
             raise KeyError(f"step: unknown agent {agent!r}; agents are {self.agents}")
-        self._one_action(agent, action, self._sizes[self._index[agent]])
+        return self._one_action(agent, action, self._sizes[self._index[agent]])
 
     @staticmethod
     def _one_action(agent, act, size):

@@ -16,12 +16,14 @@ def parallel_env(scenario: str = "sync", render_mode=None, **overrides) -> raw_e
 class _checked_parallel_to_aec(parallel_to_aec_wrapper):
     """PettingZoo's ``parallel_to_aec`` conversion, with each action checked at its own agent's
     turn: the conversion only buffers it, so a bad one would be refused at the last agent's
-    turn, named, and stay in the buffer (every retry refused until ``reset``)."""
+    turn, named, and stay in the buffer (every retry refused until ``reset``). The buffer keeps a
+    copy: the caller's array, changed before the last turn (one buffer reused for every agent),
+    would otherwise be what is stepped."""
 
     def step(self, action):
         agent = self.agent_selection
         if not (self.terminations[agent] or self.truncations[agent]):
-            self.env.check_action(agent, action)
+            action = self.env.check_action(agent, action)
         super().step(action)
 
 

@@ -157,6 +157,27 @@ def test_aec_refuses_a_bad_action_at_its_own_turn_and_stays_usable(case):
         assert env.rewards == twin.rewards
 
 
+def test_aec_steps_each_agents_action_as_given_at_its_turn_not_a_reused_buffer():
+    """One array reused for every agent's turn (a common AEC loop), or changed after its turn
+    (to NaN, after the check), still steps what each agent gave: the buffer keeps copies."""
+    env = rigid_body_sync_v0.env("sync")
+    par = rigid_body_sync_v0.parallel_env("sync")
+    env.reset(seed=0)
+    par.reset(seed=0)
+    buf = np.zeros(6, np.float32)
+    given = {}
+    for k, agent in enumerate(env.possible_agents):
+        buf[:] = 0.1 * (k + 1)
+        given[agent] = buf.copy()
+        env.step(buf)
+        if k == 0:
+            buf[0] = np.nan  # after body_0's turn, before the last: not what body_0 gave
+    obs = par.step(given)[0]
+    assert np.array_equal(env.unwrapped.twists, par.unwrapped.twists)
+    for agent in env.possible_agents:
+        assert np.array_equal(env.observe(agent), obs[agent])
+
+
 @pytest.mark.parametrize("actions", [
     [np.zeros(6)] * 4, np.zeros((4, 6)), None, (np.zeros(6),) * 4, "body_0",
 ], ids=["list", "array", "none", "tuple", "str"])
