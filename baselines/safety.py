@@ -41,6 +41,11 @@ from .base import GainRange, Policy, require_sensing, twist
 # recompiles them
 serve_with_core(__file__)
 
+#: the least margin, in float32 steps (eps) of collision_radius: the filter's distances come from
+#: float32 observations, each off by up to half a step of its size (about r where a gap closes);
+#: bodies driven head-on collided with a margin of 1e-9 (0.04 steps at r = 0.2), none with 1e-7
+#: (4 steps), so 64 keeps a wide berth
+MARGIN_ULPS = 64
 _NOTICE = "safety filter"  # its first-call compile notice (~5 s cold)
 _NO_NOTICE = contextlib.nullcontext()
 
@@ -84,6 +89,13 @@ class SafetyFilter(Policy):
         c, g = self.config, self.gains
         if not (0.0 < g["rate"] <= 1.0) or not g["margin"] > 0.0:
             raise ValueError(f"{self.name}: needs 0 < rate <= 1 and margin > 0, got {g}")
+        floor = MARGIN_ULPS * float(np.finfo(np.float32).eps) * c.collision_radius
+        if g["margin"] < floor:
+            raise ValueError(
+                f"{self.name}: gain 'margin' must be >= {floor:.3g} ({MARGIN_ULPS} float32 "
+                f"steps of collision_radius = {c.collision_radius:g}: the filter reads distances "
+                f"from float32 observations, rounded by more than a smaller margin), got "
+                f"{g['margin']!r}")
         require_sensing(self, "keeps clear of")
         speed = c.v_max * np.sqrt(3.0 - self.action_model.m.min()) * c.dt
         reach = c.sensing_radius - c.collision_radius - g["margin"]

@@ -156,6 +156,40 @@ def test_bad_gains_and_blind_configs_are_refused():
         SafetyFilter(rigid_body_sync_v0.parallel_env("crowd", v_max=20.0, dt=0.05))
 
 
+class HeadOn(Policy):
+    """Two bodies driven straight at each other at full speed, for ever."""
+
+    name = "head_on"
+
+    def twists(self, obs, infos=None):
+        v = np.zeros(obs.shape[:-1] + (6,))
+        v[..., 0, 0], v[..., 1, 0] = 10.0, -10.0
+        return v
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0])
+def test_the_least_margin_keeps_bodies_driven_head_on_apart(rate):
+    """A margin below MARGIN_ULPS float32 steps of r is refused, naming it (with 1e-9 two bodies
+    driven head-on collided: the float32 observation's rounding exceeds it); at the least margin
+    allowed they close on r_s for 300 steps and never touch."""
+    from baselines.safety import MARGIN_ULPS
+
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=2, graph="ring", max_steps=300)
+    floor = MARGIN_ULPS * float(np.finfo(np.float32).eps) * env.unwrapped.config.collision_radius
+    with pytest.raises(ValueError, match=r"gain 'margin' must be >= .*float32.*got 1e-09"):
+        SafetyFilter(env, HeadOn(env), margin=1e-9)
+    f = SafetyFilter(env, HeadOn(env), margin=floor, rate=rate)
+    obs, infos = env.reset(options={"positions": [[-0.5, 0, 0], [0.5, 0, 0]],
+                                    "rotations": np.tile(np.eye(3), (2, 1, 1))})
+    steps = 0
+    while env.agents:
+        obs, _, term, _, infos = env.step(f.act(obs, infos))
+        steps += 1
+        assert not any(term.values()), f"collided at step {steps}"
+    assert steps == 300
+    assert pair_gaps(env).min() < 2 * floor  # they did close on the margin
+
+
 def test_a_policy_with_only_act_is_wrapped_as_its_policy_is():
     """README: the filter wraps any policy; an object with only ``act(observations, infos)``
     gets the same filtered actions as the ``Policy`` it forwards to. Bad actions from it name
