@@ -13,6 +13,7 @@ import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from .core.graph import MAX_BODIES, Graph
 from .core.initial import WORLD_LIMIT
@@ -241,9 +242,11 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     elif isinstance(g, Graph):
         graph = g
     else:
-        W = _floats(g, kinds="fiub")  # an adjacency of booleans is a weight matrix of ones
+        # a scipy sparse matrix goes to Graph as it is (no dense copy: large graphs)
+        W = g if sp.issparse(g) else _floats(g, kinds="fiub")  # booleans: weights of ones
         if W is None:
-            _fail("graph", "a graph name, a Graph, or a real n x n weight matrix", g)
+            _fail("graph", "a graph name, a Graph, or a real n x n weight matrix (dense or "
+                  "scipy sparse)", g)
         try:
             graph = Graph(W)
         except ValueError as err:

@@ -305,3 +305,31 @@ def test_sparse_input_and_pickle():
     g = Graph(sp.csr_matrix(W))
     assert g == Graph(W) and pickle.loads(pickle.dumps(g)) == g
     assert g.max_weight == W.max()
+
+
+def test_a_sparse_matrix_is_checked_by_its_entries_duplicates_summed_zeros_dropped():
+    """A scipy sparse matrix's entry is the sum of its stored duplicates, and a stored zero is
+    no edge: Graph checks those entries (two halves of an over-large weight are refused, (2, -1)
+    is the weight 1, a stored zero on the diagonal is no self-loop), and make_config takes the
+    matrix as the dense one."""
+    import scipy.sparse as sp
+
+    from envs import make_config
+    from envs.core.graph import WEIGHT_LIMIT
+
+    ring = np.roll(np.eye(4), 1, 1) + np.roll(np.eye(4), -1, 1)
+    c = sp.coo_matrix(ring)
+    rows, cols = np.r_[c.row, 0], np.r_[c.col, 1]
+    first = np.flatnonzero((c.row == 0) & (c.col == 1))[0]
+    halves = np.r_[c.data, 0.6 * WEIGHT_LIMIT]
+    halves[first] = 0.6 * WEIGHT_LIMIT
+    with pytest.raises(ValueError, match=r"<= .*w\[0,1\] = 1200000000\.0"):
+        Graph(sp.coo_matrix((halves, (rows, cols)), shape=(4, 4)))
+    pair = np.r_[c.data, -1.0]
+    pair[first] = 2.0
+    assert Graph(sp.coo_matrix((pair, (rows, cols)), shape=(4, 4))) == Graph(ring)
+    zero = sp.coo_matrix((np.r_[c.data, 0.0], (np.r_[c.row, 0], np.r_[c.col, 0])), shape=(4, 4))
+    assert Graph(zero) == Graph(ring)
+    assert make_config("sync", graph=sp.csr_matrix(ring)).graph == Graph(ring)
+    with pytest.raises(ValueError, match="config field 'graph'.*self-loops"):
+        make_config("sync", graph=sp.csr_matrix(ring + np.eye(4)))

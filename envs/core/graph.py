@@ -81,8 +81,11 @@ class Graph:
                 raise ValueError(f"graph: weights must be real numbers, got dtype "
                                  f"{weights.dtype}")
             n = weights.shape[0]
-            S = sp.coo_matrix(weights)
-            rows, cols, vals = S.row, S.col, S.data.astype(float)
+            # the matrix's entries, checked as such: duplicates summed, stored zeros dropped
+            S = sp.coo_matrix(weights).astype(float)
+            S.sum_duplicates()
+            S.eliminate_zeros()
+            rows, cols, vals = S.row, S.col, S.data
         else:
             try:
                 W = np.asarray(weights)
