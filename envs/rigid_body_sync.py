@@ -316,7 +316,9 @@ class raw_env(ParallelEnv):
                 arr = None
             k = self._sizes[0]
             # dtype kind check: a float64 cast would accept "0.5" and drop imaginary parts
-            if arr is not None and arr.shape == (n, k) and arr.dtype.kind in REAL_KINDS:
+            # (wider floats than float64 take the slow path: finite ones may overflow in it)
+            if arr is not None and arr.shape == (n, k) and arr.dtype.kind in REAL_KINDS and \
+                    arr.dtype.itemsize <= 8:
                 if np.isfinite(arr).all():
                     out[:, :k] = arr
                     return out
@@ -341,7 +343,12 @@ class raw_env(ParallelEnv):
             raise ValueError(f"step: action of {agent} must have shape ({size},), got {x.shape}")
         if not np.isfinite(x).all():
             raise ValueError(f"step: action of {agent} must be finite, got {x.tolist()}")
-        return x.astype(np.float64)
+        with np.errstate(over="ignore"):
+            y = x.astype(np.float64)
+        if not np.isfinite(y).all():  # a long double beyond float64's range
+            raise ValueError(f"step: action of {agent} must be finite in float64 (at most "
+                             f"{np.finfo(np.float64).max:.4g}), got {x!r}")
+        return y
 
     def _infos(self) -> dict:
         sim = self._sim

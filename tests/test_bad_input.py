@@ -104,6 +104,10 @@ ACTION_CASES = {
     "complex": (_with(1, lambda k: np.full(k, 0.5 + 1j)), ValueError, ["real numbers", "SIZE"]),
     "none_inside": (_with(0, lambda k: [0.1] * (k - 1) + [None]), ValueError, ["real numbers"]),
     "ragged": (_with(1, lambda k: [0.1, [0.2]] + [0.0] * (k - 2)), ValueError, ["real numbers"]),
+    # finite in a long double, infinite once cast to float64 (where long double is float64,
+    # as on Windows, this is float64's inf: refused as "finite" all the same)
+    "beyond_float64": (_with(2, lambda k: np.full(k, np.longdouble(10) ** 400)), ValueError,
+                       ["finite"]),
     # numpy calls its __array__, which raises what it likes (torch: RuntimeError for a tensor
     # that requires grad)
     "unconvertible": (_with(2, lambda k: _Unconvertible()), ValueError, ["real numbers", "SIZE"]),
