@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .core.graph import MAX_BODIES, Graph
-from .core.initial import WORLD_LIMIT
+from .core.initial import WORLD_LIMIT, distinct
 
 REWARD_MODES = ("potential", "progress", "global", "log_progress")
 OFFSET_NAMES = ("none", "circle", "lattice")
@@ -279,7 +279,8 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
             raise ValueError(
                 f"config field 'offsets': with collisions on, formation offsets must satisfy "
                 f"|d_i - d_j| >= avoidance_radius = {R} (SPEC 4); bodies {i} and {j} are "
-                f"{dij:.4g} apart (give offsets such as 'circle' with formation_spacing >= "
+                f"{distinct(dij, R)} apart (give offsets such as 'circle' with "
+                f"formation_spacing >= "
                 f"{R}, or collisions=False)")
     S = c.get("sensing_radius", None)
     S = 2.0 * R if S is None else _positive("sensing_radius", S)

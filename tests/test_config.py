@@ -399,3 +399,16 @@ def test_values_of_the_wrong_kind_are_a_valueerror_naming_the_field(field, bad):
 def test_a_boolean_adjacency_is_a_weight_matrix_of_ones():
     A = Graph.named("ring", 5).weights > 0
     assert make_config(BASE, graph=A).graph == Graph.named("ring", 5)
+
+
+def test_an_error_prints_its_value_apart_from_the_bound_it_misses():
+    """A value just past its bound is printed with the digits that tell them apart (was "0.6
+    apart" against avoidance_radius = 0.6, "1e+09 from the origin, beyond 1e+09")."""
+    from envs.core.initial import distinct
+
+    assert distinct(0.5999999, 0.6) == "0.5999999" and distinct(0.25, 0.6) == "0.25"
+    assert distinct(1e9 + 0.1, 1e9, 3) == "1000000000.1"
+    with pytest.raises(ValueError, match="are 0.5999999 apart"):
+        make_config("crowd", offsets="circle", formation_spacing=0.5999999)
+    with pytest.raises(ValueError, match=r"puts bodies 1000000000\.\d+ from the origin"):
+        make_config("crowd", init_center=(999999999.5, 0, 0))

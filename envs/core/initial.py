@@ -42,6 +42,15 @@ SITE_LIMIT = 4_000_000
 _TRIES = 1000
 
 
+def distinct(x: float, other: float, digits: int = 4) -> str:
+    """``x`` to at least ``digits`` significant digits, more where fewer would print it as
+    ``other`` (an error's value beside the bound it misses: not "0.6 apart, expected 0.6")."""
+    for d in range(digits, 18):
+        if f"{x:.{d}g}" != f"{other:.{d}g}":
+            return f"{x:.{d}g}"
+    return repr(float(x))
+
+
 def start_problem(cfg, sites=None):
     """``None`` if sampling can succeed for ``cfg``, else a message naming the field to change;
     decided without drawing (a ring start that passes may still rarely be valid, so that 1,000
@@ -56,7 +65,8 @@ def start_problem(cfg, sites=None):
             + cfg.init_jitter * cfg.init_spacing
         if reach > WORLD_LIMIT:
             return (f"init='lattice' with init_spacing = {cfg.init_spacing:g} puts bodies "
-                    f"{reach:.3g} from the origin, beyond {WORLD_LIMIT:g}; lower init_spacing "
+                    f"{distinct(reach, WORLD_LIMIT, 3)} from the origin, beyond "
+                    f"{WORLD_LIMIT:g}; lower init_spacing "
                     "or raise init_fill")
     elif c + cfg.init_radius * (1.0 + cfg.init_jitter) > WORLD_LIMIT:
         return (f"init='ring' with init_radius = {cfg.init_radius:g} puts bodies beyond "
@@ -85,7 +95,7 @@ def _ring_never_fits(cfg):
         if far * margin <= r:
             sure = r / (2.0 * (1.0 - j) * math.sin(math.pi * (1.0 - 2.0 * j) / n))
             return (f"init='ring' with init_radius = {big:g} and init_jitter = {j:g} puts "
-                    f"neighbouring bodies at most {far:.4g} apart, never more than "
+                    f"neighbouring bodies at most {distinct(far, r)} apart, never more than "
                     f"collision_radius = {r:g}: raise init_radius (every draw is valid above "
                     f"{sure:.4g})")
     if len(cfg.obstacle_radii):
