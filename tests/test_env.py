@@ -415,6 +415,25 @@ def test_observations_are_in_the_observation_space(case):
             assert space.contains(obs[a]), (a, obs[a])
 
 
+def test_the_layout_refuses_observations_of_another_width_by_name():
+    """layout.get slices by offsets, so another env's observation (more nearby slots) would be
+    read as wrong fields: it is refused, naming the width expected; a dict gets a hint."""
+    from envs import rigid_body_sync_v0
+
+    small = rigid_body_sync_v0.parallel_env("crowd", n_nearby=4)
+    big = rigid_body_sync_v0.parallel_env("crowd")
+    obs, _ = big.reset(seed=0)
+    layout = small.unwrapped.obs_layout
+    stacked = np.stack(list(obs.values()))
+    assert layout.size < stacked.shape[-1]
+    with pytest.raises(ValueError, match=rf"must have {layout.size} entries .*got shape "
+                                         rf"\(16, {stacked.shape[-1]}\)"):
+        layout.get(stacked, "nearby", "position")
+    with pytest.raises(ValueError, match="stack its values"):
+        big.unwrapped.obs_layout.get(obs, "nearby", "position")
+    assert big.unwrapped.obs_layout.get(stacked, "nearby", "mask").shape == (16, 12, 1)
+
+
 @pytest.mark.parametrize("overrides, sizes", [
     (dict(scenario="sync"), [6, 6, 6, 6]),
     (dict(scenario="nonholonomic"), [5] * 5),

@@ -86,11 +86,19 @@ class ObservationLayout:
                 from None
 
     def get(self, obs: np.ndarray, block: str, field: str) -> np.ndarray:
-        """The field of every slot of ``block``: shape ``(..., slots, field size)``."""
+        """The field of every slot of ``block``: shape ``(..., slots, field size)``.
+        ``ValueError`` unless ``obs`` has :attr:`size` entries on its last axis (another
+        layout's observation would be sliced into wrong fields)."""
         b = self.block(block)
         size = dict(b.fields)[field] if field in dict(b.fields) else None
         start = b.field_offset(field)
-        rows = np.asarray(obs)[..., b.offset : b.offset + b.size]
+        obs = np.asarray(obs)
+        if obs.ndim == 0 or obs.shape[-1] != self.size:
+            hint = " (a dict of observations: stack its values first)" \
+                if obs.dtype == object and obs.ndim == 0 else ""
+            raise ValueError(f"observation layout: observations must have {self.size} entries "
+                             f"on their last axis ({self!r}), got shape {obs.shape}{hint}")
+        rows = obs[..., b.offset : b.offset + b.size]
         rows = rows.reshape(rows.shape[:-1] + (b.slots, b.width))
         return rows[..., start : start + size]
 
