@@ -60,9 +60,10 @@ def time_to_sync(e_p, e_R, eps_p: float, eps_R: float, dt: float) -> float:
 
 
 def first_sync(e_p, e_R, eps_p: float, eps_R: float, dt: float) -> tuple:
-    """``(first time t_k synchronized, fraction of the samples from then on that are)``; NaN for
-    both if never synchronized. A policy that reaches the thresholds early and then hovers
-    across them has an early first time, a late :func:`time_to_sync` and a fraction below 1."""
+    """``(first time t_k synchronized, fraction of the samples from then on that are)``
+    (SPEC 7); NaN for both if never synchronized. A policy that reaches the thresholds early and
+    then hovers across them has an early first time, a late :func:`time_to_sync` and a fraction
+    below 1."""
     sync = (np.asarray(e_p) < eps_p) & (np.asarray(e_R) < eps_R)
     hits = np.flatnonzero(sync)
     if hits.size == 0:
@@ -89,7 +90,8 @@ def constraint_violation(twists, forbidden, planar: bool = False) -> np.ndarray:
 
 
 def body_clearance(p, r: float) -> tuple:
-    """``(min_{i<j} |p_i - p_j| - r, number of pairs with |p_i - p_j| <= r)`` for p (n, 3)."""
+    """``(min_{i<j} |p_i - p_j| - r, number of pairs with |p_i - p_j| <= r)`` for p (n, 3)
+    (SPEC 7's clearance, SPEC 4's collision)."""
     p = np.asarray(p, dtype=float)
     if p.shape[0] < 2:
         return math.inf, 0

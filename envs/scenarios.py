@@ -13,14 +13,14 @@ from .config import Config, build_config
 
 SCENARIOS: dict = {
     # SPEC 5.1's set-up: the seed's directed example graph, holonomic bodies, rendezvous.
-    # passivity: median 1.9 s, worst 2.4 s to sync (50 seeds) -> 10 s horizon.
+    # passivity: median 1.85 s, worst 2.35 s to sync (50 seeds) -> 10 s horizon.
     "sync": dict(
         n_agents=4, graph="seed_example", constraints=0, collisions=False, offsets="none",
         dt=0.05, max_steps=200, v_max=2.0, w_max=2.0, init="lattice", init_spacing=1.0,
         init_fill=0.05, init_attitude=math.pi / 4,
     ),
     # SPEC 5.2: undirected ring, no side-slip (m = 1), rendezvous then attitude agreement.
-    # nonholonomic (oracle switch): median 9.4 s, worst 12.8 s (m = 1); 13.4 s / 17.9 s with
+    # nonholonomic (oracle switch): median 9.4 s, worst 12.8 s (m = 1); 13.4 s / 17.95 s with
     # constraints=2 -> 40 s horizon. Failures are twisted attitude equilibria, not the horizon.
     "nonholonomic": dict(
         n_agents=5, graph="ring", constraints=1, collisions=False, offsets="none",

@@ -74,7 +74,7 @@ class ActionModel:
         return int(self.m.shape[0])
 
     def decode(self, actions_padded: np.ndarray) -> np.ndarray:
-        """Body twists (..., n, 6) from padded actions (..., n, 6) clipped to [-1, 1]."""
+        """Body twists (..., n, 6) from padded actions (..., n, 6) clipped to [-1, 1] (SPEC 4)."""
         a = np.clip(actions_padded, -1.0, 1.0)
         return np.einsum("nij,...nj->...ni", self.basis, a)
 

@@ -223,7 +223,8 @@ def se3_step(R, p, v, w, dt):
 
 def random_rotations(rng: np.random.Generator, size: int, max_angle: float = np.pi,
                      planar: bool = False) -> np.ndarray:
-    """``size`` rotations with angle uniform in [0, max_angle] about a uniform axis.
+    """``size`` rotations with angle uniform in [0, max_angle] about a uniform axis (the start
+    attitudes; with ``max_angle < pi / 2`` they satisfy SA1, SPEC 1).
 
     ``planar`` rotates about ``z`` only, angle uniform in [-max_angle, max_angle].
     """
