@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .core.graph import MAX_BODIES, Graph
+from .core.graph import COMPLETE_MAX, MAX_BODIES, Graph
 from .core.initial import WORLD_LIMIT, distinct
 
 REWARD_MODES = ("potential", "progress", "global", "log_progress")
@@ -112,6 +112,8 @@ _PENALTY_LIMIT = 1e15
 MAX_AGENTS = MAX_BODIES
 # max_steps: step counts are int64 in the kernel and t = k dt must stay exact in float64
 MAX_STEPS = 2**53
+# the neighbours block: 14 floats per slot, max-degree slots per body (complete's bound)
+MAX_DEGREE = COMPLETE_MAX - 1
 # n_obstacle_slots, n_nearby: 4 floats per slot per body in every observation
 MAX_OBSTACLE_SLOTS = 1024
 MAX_NEARBY_SLOTS = 1024
@@ -253,6 +255,11 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
             raise ValueError(f"config field 'graph': {err}") from None
     if graph.n != n:
         _fail("graph", f"an {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
+    if graph.max_degree > MAX_DEGREE:  # every body's observation has max_degree slots
+        _fail("graph", f"at most {MAX_DEGREE} neighbours a body (each body's observation holds "
+              f"14 floats for each of max_degree slots: {graph.max_degree} would make "
+              f"{n} x {14 * graph.max_degree} floats a step); use 'grid', 'ring' or 'line'",
+              f"a body with {graph.max_degree} neighbours")
 
     # constraints
     m = c.get("constraints", None)

@@ -191,6 +191,27 @@ def test_every_named_graph_is_connected_at_every_size(name):
         assert cfg.graph.is_strongly_connected and cfg.graph.is_symmetric
 
 
+def test_a_graph_whose_hub_would_make_huge_observations_is_refused():
+    """Every body's observation has max-degree neighbour slots of 14 floats: a 20,000-body star
+    asked BatchSim for 20.9 GiB and ended in numpy's MemoryError. Past complete's bound (999
+    neighbours a body) a named or given graph is refused where the config is built."""
+    import scipy.sparse as sp
+
+    from envs.config import MAX_DEGREE
+
+    assert make_config("crowd", n_agents=MAX_DEGREE + 1, graph="star").graph.max_degree == \
+        MAX_DEGREE
+    with pytest.raises(ValueError, match="config field 'graph'.*at most 999 neighbours.*got "
+                                         "'a body with 19999 neighbours'"):
+        make_config("crowd", n_agents=20000, graph="star")
+    n = 3000  # a star given as a sparse matrix is held to the same bound
+    hub = sp.coo_matrix((np.ones(2 * (n - 1)), (np.r_[np.zeros(n - 1), np.arange(1, n)],
+                                                np.r_[np.arange(1, n), np.zeros(n - 1)])),
+                        shape=(n, n))
+    with pytest.raises(ValueError, match="at most 999 neighbours"):
+        make_config("crowd", n_agents=n, graph=hub.tocsr())
+
+
 def test_graph_weight_scales_the_named_graph():
     a = make_config(BASE, graph="ring")
     b = make_config(BASE, graph="ring", graph_weight=2.5)

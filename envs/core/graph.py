@@ -171,7 +171,7 @@ class Graph:
         if name == "complete" and n > COMPLETE_MAX:
             raise ValueError(f"graph: 'complete' is limited to {COMPLETE_MAX} bodies (n (n - 1) "
                              f"weights, observations 14 (n - 1) wide), got n_agents = {n}; use "
-                             "'grid', 'ring', 'line' or 'star'")
+                             "'grid', 'ring' or 'line'")
         if not (np.isfinite(weight) and 0 < weight <= WEIGHT_LIMIT):
             raise ValueError(f"graph: weight must be > 0 and <= {WEIGHT_LIMIT:g}, got {weight}")
         idx = np.arange(n)
