@@ -97,7 +97,9 @@ def body_clearance(p, r: float) -> tuple:
         return math.inf, 0
     tree = cKDTree(p)
     d, _ = tree.query(p, k=2)
-    return float(d[:, 1].min()) - r, len(tree.query_pairs(r))
+    # counted, not listed (query_pairs' set held every pair of a rendezvous, all within r):
+    # ordered pairs with d <= r, each body with itself included
+    return float(d[:, 1].min()) - r, (int(tree.count_neighbors(tree, r)) - p.shape[0]) // 2
 
 
 def obstacle_clearance(p, obstacles, r: float) -> tuple:
@@ -106,9 +108,18 @@ def obstacle_clearance(p, obstacles, r: float) -> tuple:
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 4)
     if obstacles.shape[0] == 0:
         return math.inf, 0
-    ds = np.linalg.norm(np.asarray(p, dtype=float)[:, None] - obstacles[None, :, :3], axis=-1) \
-        - obstacles[None, :, 3]
-    return float(ds.min()) - r, int((ds <= r).sum())
+    p = np.asarray(p, dtype=float)
+    low, hits = math.inf, 0
+    rows = max(1, _BLOCK // obstacles.shape[0])  # bodies x obstacles x 3 in blocks
+    for i in range(0, p.shape[0], rows):
+        ds = np.linalg.norm(p[i:i + rows, None] - obstacles[None, :, :3], axis=-1) \
+            - obstacles[None, :, 3]
+        low, hits = min(low, float(ds.min())), hits + int((ds <= r).sum())
+    return low - r, hits
+
+
+#: body-obstacle distances computed at a time by :func:`obstacle_clearance` (~100 MB of them)
+_BLOCK = 1 << 22
 
 
 # ---------------------------------------------------------------------- series

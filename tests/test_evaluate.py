@@ -184,6 +184,27 @@ def test_clearances_and_collision_counts_match_brute_force():
     assert em.body_clearance(np.array([[0.0, 0, 0], [0.25, 0, 0]]), 0.25)[1] == 1
 
 
+def test_clearance_counts_stay_brute_force_on_ties_clumps_and_obstacle_blocks(monkeypatch):
+    """The pair count is counted, not listed (a converged 8,000-body clump held 32M pairs in a
+    set: 46 s, 5.7 GB), and obstacle distances go in blocks: both equal brute force, lattice
+    ties at exactly r and blocks of any size included."""
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        n = int(rng.integers(2, 50))
+        p = rng.uniform(-1, 1, (n, 3)) * rng.choice([0.05, 1.0, 3.0])
+        if trial % 3 == 0:
+            p = np.round(p * 5) / 5  # sites 0.2 apart: pairs exactly at r = 0.2, 0.4
+        r = float(rng.choice([0.2, 0.4]))
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(n, 1)]
+        assert em.body_clearance(p, r)[1] == int((d <= r).sum())
+        obst = np.c_[rng.uniform(-2, 2, (7, 3)), rng.uniform(0.1, 1.0, 7)]
+        ds = np.linalg.norm(p[:, None] - obst[None, :, :3], axis=-1) - obst[:, 3]
+        monkeypatch.setattr(em, "_BLOCK", int(rng.integers(1, 40)))
+        assert em.obstacle_clearance(p, obst, r) == (float(ds.min()) - r, int((ds <= r).sum()))
+    clump = rng.uniform(-0.04, 0.04, (8000, 3))
+    assert em.body_clearance(clump, 0.2)[1] == 8000 * 7999 // 2
+
+
 def _series(e_p, e_R, obstacle_hits=None, seed=0, dt=0.5):
     T1 = len(e_p)
     oh = np.zeros(T1, np.int64) if obstacle_hits is None else np.asarray(obstacle_hits)
