@@ -480,3 +480,22 @@ def test_the_never_fitting_ring_certificate_is_the_worst_case_draw():
         refused += never
         kept += not never
     assert refused >= 40 and kept >= 40
+
+
+def test_lattice_sites_clear_of_obstacles_are_the_same_in_blocks(monkeypatch):
+    """The sites are filtered against the obstacles in blocks (a sites x obstacles x 3 array took
+    5.3 GB at 100,000 bodies and 2,000 obstacles): any block size keeps the same sites."""
+    import envs.core.initial as initial
+    from envs.core.potentials import obstacle_distances
+
+    rng = np.random.default_rng(3)
+    obst = np.c_[rng.uniform(-6, 6, (40, 3)), rng.uniform(0.2, 1.5, 40)]
+    cfg = make_config("crowd", n_agents=300, obstacles=obst.tolist())
+    whole = lattice_sites(cfg)
+    free = lattice_sites(make_config("crowd", n_agents=300))
+    assert len(whole) >= 300 and not (len(whole) == len(free) and np.array_equal(whole, free))
+    gap = obstacle_distances(whole, cfg.obstacle_centres, cfg.obstacle_radii)
+    assert (gap > cfg.collision_radius + cfg.init_spacing).all()
+    for block in (1, 7, 40, 1000):
+        monkeypatch.setattr(initial, "SITE_BLOCK", block)
+        assert np.array_equal(lattice_sites(cfg), whole)

@@ -139,6 +139,10 @@ def start_always_valid(cfg) -> bool:
     return True
 
 
+#: site-obstacle distances :func:`lattice_sites` computes at a time (~100 MB of them)
+SITE_BLOCK = 1 << 22
+
+
 def lattice_sites(cfg):
     """The lattice's sites clear of every obstacle (k, 3), or a message naming the fields when
     fewer than ``n_agents`` remain within :data:`SITE_LIMIT` sites.
@@ -180,10 +184,14 @@ def lattice_sites(cfg):
         for k in range(dim):
             sites[:, k] = grids[k].ravel()
         sites += cfg.init_center
-        if K:
-            gap = obstacle_distances(sites, cfg.obstacle_centres, cfg.obstacle_radii) \
-                - cfg.collision_radius - a
-            sites = sites[(gap > 0).all(axis=1)]
+        if K:  # in blocks of sites: sites x obstacles x 3 at once took 5.3 GB at 100,000 x 2,000
+            keep = np.empty(len(sites), dtype=bool)
+            rows = max(1, SITE_BLOCK // K)
+            for i in range(0, len(sites), rows):
+                gap = obstacle_distances(sites[i:i + rows], cfg.obstacle_centres,
+                                         cfg.obstacle_radii) - cfg.collision_radius - a
+                keep[i:i + rows] = (gap > 0).all(axis=1)
+            sites = sites[keep]
         if len(sites) >= n:
             return sites
         side += 1
