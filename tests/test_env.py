@@ -527,3 +527,26 @@ def test_min_clearance_ignores_bodies_that_cannot_collide():
                                          offsets=[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     _, infos = on.reset(options={"positions": p, "rotations": R})
     assert infos["body_0"]["min_clearance"] == pytest.approx(0.5 - cfg.collision_radius)
+
+
+def test_each_agent_has_its_own_space_objects_equal_to_a_fresh_box():
+    """The spaces are shallow copies of one Box a size (Box's checks cost 47 us a body): each
+    agent's is its own object, with its own generator, equal to a Box built for it."""
+    from gymnasium import spaces
+
+    from envs import rigid_body_sync_v0
+
+    env = rigid_body_sync_v0.parallel_env("nonholonomic", constraints=[0, 1, 2, 1, 0])
+    agents = env.possible_agents
+    for get in (env.observation_space, env.action_space):
+        assert len({id(get(a)) for a in agents}) == len(agents)
+    for i, a in enumerate(agents):
+        k = env.unwrapped.action_model.sizes[i]
+        assert env.action_space(a) == spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+    # two of one size seeded alike draw alike, one after the other: one shared generator
+    # would give the second the first's next draw
+    for i, j in ((0, 4), (1, 3)):
+        env.action_space(agents[i]).seed(7)
+        env.action_space(agents[j]).seed(7)
+        assert np.array_equal(env.action_space(agents[i]).sample(),
+                              env.action_space(agents[j]).sample())
