@@ -100,7 +100,8 @@ class LocalSwitch:
     When every body is in step 2 nothing moves and every edge is at most ``switch_off``, so
     ``e_p <= diam(G) * switch_off``. Hence the defaults (``None``) are design constants from the
     task's ``eps_p`` and graph, not measurements: ``switch_on = 0.6 eps_p / diam(G)``,
-    ``switch_off = 0.9 eps_p / diam(G)``. ``switch_on = 0`` never switches. State: one flag and one
+    ``switch_off = 0.9 eps_p / diam(G)``, with :func:`graph_diameter`'s upper bound for
+    ``diam(G)`` above 4,096 bodies (at most twice it: the thresholds smaller, the bound kept). ``switch_on = 0`` never switches. State: one flag and one
     counter per body (and batch entry), cleared by ``reset``.
     """
 
@@ -149,12 +150,14 @@ def graph_diameter(graph) -> int:
     (the ends of a double sweep, then each ``c`` and the body farthest from it): exact on lines
     and square grids of odd sides, at most twice the diameter (a ring). An upper bound keeps
     LocalSwitch's guarantee, its thresholds being the smaller for it."""
+    # undirected hops: a graph passes as symmetric with weights apart by up to 1e-12, so a
+    # one-way arc of 1e-13 may be in it (and 2 ecc(c) bounds the diameter of undirected graphs)
     adj = graph.weights_sparse > 0
     if graph.n <= EXACT_DIAMETER_BODIES:
-        return max(1, int(shortest_path(adj, unweighted=True).max()))
+        return max(1, int(shortest_path(adj, directed=False, unweighted=True).max()))
 
     def hops(s):
-        return shortest_path(adj, unweighted=True, indices=s)
+        return shortest_path(adj, directed=False, unweighted=True, indices=s)
 
     from_a = hops(int(np.argmax(hops(0))))
     far = np.maximum(from_a, hops(int(np.argmax(from_a))))

@@ -7,6 +7,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+
+from envs.core.graph import DENSE_MAX
 
 from .output import write_atomic
 
@@ -136,6 +139,13 @@ def plain(v):
         return v.item()
     if hasattr(v, "to_plain"):  # a Graph
         return v.to_plain()
+    if sp.issparse(v):  # a weight matrix given sparse: as a Graph writes its weights
+        c = sp.coo_matrix(v).astype(float)
+        c.sum_duplicates()
+        if c.shape[0] <= DENSE_MAX:
+            return c.toarray().tolist()
+        return {"n": int(c.shape[0]), "rows": c.row.tolist(), "cols": c.col.tolist(),
+                "weights": c.data.tolist()}
     return v
 
 

@@ -35,7 +35,7 @@ from envs.config import real_array
 from envs.core import compile_notice, noticed, serve_with_core
 from envs.core.so3 import exp_coefficients
 
-from .base import GainRange, Policy, require_sensing, twist
+from .base import GainError, GainRange, Policy, require_sensing, twist
 
 # its kernels call so3.exp_coefficients: cached with the core's digest, so an edit of so3.py
 # recompiles them
@@ -57,7 +57,8 @@ class SafetyFilter(Policy):
     name = "safety_filter"
     gain_ranges: ClassVar[dict] = {
         **Policy.gain_ranges,
-        "margin": GainRange(open_low=True, why="the filter keeps d > r + margin > r"),
+        "margin": GainRange(open_low=True, why="the filter keeps d > r + margin > r; at least "
+                            "64 float32 steps of r, checked with the env"),
         "rate": GainRange(open_low=True, high=1.0, why="the filter's beta in (0, 1]"),
         "rounds": GainRange(integer=True, why="projection rounds"),
     }
@@ -91,7 +92,7 @@ class SafetyFilter(Policy):
             raise ValueError(f"{self.name}: needs 0 < rate <= 1 and margin > 0, got {g}")
         floor = MARGIN_ULPS * float(np.finfo(np.float32).eps) * c.collision_radius
         if g["margin"] < floor:
-            raise ValueError(
+            raise GainError(
                 f"{self.name}: gain 'margin' must be >= {floor:.3g} ({MARGIN_ULPS} float32 "
                 f"steps of collision_radius = {c.collision_radius:g}: the filter reads distances "
                 f"from float32 observations, rounded by more than a smaller margin), got "

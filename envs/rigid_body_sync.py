@@ -186,10 +186,13 @@ class raw_env(ParallelEnv):
         self._sizes = self.action_model.sizes.tolist()
         self._uniform_size = len(set(self._sizes)) == 1
         low, high = self._obs_bounds()
-        # one Box built, then shallow copies (each its own generator, the bound arrays shared):
-        # 4 us a body instead of Box's 47 (12 s of a 100,000-body env's construction)
+        # one Box built, then shallow copies (each its own generator, the bound arrays shared and
+        # read-only): 4 us a body instead of Box's 47 (12 s of a 100,000-body env's construction)
         obs_box = spaces.Box(low, high, dtype=np.float32)
         act_boxes = {k: spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) for k in set(self._sizes)}
+        for box in (obs_box, *act_boxes.values()):  # shared: an edit of one would change all
+            for arr in (box.low, box.high, box.bounded_below, box.bounded_above):
+                arr.setflags(write=False)
         self._obs_spaces = {a: copy.copy(obs_box) for a in self.possible_agents}
         self._act_spaces = {a: copy.copy(act_boxes[self._sizes[i]])
                             for i, a in enumerate(self.possible_agents)}

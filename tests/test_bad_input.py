@@ -169,13 +169,15 @@ def test_aec_steps_each_agents_action_as_given_at_its_turn_not_a_reused_buffer()
     env.reset(seed=0)
     par.reset(seed=0)
     buf = np.zeros(6, np.float32)
+    first = np.full(6, 0.1, np.float32)  # body_0's own array, spoiled after its turn
     given = {}
     for k, agent in enumerate(env.possible_agents):
-        buf[:] = 0.1 * (k + 1)
-        given[agent] = buf.copy()
-        env.step(buf)
+        act = first if k == 0 else buf
+        act[:] = 0.1 * (k + 1)
+        given[agent] = act.copy()
+        env.step(act)
         if k == 0:
-            buf[0] = np.nan  # after body_0's turn, before the last: not what body_0 gave
+            first[0] = np.nan  # after body_0's check, before the last turn steps the cycle
     obs = par.step(given)[0]
     assert np.array_equal(env.unwrapped.twists, par.unwrapped.twists)
     for agent in env.possible_agents:

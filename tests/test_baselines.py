@@ -546,3 +546,22 @@ def test_graph_diameter_above_the_exact_bound_is_an_upper_bound_within_twice(mon
     # a 5,000-body ring builds its local switch from the bound (the dense view stops at 4,096)
     env = rigid_body_sync_v0.parallel_env("nonholonomic", n_agents=5000, graph="ring")
     assert baselines.make("nonholonomic_local", env).switch.off > 0
+
+
+def test_graph_diameter_counts_hops_both_ways_on_a_graph_that_passes_as_symmetric(monkeypatch):
+    """Graph.is_symmetric tolerates 1e-12, so a one-way arc of 1e-13 may sit in an undirected
+    graph: the diameter counts hops both ways there, as LocalSwitch's bound does (every edge a
+    body sees is within switch_off). A 40-body line with an arc from its first body to its last
+    is then a ring (diameter 20); directed hops had given 39 exact and 28 as the bound."""
+    import baselines.nonholonomic as nh
+    from envs.core.graph import Graph
+
+    n = 40
+    w = Graph.named("line", n).weights.copy()
+    w[0, n - 1] = 1e-13  # one way only
+    g = Graph(w)
+    assert g.is_symmetric
+    exact = graph_diameter(g)
+    assert exact == n // 2
+    monkeypatch.setattr(nh, "EXACT_DIAMETER_BODIES", 8)
+    assert exact <= graph_diameter(g) <= 2 * exact

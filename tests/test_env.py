@@ -540,6 +540,8 @@ def test_each_agent_has_its_own_space_objects_equal_to_a_fresh_box():
     agents = env.possible_agents
     for get in (env.observation_space, env.action_space):
         assert len({id(get(a)) for a in agents}) == len(agents)
+        with pytest.raises(ValueError, match="read-only"):  # shared bounds: not edited in place
+            get(agents[0]).low[0] = 123.0
     for i, a in enumerate(agents):
         k = env.unwrapped.action_model.sizes[i]
         assert env.action_space(a) == spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)

@@ -1207,3 +1207,18 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
     assert held == [True]
     assert os.path.realpath(out) not in _LOCKED  # released when the run returned
     assert ev.main(args[:-2] + ["--resume", "--quiet", "--no-plots"]) == 0  # this process again
+
+
+def test_a_sparse_weight_matrix_override_is_evaluated_and_recorded_as_the_dense_one():
+    """make_config takes a scipy sparse weight matrix; the harness's records write it as the
+    dense one (it raised TypeError: csr_matrix is not JSON serializable)."""
+    import scipy.sparse as sp
+
+    from baselines.report import jsonable
+
+    ring = np.roll(np.eye(4), 1, 1) + np.roll(np.eye(4), -1, 1)
+    assert jsonable({"graph": sp.csr_matrix(ring)}) == jsonable({"graph": ring})
+    runs = [ev.evaluate("sync", "passivity", [0], overrides={"graph": g, "max_steps": 5})
+            for g in (sp.csr_matrix(ring), ring)]
+    assert jsonable(runs[0].rows) == jsonable(runs[1].rows)  # (NaN as None)
+    assert runs[0].identity() == runs[1].identity()

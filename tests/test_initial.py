@@ -283,7 +283,7 @@ def test_an_obstacle_swallowing_the_lattice_fails_fast_naming_the_fields():
     past sides that hold no clear site and stops at SITE_LIMIT sites."""
     with pytest.raises(ValueError, match="fewer than n_agents = 4 lattice sites"):
         make_config("sync", obstacles=[(0.0, 0.0, 0.0, 1e4)])  # refused where it is built
-    # a Config made without build_config (no validation) still fails fast at reset
+    # a Config made without build_config (no validation) fails fast where BatchSim is built
     cfg = dataclasses.replace(make_config("sync"), obstacles=np.array([[0.0, 0.0, 0.0, 1e4]]))
     msg = lattice_sites(cfg)
     assert isinstance(msg, str) and "init_center" in msg and "obstacles" in msg

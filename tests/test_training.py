@@ -1199,4 +1199,4 @@ def test_overwrite_names_a_checkpoint_folder_it_cannot_remove(tiny_run, tmp_path
     monkeypatch.setattr(shutil, "rmtree", refuse)
     with pytest.raises(OutputError, match=r"cannot remove .*final.*Permission denied"):
         releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
-    assert (run / "config.yaml").exists()  # nothing of the run went before the failure
+    assert (run / "config.yaml").exists()  # the run's own files stay
