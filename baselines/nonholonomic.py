@@ -101,8 +101,9 @@ class LocalSwitch:
     ``e_p <= diam(G) * switch_off``. Hence the defaults (``None``) are design constants from the
     task's ``eps_p`` and graph, not measurements: ``switch_on = 0.6 eps_p / diam(G)``,
     ``switch_off = 0.9 eps_p / diam(G)``, with :func:`graph_diameter`'s upper bound for
-    ``diam(G)`` above 4,096 bodies (at most twice it: the thresholds smaller, the bound kept). ``switch_on = 0`` never switches. State: one flag and one
-    counter per body (and batch entry), cleared by ``reset``.
+    ``diam(G)`` above 4,096 bodies (at most twice it: the thresholds smaller, the bound kept).
+    ``switch_on = 0`` never switches. State: one flag and one counter per body (and batch
+    entry), cleared by ``reset``.
     """
 
     GAINS = {"switch_on": None, "switch_off": None, "dwell": 10}

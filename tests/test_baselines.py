@@ -515,8 +515,8 @@ def test_safety_filter_gains_keep_its_bounds():
 
 def test_graph_diameter_above_the_exact_bound_is_an_upper_bound_within_twice(monkeypatch):
     """Above EXACT_DIAMETER_BODIES, graph_diameter is an upper bound of the exact diameter, at
-    most twice it, exact on lines and square grids of odd sides; checked against the exact search by lowering the
-    bound, on named and random connected graphs."""
+    most twice it, exact on lines and square grids of odd sides; checked against the exact
+    search by lowering the bound, on named and random connected graphs."""
     import scipy.sparse as sp
 
     import baselines.nonholonomic as nh
