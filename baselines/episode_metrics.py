@@ -42,6 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from envs.core.potentials import obstacle_distance_blocks
+
 from .output import write_atomic
 
 NAN = float("nan")
@@ -108,18 +110,15 @@ def obstacle_clearance(p, obstacles, r: float) -> tuple:
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 4)
     if obstacles.shape[0] == 0:
         return math.inf, 0
-    p = np.asarray(p, dtype=float)
     low, hits = math.inf, 0
-    rows = max(1, _BLOCK // obstacles.shape[0])  # bodies x obstacles x 3 in blocks
-    for i in range(0, p.shape[0], rows):
-        ds = np.linalg.norm(p[i:i + rows, None] - obstacles[None, :, :3], axis=-1) \
-            - obstacles[None, :, 3]
-        low, hits = min(low, float(ds.min())), hits + int((ds <= r).sum())
+    for _, ds in obstacle_distance_blocks(p, obstacles[:, :3], obstacles[:, 3], _BLOCK):
+        low, hits = min(low, float(ds.min(initial=math.inf))), hits + int((ds <= r).sum())
     return low - r, hits
 
 
-#: body-obstacle distances computed at a time by :func:`obstacle_clearance` (~100 MB of them)
-_BLOCK = 1 << 22
+#: body-obstacle distances :func:`obstacle_clearance` computes at a time (``None``: the default
+#: of :func:`envs.core.potentials.obstacle_distance_blocks`)
+_BLOCK = None
 
 
 # ---------------------------------------------------------------------- series

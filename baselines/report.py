@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from envs.core.graph import DENSE_MAX
+from envs.core.graph import plain_weights
 
 from .output import write_atomic
 
@@ -140,12 +140,7 @@ def plain(v):
     if hasattr(v, "to_plain"):  # a Graph
         return v.to_plain()
     if sp.issparse(v):  # a weight matrix given sparse: as a Graph writes its weights
-        c = sp.coo_matrix(v).astype(float)
-        c.sum_duplicates()
-        if c.shape[0] <= DENSE_MAX:
-            return c.toarray().tolist()
-        return {"n": int(c.shape[0]), "rows": c.row.tolist(), "cols": c.col.tolist(),
-                "weights": c.data.tolist()}
+        return plain_weights(v)
     return v
 
 

@@ -63,6 +63,19 @@ def _canonical(S, n):
     return S
 
 
+def plain_weights(S):
+    """JSON-friendly weights of an n x n scipy sparse matrix (duplicates summed): the dense
+    nested list up to :data:`DENSE_MAX` bodies, else ``{"n": n, "rows": [...], "cols": [...],
+    "weights": [...]}`` (the nonzero ``w_ij``)."""
+    n = S.shape[0]
+    S = _canonical(sp.csr_matrix(S, dtype=float, copy=True), n)  # the caller's stays as it is
+    if n <= DENSE_MAX:
+        return S.toarray().tolist()
+    C = S.tocoo()
+    return {"n": int(n), "rows": C.row.tolist(), "cols": C.col.tolist(),
+            "weights": C.data.tolist()}
+
+
 class Graph:
     """A fixed weighted digraph on ``n`` bodies, validated on construction.
 
@@ -282,13 +295,8 @@ class Graph:
         return int(self._S.nnz)
 
     def to_plain(self):
-        """JSON-friendly weights: the dense nested list up to :data:`DENSE_MAX` bodies, else
-        ``{"n": n, "rows": [...], "cols": [...], "weights": [...]}`` (the nonzero ``w_ij``)."""
-        if self.n <= DENSE_MAX:
-            return self.weights.tolist()
-        S = self._S.tocoo()
-        return {"n": self.n, "rows": S.row.tolist(), "cols": S.col.tolist(),
-                "weights": S.data.tolist()}
+        """JSON-friendly weights (:func:`plain_weights`)."""
+        return plain_weights(self._S)
 
     def csr(self):
         """Neighbour lists as CSR arrays ``(indptr, indices, weights)`` in increasing ``j``."""

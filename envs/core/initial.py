@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from .neighbours import closest_pair
-from .potentials import obstacle_distances
+from .potentials import obstacle_distance_blocks, obstacle_distances
 from .so3 import exp_so3, rotation_defect
 from .start_draws import draw_starts
 
@@ -139,8 +139,9 @@ def start_always_valid(cfg) -> bool:
     return True
 
 
-#: site-obstacle distances :func:`lattice_sites` computes at a time (~100 MB of them)
-SITE_BLOCK = 1 << 22
+#: site-obstacle distances :func:`lattice_sites` computes at a time (``None``: the default of
+#: :func:`~envs.core.potentials.obstacle_distance_blocks`)
+SITE_BLOCK = None
 
 
 def lattice_sites(cfg):
@@ -184,13 +185,11 @@ def lattice_sites(cfg):
         for k in range(dim):
             sites[:, k] = grids[k].ravel()
         sites += cfg.init_center
-        if K:  # in blocks of sites: sites x obstacles x 3 at once took 5.3 GB at 100,000 x 2,000
+        if K:
             keep = np.empty(len(sites), dtype=bool)
-            rows = max(1, SITE_BLOCK // K)
-            for i in range(0, len(sites), rows):
-                gap = obstacle_distances(sites[i:i + rows], cfg.obstacle_centres,
-                                         cfg.obstacle_radii) - cfg.collision_radius - a
-                keep[i:i + rows] = (gap > 0).all(axis=1)
+            for i, ds in obstacle_distance_blocks(sites, cfg.obstacle_centres,
+                                                  cfg.obstacle_radii, SITE_BLOCK):
+                keep[i:i + len(ds)] = (ds - cfg.collision_radius - a > 0).all(axis=1)
             sites = sites[keep]
         if len(sites) >= n:
             return sites

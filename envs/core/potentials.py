@@ -113,6 +113,20 @@ def obstacle_distances(p, centres, radii) -> np.ndarray:
     return np.linalg.norm(p - np.asarray(centres, dtype=float), axis=-1) - np.asarray(radii, float)
 
 
+#: body-obstacle distances :func:`obstacle_distance_blocks` computes at a time (~100 MB)
+DISTANCE_BLOCK = 1 << 22
+
+
+def obstacle_distance_blocks(p, centres, radii, block: int | None = None):
+    """:func:`obstacle_distances` of ``p`` (n, 3) in row blocks ``(start, (rows, K))``, at most
+    ``block`` distances each (default :data:`DISTANCE_BLOCK`): n x K x 3 at once was 5.3 GB at
+    100,000 bodies and 2,000 obstacles."""
+    p = np.asarray(p, dtype=float)
+    rows = max(1, (DISTANCE_BLOCK if block is None else block) // max(1, len(radii)))
+    for i in range(0, p.shape[0], rows):
+        yield i, obstacle_distances(p[i:i + rows], centres, radii)
+
+
 def position_gradient(p, offsets, weights, *, r: float, R_avoid: float, centres=None, radii=None,
                       collisions: bool = True) -> np.ndarray:
     """``grad_{p_i} V_c = 2 [sum_j w_ij (z_i - z_j) + sum_j g(p_i - p_j) + sum_k g(p_i - pt_ik)]``
