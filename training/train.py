@@ -547,11 +547,11 @@ def train(cfg: dict, out: str, *, resume: bool = False, overwrite: bool = False,
     returns the ``train_info`` dict (see the module docstring for the files). ``resume``: the
     run's own config, as :func:`resumed_config` makes it of ``cfg`` and ``given`` (the dotted
     keys the caller set; ``None``: all of ``cfg``)."""
-    check_env_config(cfg)
     if resume and not overwrite and os.path.exists(os.path.join(out, "config.yaml")):
         # before any change to out: a refused resume leaves the run as it was
         cfg = resumed_config(load_run_config(os.path.join(out, "config.yaml")), cfg, given)
-        check_env_config(cfg)  # the run may come from another machine (env_threads)
+    # (a resumed run's own config: it may come from another machine, env_threads)
+    check_env_config(cfg)
     prepare_out(out, resume=resume, overwrite=overwrite)
     if resume:
         check_run_records(out)
@@ -822,8 +822,8 @@ def main(argv=None) -> int:
             refuse_given_changes(args.out, values, given)
         cfg = load_config(path, sets=args.set, overrides=overrides, **top)
         command = "python -m training.train " + " ".join(sys.argv[1:] if argv is None else argv)
-        check_env_config(cfg, args.backend)  # before either backend makes --out
-        if args.backend == "rllib":
+        if args.backend == "rllib":  # (train() checks its own config before it makes --out)
+            check_env_config(cfg, args.backend)
             from .rllib_train import train as train_rllib
 
             info = train_rllib(cfg, args.out, env_runners=args.env_runners,
