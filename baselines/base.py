@@ -189,6 +189,16 @@ class Policy:
 # ------------------------------------------------------------------ observation algebra
 # Shared by every controller family; each reads the published layout by name only.
 
+def computes_arrays(policy) -> bool:
+    """Whether ``policy.act_array`` computes actions: a :class:`Policy` whose class overrides
+    ``twists`` or ``act_array`` (one that overrides only ``act`` inherits an ``act_array`` that
+    ends in the unimplemented ``twists``), or any other object with a callable ``act_array``."""
+    if isinstance(policy, Policy):
+        cls = type(policy)
+        return cls.twists is not Policy.twists or cls.act_array is not Policy.act_array
+    return callable(getattr(policy, "act_array", None))
+
+
 def require_holonomic(policy, spec: str) -> None:
     """Raise ``ValueError`` unless every body of ``policy``'s env is holonomic and 3D (m_i = 0),
     the assumption of ``spec`` (SPEC 5.1, 5.4)."""

@@ -35,7 +35,7 @@ from envs.config import real_array
 from envs.core import compile_notice, noticed, serve_with_core
 from envs.core.so3 import exp_coefficients
 
-from .base import GainError, GainRange, Policy, require_sensing, twist
+from .base import GainError, GainRange, Policy, computes_arrays, require_sensing, twist
 
 # its kernels call so3.exp_coefficients: cached with the core's digest, so an edit of so3.py
 # recompiles them
@@ -64,8 +64,9 @@ class SafetyFilter(Policy):
     }
 
     def __init__(self, env, inner=None, **gains):
-        if inner is not None and not callable(getattr(inner, "act_array", None)) and \
-                not callable(getattr(inner, "act", None)):
+        if inner is not None and (not callable(getattr(inner, "act_array", None)) and
+                                  not callable(getattr(inner, "act", None)) or
+                                  isinstance(inner, Policy) and not inner.implements_act()):
             raise TypeError(f"safety_filter: the wrapped policy needs act(observations, infos) "
                             f"or act_array(obs, infos), got {inner!r}")
         self.inner = inner
@@ -116,9 +117,10 @@ class SafetyFilter(Policy):
         return self.filter_actions(obs, self._inner_padded(obs, infos))
 
     def _inner_padded(self, obs, infos) -> np.ndarray:
-        """The wrapped policy's padded actions (n, 6): its ``act_array``, or (any object with a
+        """The wrapped policy's padded actions (n, 6): its ``act_array`` where that computes them
+        (:func:`~baselines.base.computes_arrays`), else (any object with a
         ParallelEnv policy's ``act(observations, infos) -> actions``) its ``act``, checked."""
-        if callable(getattr(self.inner, "act_array", None)):
+        if computes_arrays(self.inner):
             return self.inner.act_array(obs, infos)
         n = len(self.agents)
         if obs.shape != (n, self.layout.size):

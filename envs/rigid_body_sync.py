@@ -81,6 +81,7 @@ from __future__ import annotations
 import copy
 import difflib
 import warnings
+from types import MappingProxyType
 
 import numpy as np
 from gymnasium import spaces
@@ -236,6 +237,16 @@ class raw_env(ParallelEnv):
         put("obstacles", "mask", 0.0, 1.0)
         return low.astype(np.float32), high.astype(np.float32)
 
+    @property
+    def observation_spaces(self):
+        """Every agent's observation space (PettingZoo's dict attribute; read-only view)."""
+        return MappingProxyType(self._obs_spaces)
+
+    @property
+    def action_spaces(self):
+        """Every agent's action space (PettingZoo's dict attribute; read-only view)."""
+        return MappingProxyType(self._act_spaces)
+
     def observation_space(self, agent):
         return self._obs_spaces[self._check_agent(agent)]
 
@@ -378,11 +389,15 @@ class raw_env(ParallelEnv):
     # ------------------------------------------------------------------ extras
     def state(self) -> np.ndarray:
         """Global state for centralized critics: positions (3n) then rotations (9n), float32."""
+        if not self._started:
+            raise ValueError("state: call reset() first")
         return np.concatenate([self._sim.p[0].ravel(), self._sim.R[0].ravel()]).astype(
             np.float32)
 
     def poses(self):
         """Copies of positions (n, 3) and rotations (n, 3, 3)."""
+        if not self._started:
+            raise ValueError("poses: call reset() first")
         return self._sim.p[0].copy(), self._sim.R[0].copy()
 
     @property

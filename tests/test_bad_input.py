@@ -235,6 +235,17 @@ def test_step_before_reset_says_call_reset():
     assert env.num_steps == 1
 
 
+def test_state_and_poses_before_reset_say_call_reset():
+    """Before the first reset there are no poses: the global state is refused, not zeros."""
+    env = rigid_body_sync_v0.parallel_env("sync")
+    for read in (env.state, env.poses):
+        with pytest.raises(ValueError, match=r"call reset\(\) first"):
+            read()
+    env.reset(seed=0)
+    p, R = env.poses()
+    assert np.array_equal(env.state(), np.concatenate([p.ravel(), R.ravel()]).astype(np.float32))
+
+
 # ---------------------------------------------------------------------------- configs
 DISCONNECTED = np.kron(np.eye(2), np.ones((2, 2))) - np.eye(4)  # bodies {0, 1} and {2, 3}
 

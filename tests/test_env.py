@@ -208,6 +208,18 @@ def test_state_is_in_state_space_and_equals_the_poses(case):
         assert np.array_equal(s, np.concatenate([p.ravel(), R.ravel()]).astype(np.float32))
 
 
+def test_the_space_dicts_are_read_only_views_of_the_per_agent_spaces():
+    """PettingZoo's ``observation_spaces``/``action_spaces`` attributes, for code that reads them:
+    every agent, the very spaces ``observation_space(agent)``/``action_space(agent)`` return."""
+    env = make("mixed")
+    for spaces_of, space in ((env.observation_spaces, env.observation_space),
+                             (env.action_spaces, env.action_space)):
+        assert list(spaces_of) == env.possible_agents
+        assert all(spaces_of[a] is space(a) for a in env.possible_agents)
+        with pytest.raises(TypeError):
+            spaces_of["body_0"] = None
+
+
 def test_poses_and_twists_are_copies():
     env, twin = make("mixed"), make("mixed")
     for e in (env, twin):

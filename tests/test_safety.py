@@ -218,3 +218,36 @@ def test_a_policy_with_only_act_is_wrapped_as_its_policy_is():
             SafetyFilter(env, Forward(inner, spoil)).act(obs, infos)
     with pytest.raises(TypeError, match="needs act"):
         SafetyFilter(env, object())
+
+
+def test_a_policy_subclass_with_only_act_is_wrapped_through_its_act():
+    """``Policy.implements_act``: overriding ``act`` alone is enough, so the filter wraps such a
+    subclass through its ``act`` (its inherited ``act_array`` ends in the unimplemented
+    ``twists``) and gets what wrapping a plain object with that ``act`` gets; a subclass that
+    overrides none of the act methods is refused when wrapped."""
+    env = rigid_body_sync_v0.parallel_env("crowd")
+    inner = baselines.make("avoidance", env)
+
+    class ActOnly(baselines.Policy):
+        name = "act_only"
+
+        def act(self, observations, infos=None):
+            return inner.act(observations, infos)
+
+    class Plain:
+        def act(self, observations, infos=None):
+            return inner.act(observations, infos)
+
+    assert ActOnly.implements_act()
+    a, b = SafetyFilter(env, ActOnly(env)), SafetyFilter(env, Plain())
+    obs, infos = env.reset(seed=2)
+    for _ in range(5):
+        x, y = a.act(obs, infos), b.act(obs, infos)
+        assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+        obs, _, _, _, infos = env.step(x)
+
+    class Nothing(baselines.Policy):
+        name = "nothing"
+
+    with pytest.raises(TypeError, match="needs act"):
+        SafetyFilter(env, Nothing(env))

@@ -333,6 +333,31 @@ def test_get_images_renders_every_env():
     v.close()
 
 
+def test_a_vec_env_that_has_rendered_copies_and_pickles():
+    """Renderers hold matplotlib figures, which do not pickle: a copy of a vec env that has
+    rendered (SB3 or Gymnasium) draws the same frame anew and steps on as the original does."""
+    import copy
+    import pickle
+
+    from training import make_gym_vec_env
+    pytest.importorskip("matplotlib")
+    for gym in (False, True):
+        v = make_gym_vec_env("sync", 2, render_mode="rgb_array") if gym else \
+            make_vec_env("sync", 2, render_mode="rgb_array")
+        obs0 = v.reset()[0] if gym else v.reset()
+        frames = (lambda x: x.render()) if gym else (lambda x: x.get_images())
+        first = frames(v)
+        copies = (copy.deepcopy(v), pickle.loads(pickle.dumps(v)))
+        act = np.random.default_rng(0).uniform(-1, 1, (v.num_envs, 6)).astype(np.float32)
+        ref = v.step(act)[0]
+        for w in copies:
+            assert all(np.array_equal(a, b) for a, b in zip(first, frames(w)))
+            out = w.step(act)[0]
+            assert np.array_equal(out, ref) and not np.array_equal(out, obs0)
+            w.close()
+        v.close()
+
+
 def test_supersuit_recipe_runs_on_the_parallel_env():
     """What many users try first. SuperSuit's markov vector env drops truncation: on a time
     limit its infos carry no ``TimeLimit.truncated`` (docs/RESULTS.md says so)."""

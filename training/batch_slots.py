@@ -310,6 +310,13 @@ class BatchSlots:
         return [r.rgb(self.sim.p[e], self.sim.R[e], step=int(self.sim.t[e]))
                 for e, r in enumerate(self._renderers)]
 
+    def __getstate__(self):
+        # renderers hold matplotlib figures, which do not pickle: a copy (pickle, deepcopy)
+        # draws anew from its first frame on, as the ParallelEnv's does
+        state = self.__dict__.copy()
+        state["_renderers"] = None
+        return state
+
     def _close_renderers(self) -> None:
         if getattr(self, "_renderers", None) is not None:  # also from a half-built env's __del__
             for r in self._renderers:
