@@ -280,9 +280,18 @@ def read_csv_rows(path: str, fields: tuple) -> list:
 def write_atomic(path: str, data: bytes | str) -> None:
     """Write ``path`` through a temporary file and a rename: a reader (or an interruption) sees
     the old file or the new one, never half of one. The file gets the mode a plain ``open``
-    gives (``0o666`` less the umask)."""
+    gives (``0o666`` less the umask). A file that already holds these bytes is left as it is
+    (a resumed run that had finished rewrites nothing)."""
+    data = data.encode("utf-8") if isinstance(data, str) else data
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
+    try:
+        if os.path.isfile(path) and os.path.getsize(path) == len(data):
+            with open(path, "rb") as f:
+                if f.read() == data:
+                    return
+    except OSError:  # unreadable: written anew below, or that write says why not
+        pass
     while True:
         # not mkstemp: its files are 0o600 whatever the umask
         tmp = os.path.join(folder, f".tmp-{secrets.token_hex(6)}{os.path.basename(path)}")
@@ -294,7 +303,7 @@ def write_atomic(path: str, data: bytes | str) -> None:
             continue
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+            f.write(data)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

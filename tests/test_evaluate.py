@@ -977,11 +977,12 @@ def test_resumes_with_and_without_plots_and_an_interrupted_one_end_as_a_straight
 
 
 def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path, registry):
-    """The CLI's --resume with no seed left to run keeps every file but ``run.json`` (single
-    run: plots included; table: each entry), and draws a missing plot again."""
+    """The CLI's --resume with no seed left to run keeps every file as it is, ``run.json`` and
+    the table's own results included (single run: plots included; table: each entry), and
+    draws a missing plot again."""
     def stamps(root):
-        return {p: p.stat().st_mtime_ns for p in root.rglob("*")
-                if p.is_file() and p.name != "run.json"}
+        return {p: (p.stat().st_mtime_ns, p.stat().st_ino) for p in root.rglob("*")
+                if p.is_file()}
 
     single, table = tmp_path / "single", tmp_path / "table"
     assert ev.main(_cli(single)) == 0 and ev.main(_table_cli(table, episodes=2)) == 0
@@ -991,11 +992,8 @@ def test_a_resume_of_a_finished_run_or_table_rewrites_none_of_its_files(tmp_path
     assert ev.main(_cli(single, "--resume")) == 0
     assert ev.main(_table_cli(table, "--resume", episodes=2)) == 0
     assert stamps(single) == before[single]
-    # the table's own results.md and .json are written again, the same
-    tops = [table / "results.md", table / "results.json"]
-    assert {p: t for p, t in stamps(table).items() if p not in tops} == \
-        {p: t for p, t in before[table].items() if p not in tops}
-    assert {p: p.read_bytes() for p in tops} == texts
+    assert stamps(table) == before[table]
+    assert {p: p.read_bytes() for p in texts} == texts
     plot = next(p for p in before[single] if p.suffix == ".png")
     plot.unlink()
     assert ev.main(_cli(single, "--resume")) == 0 and plot.exists()
