@@ -1,0 +1,79 @@
+"""``python -m training.significance``: the paired tests of a comparison's seeds."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from scipy import stats
+
+from training import significance as sig
+
+
+@pytest.mark.parametrize("k, n", [(0, 50), (13, 50), (46, 50), (50, 50), (45, 100), (1, 3)])
+def test_the_success_interval_is_wilsons_score_interval(k, n):
+    """Wilson's closed form at z = Phi^-1(0.975), written out here."""
+    z = stats.norm.ppf(0.975)
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z / (n + z * z) * math.sqrt(k * (n - k) / n + z * z / 4)
+    lo, hi = sig.wilson(k, n)
+    assert lo == pytest.approx(max(0.0, centre - half), abs=1e-12)
+    assert hi == pytest.approx(min(1.0, centre + half), abs=1e-12)
+    assert lo <= k / n <= hi
+
+
+@pytest.mark.parametrize("a, b", [(4, 0), (10, 0), (5, 6), (3, 9), (0, 0)])
+def test_mcnemar_is_the_two_sided_binomial_tail_of_the_discordant_seeds(a, b):
+    m = a + b
+    tail = sum(math.comb(m, i) for i in range(min(a, b) + 1)) / 2 ** m if m else 0.5
+    assert sig.mcnemar_exact(a, b) == pytest.approx(min(1.0, 2 * tail), rel=1e-12)
+
+
+def _entry(policy, successes, times):
+    return {"policy": policy, "episodes": [
+        {"seed": s, "success": ok, "time_to_sync": t}
+        for s, (ok, t) in enumerate(zip(successes, times))]}
+
+
+def test_pairs_are_by_seed_and_times_only_where_both_solve():
+    learned = _entry("learned (x)", [True, True, True, False, True],
+                     [1.0, 2.0, 3.0, None, 5.0])
+    scripted = _entry("s", [True, False, True, True, True], [2.0, None, 3.0, 4.0, 7.0])
+    r = sig.paired(learned, scripted)
+    assert (r["learned_successes"], r["scripted_successes"]) == (4, 4)
+    assert (r["only_learned"], r["only_scripted"]) == (1, 1)
+    assert r["both_solve"] == 3  # seeds 0, 2, 4: differences -1, 0, -2
+    assert r["time_difference_median"] == -1.0
+    assert r["wilcoxon_p"] == pytest.approx(stats.wilcoxon([-1.0, -2.0]).pvalue)
+    shuffled = dict(scripted, episodes=scripted["episodes"][::-1])  # pairing is by seed
+    assert sig.paired(learned, shuffled) == r
+    other = _entry("t", [True] * 4, [1.0] * 4)
+    with pytest.raises(ValueError, match="ran different seeds"):
+        sig.paired(learned, other)
+
+
+def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, capsys):
+    folder = tmp_path / "cmp"
+    (folder / "x").mkdir(parents=True)
+    results = [_entry("learned (x)", [True] * 10, [1.0] * 10),
+               _entry("base", [False] * 2 + [True] * 8, [None] * 2 + [2.0] * 8)]
+    (folder / "x" / "results.json").write_text(json.dumps({"policy": "x", "results": results}))
+    out = tmp_path / "sig.md"
+    assert sig.main([str(folder), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "| learned (x) | base | 10/10 " in text and "| 2 / 0 | 0.5 |" in text
+    assert "| 8, -1, 0.0078 |" in text
+    out.write_text("kept")
+    assert sig.main([str(folder), "--out", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err and out.read_text() == "kept"
+    assert sig.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_the_committed_comparison_gives_the_committed_tables():
+    """docs/results/learned/significance.md is this command's output on the committed
+    comparison, not edited by hand."""
+    import os
+
+    path = os.path.join(os.path.dirname(sig.DEFAULT_DIR), "significance.md")
+    with open(path) as f:
+        assert f.read() == sig.tables(sig.DEFAULT_DIR)
