@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import baselines
-from baselines.base import steering
+from baselines.base import consensus_term, local_disagreement, steering
 from baselines.nonholonomic import graph_diameter
 from envs import rigid_body_sync_v0
 from envs.core.constraints import ActionModel
@@ -138,34 +138,66 @@ def test_unicycle_law_matches_spec_5_3_in_the_world_frame():
 
 def test_unicycle_turns_by_minus_pi_with_its_neighbour_dead_ahead():
     """SPEC 5.3 wraps theta_i - theta_nh_i to (-pi, pi] and negates it: w in [-pi, pi), so a
-    neighbour straight ahead (a_y = +0.0 or -0.0, a_x < 0) gives w = -pi, never +pi."""
+    neighbour straight ahead (a_x < 0, a_y = +-0 or so small that atan2 rounds to +-pi) gives
+    w = -pi, never +pi. The sum over neighbour slots turns an offset of -0.0 into +0.0, so
+    a_y = -offset_y is -0.0 for both zeros; an offset of -5e-324 gives a_y = +5e-324, whose
+    bearing rounds to +pi: the case the wrap exists for (asserted to occur)."""
     env = rigid_body_sync_v0.parallel_env("unicycle", n_agents=2, graph="complete", w_max=4.0)
     obs, _ = env.reset(options={"positions": np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]),
                                 "rotations": np.tile(np.eye(3), (2, 1, 1))})
     L = env.unwrapped.obs_layout
     ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
     policy = baselines.make("unicycle", env)
-    for zero in (0.0, -0.0):
-        L.get(ob, "neighbours", "offset")[1, 0, 1] = zero  # a view of ob
+    bearings = set()
+    tiny = np.nextafter(0.0, 1.0)  # the least subnormal, 5e-324
+    for y in (0.0, -0.0, tiny, -tiny):
+        L.get(ob, "neighbours", "offset")[1, 0, 1] = y  # a view of ob
+        a = -consensus_term(L, ob)[1]
+        bearings.add(float(np.arctan2(a[1], a[0])))
         tw = policy.twists(ob)
-        assert tw[1, 5] == -np.pi and tw[1, 0] == 1.0  # forward, towards body 0
+        assert tw[1, 5] == -np.pi and tw[1, 0] == 1.0, (y, tw[1])  # forward, towards body 0
         assert np.all((-np.pi <= tw[:, 5]) & (tw[:, 5] < np.pi))
+    assert bearings == {np.pi, -np.pi}  # both roundings of dead ahead were exercised
+
+
+def test_unicycle_sign_is_plus_one_with_its_neighbour_exactly_abeam():
+    """SPEC 5.3's sign Fix: sgn(x) = +1 for x >= 0, so a neighbour exactly abeam
+    (delta_i . h_i = a_x = 0) gives v_i = -k_p |delta_i| (never +k_p |delta_i|, nor 0), and
+    w_i = k_w atan2(a_y, a_x) = -+pi/2 turns the heading onto the line of delta_i."""
+    env = rigid_body_sync_v0.parallel_env("unicycle", n_agents=2, graph="complete")
+    obs, _ = env.reset(options={"positions": np.array([[0.0, 0.7, 0.0], [0.0, 0.0, 0.0]]),
+                                "rotations": np.tile(np.eye(3), (2, 1, 1))})
+    L = env.unwrapped.obs_layout
+    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    off = L.get(ob, "neighbours", "offset")[:, 0]
+    np.testing.assert_array_equal(off[:, 0], 0.0)  # exactly abeam: delta_i . h_i = 0
+    assert np.abs(off[:, 1]).min() > 0.5
+    tw = baselines.make("unicycle", env, k_p=0.8, k_w=0.5).twists(ob)
+    np.testing.assert_allclose(tw[:, 0], -0.8 * np.abs(off[:, 1]), rtol=1e-15)
+    np.testing.assert_allclose(tw[:, 5], 0.5 * np.arctan2(-off[:, 1], 0.0), rtol=1e-15)
+    np.testing.assert_array_equal(tw[:, 1:5], 0.0)
+
+
+def _near_obstacle_and_body(**overrides):
+    """``formation_obstacles`` with body 0 inside R of obstacle 0's surface and body 1 inside
+    R of body 0: ``(env, cfg, p, R, ob, infos)``."""
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", **overrides)
+    cfg = env.unwrapped.config
+    o, rho = cfg.obstacle_centres[0], cfg.obstacle_radii[0]
+    p = np.array([[6.0 * np.cos(a), 6.0 * np.sin(a), 0.0] for a in np.arange(6) * np.pi / 3])
+    p[0] = o + np.array([0.0, 0.0, rho + 0.45])
+    p[1] = p[0] + np.array([0.3, 0.2, 0.1])
+    R = random_rotations(np.random.default_rng(1), 6, np.pi / 4)
+    obs, infos = env.reset(options={"positions": p, "rotations": R})
+    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    return env, cfg, p, R, ob, infos
 
 
 def test_avoidance_law_is_minus_half_k_times_the_gradient_of_Vc():
     """SPEC 5.4 with v_c = 0: v_i = -(k/2) R_i^T grad_{p_i} V_c, in a state where body-body and
     obstacle repulsion both act."""
-    env = rigid_body_sync_v0.parallel_env("formation_obstacles")
-    cfg = env.unwrapped.config
-    o, rho = cfg.obstacle_centres[0], cfg.obstacle_radii[0]
-    p = np.array([[6.0 * np.cos(a), 6.0 * np.sin(a), 0.0] for a in np.arange(6) * np.pi / 3])
-    p[0] = o + np.array([0.0, 0.0, rho + 0.45])   # inside R of obstacle 0's surface
-    p[1] = p[0] + np.array([0.3, 0.2, 0.1])       # inside R of body 0
-    R = random_rotations(np.random.default_rng(1), 6, np.pi / 4)
-    obs, infos = env.reset(options={"positions": p, "rotations": R})
-    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
-    pol = baselines.make("avoidance", env, k=0.6)
-    tw = pol.twists(ob, infos)
+    env, cfg, p, R, ob, infos = _near_obstacle_and_body()
+    tw = baselines.make("avoidance", env, k=0.6).twists(ob, infos)
     grad = position_gradient(p, cfg.offsets, cfg.graph.weights, r=cfg.collision_radius,
                              R_avoid=cfg.avoidance_radius, centres=cfg.obstacle_centres,
                              radii=cfg.obstacle_radii)
@@ -175,6 +207,33 @@ def test_avoidance_law_is_minus_half_k_times_the_gradient_of_Vc():
     assert np.linalg.norm(grad - consensus_only, axis=1)[:2].min() > 0.1  # repulsion acts
     np.testing.assert_allclose(tw[:, :3], -0.3 * np.einsum("ikl,ik->il", R, grad),
                                rtol=1e-5, atol=1e-5)
+
+
+def test_avoidance_has_no_body_repulsion_when_collisions_are_off():
+    """SPEC 5.4 / 6 with collisions=False: V_c has no body-body term, so v_i =
+    -(k/2) R_i^T grad V_c holds with consensus and obstacle terms only, even with a body inside
+    R of another and shown in its ``nearby`` slots."""
+    env, cfg, p, R, ob, infos = _near_obstacle_and_body(collisions=False)
+    L = env.unwrapped.obs_layout
+    assert L.get(ob, "nearby", "mask")[:2, 0, 0].tolist() == [1.0, 1.0]  # each sees the other
+    tw = baselines.make("avoidance", env, k=0.6).twists(ob, infos)
+    kw = {"r": cfg.collision_radius, "R_avoid": cfg.avoidance_radius,
+          "centres": cfg.obstacle_centres, "radii": cfg.obstacle_radii}
+    grad = position_gradient(p, cfg.offsets, cfg.graph.weights, collisions=False, **kw)
+    with_bodies = position_gradient(p, cfg.offsets, cfg.graph.weights, **kw)
+    assert np.linalg.norm(with_bodies - grad, axis=1)[:2].min() > 0.1  # would repel if on
+    np.testing.assert_allclose(tw[:, :3], -0.3 * np.einsum("ikl,ik->il", R, grad),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_avoidance_angular_velocity_is_w_c_plus_attitude_consensus():
+    """SPEC 5.4: w_i = w_c + k_e sum_j w_ij sk(R_i^T R_j), with a reference w_c != 0."""
+    w_c = (0.3, -0.2, 0.25)
+    env, ob, infos, _, R = world_state("formation_obstacles", 2, w_c=w_c)
+    W = env.unwrapped.config.graph.weights
+    tw = baselines.make("avoidance", env, k_e=1.7).twists(ob.astype(float), infos)
+    w = np.asarray(w_c) + 1.7 * np.einsum("ij,ijk->ik", W, sk(np.einsum("ikl,jkm->ijlm", R, R)))
+    np.testing.assert_allclose(tw[:, 3:], w, rtol=1e-5, atol=1e-6)
 
 
 # ------------------------------------------------------------------ SPEC 5.1
@@ -225,6 +284,102 @@ def test_local_switch_defaults_bound_the_final_position_error():
     cfg = env.unwrapped.config
     assert graph_diameter(cfg.graph) == 2  # 5-ring
     assert pol.switch.off * graph_diameter(cfg.graph) < cfg.eps_p
+
+
+def test_local_disagreement_is_the_largest_neighbour_offset():
+    """``e_i = max_j |R_i^T (z_j - z_i)|`` over graph neighbours: against the hidden poses, and
+    on hand-set offsets (the largest, not their sum; an empty slot does not count)."""
+    env, ob, _, p, _ = world_state("nonholonomic", 3, graph="line")
+    W = env.unwrapped.config.graph.weights
+    L = env.unwrapped.obs_layout
+    d = np.linalg.norm(p[None] - p[:, None], axis=-1)
+    e = np.where(W > 0, d, 0.0).max(axis=1)
+    np.testing.assert_allclose(local_disagreement(L, ob.astype(float)), e, rtol=1e-5)
+    ob = ob.astype(float)
+    off, mask = L.get(ob, "neighbours", "offset"), L.get(ob, "neighbours", "mask")
+    assert mask[0, :, 0].tolist() == [1.0, 0.0] and mask[1, :, 0].tolist() == [1.0, 1.0]
+    off[1] = [[0.3, 0.4, 0.0], [0.0, 0.0, -0.2]]  # |.| = 0.5, 0.2
+    off[0] = [[0.0, -0.1, 0.0], [9.0, 9.0, 9.0]]  # the second slot is empty (mask 0)
+    e = local_disagreement(L, ob)
+    assert e[1] == pytest.approx(0.5, rel=1e-15) and e[0] == pytest.approx(0.1, rel=1e-15)
+
+
+def test_oracle_switch_enters_step_2_just_below_half_eps_p():
+    """``switch = None``: step 2 once the global e_p is below eps_p / 2 (not at it)."""
+    env = rigid_body_sync_v0.parallel_env("nonholonomic")
+    obs, _ = env.reset(seed=0)
+    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    pol = baselines.make("nonholonomic", env)
+    half = 0.5 * env.unwrapped.config.eps_p
+    u = consensus_term(env.unwrapped.obs_layout, ob)
+    for e_p, two in ((np.nextafter(half, 0.0), True), (half, False),
+                     (half * (1 + 1e-9), False), (0.55 * 2 * half, False)):
+        infos = {a: {"position_error": e_p} for a in env.possible_agents}
+        assert pol.step2_mask(ob, infos, u).tolist() == [two] * 5, (e_p, half)
+        v = pol.twists(ob, infos)[:, :3]
+        assert (np.abs(v).max() == 0.0) == two
+
+
+def _switch_obs(env, body, offsets, weights=None):
+    """A reset observation (n, D) whose ``body`` sees its neighbour slots at ``offsets``."""
+    obs, _ = env.reset(seed=0)
+    ob = np.stack([obs[a] for a in env.possible_agents]).astype(float)
+    L = env.unwrapped.obs_layout
+    L.get(ob, "neighbours", "offset")[body] = offsets
+    if weights is not None:
+        L.get(ob, "neighbours", "weight")[body, :, 0] = weights
+    return ob
+
+
+def test_local_switch_enters_just_below_the_default_switch_on():
+    """``switch_on = 0.6 eps_p / diam(G)`` by default; with dwell 1 a body whose neighbours are
+    within switch_off enters step 2 when m_i (its distance to their weighted mean) is just below
+    it, and not just above."""
+    env = rigid_body_sync_v0.parallel_env("nonholonomic")
+    cfg = env.unwrapped.config
+    pol = baselines.make("nonholonomic_local", env, dwell=1)
+    on = 0.6 * cfg.eps_p / graph_diameter(cfg.graph)
+    assert pol.switch.on == pytest.approx(on, rel=1e-15)
+    assert pol.switch.off == pytest.approx(0.9 * cfg.eps_p / graph_diameter(cfg.graph), rel=1e-15)
+    L = env.unwrapped.obs_layout
+    for x, two in ((on * (1 - 1e-9), True), (on * (1 + 1e-9), False)):
+        ob = _switch_obs(env, 0, [[x, 0.0, 0.0], [x, 0.0, 0.0]])  # m_0 = e_0 = x
+        pol.reset()
+        assert bool(pol.step2_mask(ob, None, consensus_term(L, ob))[0]) == two, (x, on)
+
+
+def test_local_switch_enters_on_the_dwell_th_consecutive_qualifying_call():
+    """Entry after the condition held for ``dwell`` consecutive calls: exactly on the dwell-th,
+    and a call that breaks it starts the count again."""
+    env = rigid_body_sync_v0.parallel_env("nonholonomic")
+    pol = baselines.make("nonholonomic_local", env, dwell=3)
+    L = env.unwrapped.obs_layout
+    x = 0.5 * pol.switch.on
+    yes = _switch_obs(env, 0, [[x, 0.0, 0.0], [x, 0.0, 0.0]])  # m_0 = e_0 < switch_on
+    no = _switch_obs(env, 0, [[x, 0.0, 0.0], [1.01 * pol.switch.off, 0.0, 0.0]])  # e_0 > off
+    got = [bool(pol.step2_mask(ob, None, consensus_term(L, ob))[0])
+           for ob in (yes, yes, no, yes, yes, yes, yes)]
+    assert got == [False, False, False, False, False, True, True]
+
+
+def test_local_switch_measures_the_distance_to_the_weighted_neighbour_mean():
+    """``m_i = |a_i| / sum_j w_ij``: with weights 1 and 3 and offsets 0.084 and 0.052 - delta
+    along x, the weighted mean lies at 0.06 - 3 delta / 4 (the plain mean near 0.068, the
+    unnormalised |a_i| near 0.24); switch_on = 0.06 on this 3-body complete graph, so body 0
+    enters for delta > 0 and not for delta < 0."""
+    W = np.array([[0.0, 1.0, 3.0], [1.0, 0.0, 2.0], [3.0, 2.0, 0.0]])
+    env = rigid_body_sync_v0.parallel_env("nonholonomic", n_agents=3, graph=W)
+    cfg = env.unwrapped.config
+    pol = baselines.make("nonholonomic_local", env, dwell=1)
+    assert pol.switch.on == pytest.approx(0.6 * cfg.eps_p, rel=1e-15)  # diam = 1
+    assert pol.switch.on == pytest.approx(0.06, rel=1e-12)
+    L = env.unwrapped.obs_layout
+    for delta, two in ((1e-7, True), (-1e-7, False)):
+        ob = _switch_obs(env, 0, [[0.084, 0.0, 0.0], [0.052 - delta, 0.0, 0.0]])
+        assert L.get(ob, "neighbours", "weight")[0, :, 0].tolist() == [1.0, 3.0]
+        assert local_disagreement(L, ob)[0] <= pol.switch.off  # only m_0 decides
+        pol.reset()
+        assert bool(pol.step2_mask(ob, None, consensus_term(L, ob))[0]) == two, delta
 
 
 def test_oracle_switch_needs_infos():

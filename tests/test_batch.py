@@ -639,3 +639,36 @@ def test_numba_disable_jit_runs_the_env_as_plain_python_with_the_same_bits(tmp_p
         results[jit] = np.load(tmp_path / f"{jit}.npy")
     assert results["0"].size > 1000 and np.isfinite(results["0"]).all()
     assert np.array_equal(results["0"], results["1"])
+
+
+def test_a_collision_on_the_last_step_terminates_and_is_not_a_truncation():
+    """An episode ends by collision (terminated) or by reaching max_steps without one
+    (truncated), never both: body 0 drives straight at obstacle 0 and first hits it on step k;
+    with max_steps = k, the env that collides on its last step is terminated and not truncated,
+    while a twin env whose bodies stand still is truncated and not terminated."""
+    free = make_config("formation_obstacles")
+    n = free.n_agents
+    sim = BatchSim(free, 1)
+    sim.reset(seeded_rng(0))
+    p, R = sim.p[0].copy(), np.tile(np.eye(3), (n, 1, 1))
+    o = free.obstacles[0]
+    p[0] = o[:3] + [o[3] + free.collision_radius + 0.125, 0.0, 0.0]  # 0.125 outside r
+    act = np.zeros((2, n, 6))
+    act[0, 0, 0] = -1.0  # full speed along -x, at the obstacle
+    sim.reset(positions=p, rotations=R)
+    while not sim.terminated[0]:
+        sim.step(act[:1])
+        assert not sim.truncated[0] and sim.t[0] < 100
+    k = int(sim.t[0])
+    assert k >= 2 and sim.hit[0, 0]  # not at once: steps without a collision come first
+
+    sim = BatchSim(make_config("formation_obstacles", max_steps=k), 2)
+    sim.reset(positions=p, rotations=R)
+    for step in range(1, k + 1):
+        sim.step(act)
+        np.testing.assert_array_equal(sim.t, step)
+        if step < k:
+            assert not (sim.terminated | sim.truncated).any()
+    assert sim.hit[0, 0] and not sim.hit[1].any()
+    np.testing.assert_array_equal(sim.terminated, [True, False])
+    np.testing.assert_array_equal(sim.truncated, [False, True])

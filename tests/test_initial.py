@@ -499,3 +499,24 @@ def test_lattice_sites_clear_of_obstacles_are_the_same_in_blocks(monkeypatch):
     for block in (1, 7, 40, 1000):
         monkeypatch.setattr(initial, "SITE_BLOCK", block)
         assert np.array_equal(lattice_sites(cfg), whole)
+
+
+def test_a_given_start_exactly_r_from_an_obstacle_surface_is_refused():
+    """SPEC 4: body ``i`` collides with obstacle ``k`` at ``|p_i - o_k| - rho_k <= r``, so a start
+    with a body exactly r from a surface (rho = 0.5 at the origin, r = 0.25, body at 0.75 on an
+    axis: exact) is refused naming the body, by pose_problem and by a reset with the positions,
+    as bodies exactly r apart are (test_pose_problem_overlap); 2^-20 farther it is accepted."""
+    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 0.5)], collision_radius=0.25,
+                      avoidance_radius=0.5)
+    R = np.tile(np.eye(3), (4, 1, 1))
+    p = np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, -0.75, 0.0], [0.0, 0.0, 5.0]])
+    msg = pose_problem(cfg, p, R)
+    assert msg is not None and "body_2 is inside obstacle 0 or touches it" in msg
+    assert "= 0.25 <= collision_radius = 0.25" in msg
+    sim = BatchSim(cfg, 1)
+    with pytest.raises(ValueError, match="reset options: body_2 is inside obstacle 0"):
+        sim.reset(positions=p, rotations=R)
+    p[2, 1] = -0.75 - 2.0 ** -20
+    assert pose_problem(cfg, p, R) is None
+    sim.reset(positions=p, rotations=R)
+    assert not sim.hit.any()

@@ -7,6 +7,7 @@ import baselines
 from baselines.base import Policy
 from baselines.safety import SafetyFilter
 from envs import rigid_body_sync_v0
+from envs.core.so3 import random_rotations
 
 
 class RandomPolicy(Policy):
@@ -251,3 +252,102 @@ def test_a_policy_subclass_with_only_act_is_wrapped_through_its_act():
 
     with pytest.raises(TypeError, match="needs act"):
         SafetyFilter(env, Nothing(env))
+
+
+def _stacked(env, obs):
+    return np.stack([obs[a] for a in env.possible_agents]).astype(float)
+
+
+def test_a_pair_already_inside_the_margin_is_not_pushed_and_does_not_close():
+    """Module doc: every constraint is ``a . v <= b`` with ``b = share beta max(d - r_s, 0)
+    >= 0``, so ``v = 0`` always satisfies them and a gap already below ``r_s = r + margin`` never
+    shrinks. Two bodies started at ``d = r + margin / 2``: a zero linear velocity stays exactly
+    zero (whatever the angular velocity), a receding one is kept, and driven head-on (turning)
+    for 20 steps their distance never shrinks."""
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=2, graph="ring")
+    cfg = env.unwrapped.config
+    f = SafetyFilter(env)
+    d = cfg.collision_radius + 0.5 * f.gains["margin"]
+    obs, _ = env.reset(options={"positions": [[0.0, 0, 0], [d, 0, 0]],
+                                "rotations": np.tile(np.eye(3), (2, 1, 1))})
+    O = _stacked(env, obs)
+    gap = np.linalg.norm(env.unwrapped.obs_layout.get(O, "nearby", "position")[:, 0], axis=-1)
+    assert np.all((gap > cfg.collision_radius) & (gap < f.r_s))
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        acts = np.zeros((2, 6))
+        acts[:, 3:] = rng.uniform(-1, 1, (2, 3))
+        still = f.filter_actions(O, acts)
+        np.testing.assert_array_equal(still[:, :3], 0.0)
+        np.testing.assert_array_equal(still[:, 3:], acts[:, 3:])
+    away = np.zeros((2, 6))
+    away[:, 0] = [-1.0, 1.0]
+    np.testing.assert_array_equal(f.filter_actions(O, away), away)
+    dist = pair_gaps(env)[0]
+    for _ in range(20):
+        acts = np.zeros((2, 6))
+        acts[:, 0] = [1.0, -1.0]  # full speed along body x (head-on at first), turning
+        acts[:, 3:] = rng.uniform(-1, 1, (2, 3))
+        obs, _, term, _, _ = env.step(dict(zip(env.possible_agents,
+                                               f.filter_actions(_stacked(env, obs), acts))))
+        assert not any(term.values())
+        new = pair_gaps(env)[0]
+        assert new >= dist - 1e-7
+        dist = new
+
+
+def test_a_body_with_every_nearby_slot_full_moves_at_most_the_farthest_gaps_share():
+    """Module doc: with n_nearby < n - 1 and every ``nearby`` slot full, a body cannot see past
+    its farthest slot, so the filter also limits ``|v| dt`` to that slot's share
+    ``(beta / 2) (d_far - r_s)``; a body with a free slot is not limited so."""
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=4, graph="ring", n_nearby=2)
+    f = SafetyFilter(env)
+    # body 0 sees bodies 1 and 2 (its 2 slots, full); body 3 is beyond sensing_radius
+    obs, _ = env.reset(options={"positions": [[0.0, 0, 0], [0.5, 0, 0], [0, 0.7, 0],
+                                              [0, 0, -3.0]],
+                                "rotations": np.tile(np.eye(3), (4, 1, 1))})
+    O = _stacked(env, obs)
+    L = env.unwrapped.obs_layout
+    assert L.get(O, "nearby", "mask")[0, :, 0].tolist() == [1.0, 1.0]
+    assert L.get(O, "nearby", "mask")[3, :, 0].tolist() == [0.0, 0.0]
+    d_far = np.linalg.norm(L.get(O, "nearby", "position")[0], axis=-1).max()
+    share = 0.5 * f.gains["rate"] * (d_far - f.r_s)
+    v = np.zeros((4, 3))
+    v[:, 2] = 3.0  # along z: no observed body is in the way (every row's a . v = 0)
+    out = f.safe_velocity(O, v, np.zeros((4, 3)))
+    speed = np.linalg.norm(out, axis=-1)
+    assert speed[0] * f.dt <= share * (1 + 1e-12)
+    assert speed[0] * f.dt == pytest.approx(share, rel=1e-12)  # limited to exactly that
+    np.testing.assert_allclose(out[0] / speed[0], [0.0, 0.0, 1.0], atol=1e-15)  # direction kept
+    np.testing.assert_array_equal(out[3], v[3])  # a free slot: nothing unseen, no cap
+
+
+def test_a_body_heading_at_an_obstacle_closes_beta_of_its_gap():
+    """Module doc: ``u_ik . J(w dt) v dt <= beta max(d_ik - r_s, 0)`` for an observed obstacle
+    surface (the whole gap's beta, not a pair's half). A body sent at full speed straight at an
+    obstacle, turning as it goes, moves along the approach direction by exactly that (the exact
+    step of the env, SPEC 2)."""
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles")
+    cfg = env.unwrapped.config
+    o, rho = cfg.obstacle_centres[0], cfg.obstacle_radii[0]
+    p = np.array([[6.0 * np.cos(a), 6.0 * np.sin(a), 0.0] for a in np.arange(6) * np.pi / 3])
+    approach = np.array([0.0, -0.6, -0.8])  # world direction from body 0 to the obstacle
+    p[0] = o - (rho + 0.28) * approach
+    R = random_rotations(np.random.default_rng(4), 6, np.pi / 4)
+    obs, _ = env.reset(options={"positions": p, "rotations": R})
+    f = SafetyFilter(env)
+    O = _stacked(env, obs)
+    L = env.unwrapped.obs_layout
+    assert L.get(O, "nearby", "mask")[0].sum() == 0  # only the obstacle constrains body 0
+    assert L.get(O, "obstacles", "mask")[0, :, 0].tolist() == [1.0, 0.0, 0.0]
+    point = L.get(O, "obstacles", "point")[0, 0]
+    d = np.linalg.norm(point)
+    acts = np.zeros((6, 6))
+    acts[0, :3] = point / d  # full speed (v_max dt = 0.05 > beta (d - r_s) = 0.035) at it
+    acts[0, 3:] = [0.3, -0.2, 0.5]
+    out = f.filter_actions(O, acts)
+    env.step({a: out[i] for i, a in enumerate(env.possible_agents)})
+    p1, _ = env.unwrapped.poses()
+    closed = (p1[0] - p[0]) @ approach
+    assert cfg.v_max * cfg.dt > f.gains["rate"] * (d - f.r_s) + 0.01  # the filter had to act
+    assert closed == pytest.approx(f.gains["rate"] * (d - f.r_s), abs=1e-6)

@@ -265,3 +265,74 @@ def test_isolated_body_clearance_is_capped_at_the_sensing_range():
     R = np.tile(np.eye(3), (10, 1, 1))
     _, _, clear, hit = assert_matches(cfg, p, R)
     assert np.all(clear == cfg.sensing_radius - cfg.collision_radius) and not hit.any()
+
+
+def test_the_attitude_term_of_V_i_is_scaled_by_c_att():
+    """SPEC 6: ``V_i = 1/2 sum_j w_ij |z_i - z_j|^2 + c_att/2 sum_j w_ij phi(R_i^T R_j)`` (no
+    avoidance terms in sync), written out here, at c_att = 2.5 and 0: the two differ by exactly
+    2.5 times the attitude sum, which is far from zero on these poses."""
+    from envs.core.so3 import phi
+
+    rng = np.random.default_rng(25)
+    base = make_config("sync", c_att=2.5)
+    p, R = random_poses(base, rng, 1.0)
+    W = base.graph.weights
+    z = p + base.offsets
+    pos = 0.5 * np.einsum("ij,ij->i", W, np.sum((z[:, None] - z[None]) ** 2, axis=-1))
+    att = 0.5 * np.einsum("ij,ij->i", W, phi(np.einsum("ikl,jkm->ijlm", R, R)))
+    assert att.min() > 0.05  # the attitude term matters in every share
+    V = {}
+    for c_att in (2.5, 0.0):
+        cfg = make_config("sync", c_att=c_att)
+        V[c_att] = assert_matches(cfg, p, R)[1]
+        np.testing.assert_allclose(V[c_att], pos + c_att * att, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(V[2.5] - V[0.0], 2.5 * att, rtol=1e-9)
+
+
+@pytest.mark.parametrize("force_grid", [False, True])
+def test_bodies_exactly_r_apart_collide(force_grid):
+    """SPEC 4: bodies collide at ``|p_i - p_j| <= r``. r = 0.25 and bodies 0.25 apart along x
+    (an exact distance): both hit, with clearance 0; a pair 0.25 + 2^-20 apart does not."""
+    cfg = make_config("crowd", n_agents=4, collision_radius=0.25, avoidance_radius=0.5,
+                      init_spacing=0.6)
+    R = np.tile(np.eye(3), (4, 1, 1))
+    p = np.array([[0.0, 0.0, 0.0], [0.25, 0.0, 0.0],
+                  [10.0, 0.0, 0.0], [10.0, 0.25 + 2.0 ** -20, 0.0]])
+    _, _, clear, hit = assert_matches(cfg, p, R, force_grid)
+    np.testing.assert_array_equal(hit, [True, True, False, False])
+    np.testing.assert_array_equal(clear[:2], 0.0)
+    assert np.all(clear[2:] > 0.0)
+
+
+def test_a_body_exactly_r_from_an_obstacle_surface_collides():
+    """SPEC 4: body ``i`` collides with obstacle ``k`` at ``|p_i - o_k| - rho_k <= r``. Obstacle
+    of radius 0.5 at the origin, r = 0.25: bodies at distance 0.75 (exact, on two axes) hit, one
+    at 0.75 + 2^-20 does not."""
+    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 0.5)], collision_radius=0.25,
+                      avoidance_radius=0.5)
+    R = np.tile(np.eye(3), (4, 1, 1))
+    p = np.array([[0.75, 0.0, 0.0], [0.0, -0.75, 0.0], [0.0, 0.0, 0.75 + 2.0 ** -20],
+                  [10.0, 0.0, 0.0]])
+    _, _, clear, hit = assert_matches(cfg, p, R)
+    np.testing.assert_array_equal(hit, [True, True, False, False])
+    np.testing.assert_array_equal(clear[:2], 0.0)
+
+
+def test_an_obstacle_surface_exactly_at_the_sensing_radius_gets_no_slot():
+    """SPEC 4's obstacle slots hold surfaces closer than the sensing radius S (``ds < S``):
+    obstacle of radius 0.5 at the origin, S = 1. A body whose surface distance is exactly 1 (at
+    1.5 on an axis) has an empty slot; one at 1 - 2^-10 and one at 0.75 have it, pointing at
+    the closest surface point."""
+    cfg = make_config("sync", obstacles=[(0.0, 0.0, 0.0, 0.5)], collision_radius=0.25,
+                      avoidance_radius=0.5, sensing_radius=1.0)
+    assert cfg.n_obstacle_slots == 1
+    R = np.tile(np.eye(3), (4, 1, 1))
+    inside = 1.5 - 2.0 ** -10
+    p = np.array([[1.5, 0.0, 0.0], [0.0, 0.0, -1.5], [0.0, inside, 0.0], [0.0, 0.0, 1.25]])
+    obs, *_ = assert_matches(cfg, p, R)
+    layout = ObservationLayout(cfg.graph.max_degree, cfg.n_nearby, cfg.n_obstacle_slots)
+    np.testing.assert_array_equal(layout.get(obs, "obstacles", "mask")[:, 0, 0], [0, 0, 1, 1])
+    point = layout.get(obs, "obstacles", "point")[:, 0]
+    np.testing.assert_array_equal(point[:2], 0.0)
+    np.testing.assert_allclose(point[2:], [[0.0, 0.5 - inside, 0.0], [0.0, 0.0, -0.75]],
+                               rtol=0, atol=1e-7)
