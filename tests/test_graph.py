@@ -333,3 +333,105 @@ def test_a_sparse_matrix_is_checked_by_its_entries_duplicates_summed_zeros_dropp
     assert make_config("sync", graph=sp.csr_matrix(ring)).graph == Graph(ring)
     with pytest.raises(ValueError, match="config field 'graph'.*self-loops"):
         make_config("sync", graph=sp.csr_matrix(ring + np.eye(4)))
+
+
+def _grid_arcs(n):
+    """Both arcs of every edge of the row-major grid on ceil(sqrt(n)) columns (as ``named``)."""
+    cols = int(np.ceil(np.sqrt(n)))
+    idx = np.arange(n)
+    right = idx[(idx % cols != cols - 1) & (idx + 1 < n)]
+    down = idx[idx + cols < n]
+    src, dst = np.concatenate([right, down]), np.concatenate([right + 1, down + cols])
+    return np.concatenate([src, dst]), np.concatenate([dst, src])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sparse_gamma_of_a_large_unbalanced_digraph_is_its_null_vector_to_rounding(seed):
+    """SPEC 3 above the dense-gamma size, on a directed, unbalanced graph (so no shortcut: the
+    sparse LU solve). ``W = diag(1/mu) S`` with ``S`` symmetric (a 100 x 100 grid, random
+    weights) has ``gamma = mu / |mu|``: ``sum_i mu_i w_ij = sum_i s_ij = mu_j d_j``. With ``mu``
+    spread over [1, 1000] the LU alone leaves a componentwise residual
+    ``|L^T g|_j / (|L|^T g)_j`` of 6e-12 to 3e-11 on these seeds (and ``gamma`` 1e-11 to 6e-11
+    off, relative); its iterative refinement brings them to at most 2e-14 and 3e-13. The bounds,
+    5e-13 (~2000 eps) and 3e-12 (the rounding of ``S / mu`` moves gamma by ~cond eps), are >= 10x
+    the refined values; the first is >= 12x below the LU alone's."""
+    import scipy.sparse as sp
+
+    from envs.core.graph import GAMMA_DENSE_MAX, left_null_vector
+
+    n = 10_000
+    rng = np.random.default_rng(seed)
+    src, dst = _grid_arcs(n)
+    half = src < dst
+    s = rng.uniform(0.1, 3.0, half.sum())
+    S = sp.csr_matrix((np.concatenate([s, s]),
+                       (np.concatenate([src[half], dst[half]]),
+                        np.concatenate([dst[half], src[half]]))), shape=(n, n))
+    mu = rng.uniform(1.0, 1000.0, n)
+    g = Graph(sp.diags(1.0 / mu) @ S)
+    assert n > GAMMA_DENSE_MAX and not g.is_balanced and not g.is_symmetric
+    gamma = g.gamma
+    L = g.laplacian_sparse
+    assert np.all(gamma > 0)
+    assert abs(np.linalg.norm(gamma) - 1.0) < 1e-14
+    residual = np.abs(L.T @ gamma)
+    assert residual.max() <= 1e-12 * np.abs(L).max()
+    assert np.all(residual <= 5e-13 * (abs(L).T @ gamma)), (residual / (abs(L).T @ gamma)).max()
+    np.testing.assert_allclose(gamma, mu / np.linalg.norm(mu), rtol=3e-12, atol=0)
+    np.testing.assert_array_equal(left_null_vector(L), gamma)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+@pytest.mark.parametrize("defect", [1e-6, 1e-3])
+def test_a_laplacian_whose_rows_do_not_sum_to_zero_is_refused_not_rebuilt(scale, defect):
+    """from_laplacian takes the off-diagonals as -W and rebuilds the diagonal as their sum: a
+    matrix whose rows miss zero by more than rounding (1e-9 relative to its largest entry) is no
+    Laplacian and must raise, naming what is wrong, not silently become another graph's. A row
+    sum of rounding size (1e-13 relative) is still accepted, as the rebuilt Laplacian."""
+    L = SEED_LAPLACIAN * scale
+    for row in range(4):
+        bad = L.copy()
+        bad[row, row] += defect * np.abs(L).max()
+        with pytest.raises(ValueError, match=r"Laplacian rows must sum to 0, got \["):
+            Graph.from_laplacian(bad)
+        off = L.copy()
+        off[row, (row + 1) % 4] -= 0.5 * defect * np.abs(L).max()  # an off-diagonal made larger
+        with pytest.raises(ValueError, match="Laplacian rows must sum to 0"):
+            Graph.from_laplacian(off)
+        close = L.copy()
+        close[row, row] += 1e-13 * np.abs(L).max()
+        assert Graph.from_laplacian(close) == Graph.named("seed_example", 4, scale)
+
+
+def test_dense_gamma_resolves_entries_two_hundred_orders_of_magnitude_apart():
+    """SPEC 3's gamma is positive; on a 200-body line whose weights are 10 one way and 1 the
+    other, ``gamma_{i+1} / gamma_i = 1/10`` exactly (the flows balance along each edge), so its
+    entries span 1e-199. The subtraction-free elimination gets every ratio to rounding; an SVD
+    null vector had entries below ~1e-16 of the largest as noise (ratios off by 9.6x)."""
+    n = 200
+    W = np.zeros((n, n))
+    i = np.arange(n - 1)
+    W[i, i + 1] = 1.0
+    W[i + 1, i] = 10.0
+    gamma = Graph(W).gamma
+    assert np.all(gamma > 0) and abs(np.linalg.norm(gamma) - 1.0) < 1e-15
+    np.testing.assert_allclose(gamma[1:] / gamma[:-1], 0.1, rtol=1e-13)
+    L = np.diag(W.sum(axis=1)) - W
+    assert np.all(np.abs(L.T @ gamma) <= 1e-14 * (np.abs(L).T @ gamma))
+
+
+def test_sparse_gamma_that_float64_does_not_resolve_is_refused_not_returned():
+    """Above the dense size gamma is a sparse LU solve, whose error is relative to the largest
+    entry: on a 5,000-body ring with random unequal weights both ways (entries spanning ~1e40)
+    it came out with negative entries. It is refused, naming gamma, instead of returned."""
+    import scipy.sparse as sp
+
+    n = 5000
+    rng = np.random.default_rng(0)
+    i = np.arange(n)
+    j = (i + 1) % n
+    S = sp.coo_matrix((rng.uniform(0.1, 3.0, 2 * n), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+    g = Graph(S)
+    with pytest.raises(ValueError, match=r"gamma \(SPEC 3\) of this 5000-body graph is not "
+                                         r"resolved"):
+        g.gamma

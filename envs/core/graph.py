@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import null_space
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import splu
 
@@ -30,14 +29,41 @@ MAX_BODIES = 1_000_000
 COMPLETE_MAX = 1000
 #: most bodies for which dense ``weights`` / ``laplacian`` views are built (8 n^2 bytes each)
 DENSE_MAX = 4096
-#: up to this many bodies ``gamma`` is the SVD null vector, above it a sparse LU solve
+#: up to this many bodies ``gamma`` comes from a dense subtraction-free elimination
+#: (:func:`gth_left_null_vector`), above it from a sparse LU solve
 GAMMA_DENSE_MAX = 256
+#: largest ``|L^T gamma|_j / (|L|^T gamma)_j`` the sparse solve's ``gamma`` may have (~2e-14 where
+#: it resolves the graph; entries resolved to fewer digits are refused, not returned)
+GAMMA_RESIDUAL = 1e-8
+
+
+def gth_left_null_vector(W: np.ndarray) -> np.ndarray:
+    """Positive unit-norm ``gamma`` with ``L^T gamma = 0``, ``L = D - W`` (SPEC 3), for the
+    dense weights ``W`` of a strongly connected graph: ``-L`` is the generator of a Markov chain
+    with rates ``w_ij`` from ``i`` to ``j``, ``gamma`` its stationary vector, found by the
+    Grassmann-Taksar-Heyman elimination. It subtracts nothing, so every entry has a small
+    relative error and comes out positive, however many orders of magnitude the entries span
+    (an SVD null vector has an absolute error, which turns entries below ~1e-16 of the largest
+    to noise, of either sign). scipy has no such routine; O(n^3)."""
+    A = np.array(W, dtype=float)
+    np.fill_diagonal(A, 0.0)
+    n = A.shape[0]
+    for k in range(n - 1, 0, -1):
+        s = A[k, :k].sum()  # the rate out of k into the states left: > 0 when connected
+        A[:k, k] /= s
+        A[:k, :k] += np.outer(A[:k, k], A[k, :k])
+    x = np.empty(n)
+    x[0] = 1.0
+    for k in range(1, n):
+        x[k] = x[:k] @ A[:k, k]
+    return x / np.linalg.norm(x)
 
 
 def left_null_vector(L) -> np.ndarray:
     """Positive unit-norm ``gamma`` with ``L^T gamma = 0`` for the sparse Laplacian ``L`` of a
     strongly connected graph (SPEC 3): the kernel is one-dimensional, so replacing the last
-    equation of ``L^T g = 0`` by ``sum g = 1`` gives a nonsingular system, solved by sparse LU."""
+    equation of ``L^T g = 0`` by ``sum g = 1`` gives a nonsingular system, solved by sparse LU.
+    ``ValueError`` where the result does not resolve every entry (:data:`GAMMA_RESIDUAL`)."""
     n = L.shape[0]
     T = sp.coo_matrix(sp.csr_matrix(L).T)
     keep = T.row != n - 1
@@ -50,6 +76,19 @@ def left_null_vector(L) -> np.ndarray:
     g = lu.solve(b)
     for _ in range(3):  # iterative refinement: the LU of a large grid loses ~1e-8 alone
         g -= lu.solve(A @ g - b)
+    # the solve's error is relative to the largest entry: entries many orders of magnitude below
+    # it (a long chain of unequal weights both ways) come out as noise, of either sign. Each
+    # equation (L^T g)_j = 0 is checked against the size of its terms
+    worst = np.inf
+    if np.all(np.isfinite(g)) and g.min() > 0.0:
+        worst = float((np.abs(T @ g) / (abs(T) @ g)).max())  # T = L^T
+    if not worst <= GAMMA_RESIDUAL:
+        raise ValueError(
+            f"graph: gamma (SPEC 3) of this {n}-body graph is not resolved by the sparse solve "
+            f"(smallest entry {g.min() / np.abs(g).max():.3g} of the largest, largest relative "
+            f"residual {worst:.3g}; expected entries > 0 and residuals <= {GAMMA_RESIDUAL:g}): "
+            "its entries span more orders of magnitude than float64 resolves this way; graphs "
+            f"of at most {GAMMA_DENSE_MAX} bodies use an exact elimination")
     return g / np.linalg.norm(g)
 
 
@@ -257,10 +296,7 @@ class Graph:
             if self.is_balanced:  # 1^T L = 0 exactly
                 return np.full(self.n, 1.0 / np.sqrt(self.n))
             return left_null_vector(self.laplacian_sparse)
-        ns = null_space(self.laplacian.T)
-        g = ns[:, 0]
-        g = g * np.sign(g[np.argmax(np.abs(g))])
-        return g / np.linalg.norm(g)
+        return gth_left_null_vector(self.weights)
 
     @property
     def is_symmetric(self) -> bool:
