@@ -168,6 +168,94 @@ def test_errors_with_the_spread_search_on_threads_are_bit_for_bit(name, R, chunk
     assert errors_env_parallel(p, R, off, chunks) == ref
 
 
+def _straddling_cloud(theta, k, turn, order):
+    """``k`` identities, then rotations by ``theta`` about the axes at azimuths 0, pi and
+    ``pi - phi`` in the xy-plane: their quaternions lie ``a = theta/2`` from the identity's, the
+    first two ``2a`` apart (dot ``cos 2a``), the last two with dot
+    ``cos^2 a + sin^2 a cos phi = 0`` for ``cos phi = -cot^2 a`` (a rotation angle of pi).
+    All turned by ``turn`` and put in ``order``."""
+    a = theta / 2
+    phi = math.acos(-1.0 / math.tan(a) ** 2) if a > math.pi / 4 else math.pi / 2
+    axes = np.array([[math.cos(p), math.sin(p), 0.0] for p in (0.0, math.pi, math.pi - phi)])
+    R = np.concatenate([np.tile(np.eye(3), (k, 1, 1)), exp_so3(theta * axes)])
+    return np.ascontiguousarray(np.einsum("ab,nbc->nac", turn, R)[order])
+
+
+@pytest.mark.parametrize("theta", [1.50, 1.545, 1.60, 1.65, 1.70])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_e_r_of_clouds_straddling_the_compact_threshold_is_the_dense_maximum(theta, seed):
+    """The compact path (sign-aligned chords, pruned) is exact only while every quaternion is
+    within pi/4 - 0.01 of the cloud's mean (rotation angle pi/2 - 0.02): past pi/4 two of them
+    can have a negative dot, and the largest chord is then not the largest angle. Clouds of 40
+    identities and 3 rotations by ``theta`` (so ~theta/2 from the mean in quaternion angle) on
+    both sides: at 1.50, 1.545 every pair is within pi/2 and the cloud is compact; from 1.60 a
+    pair has the dot cos(theta) < 0 (the largest chord, an angle 2 pi - 2 theta) while another is
+    exactly a half turn apart (dot 0, e_R = pi). There e_R, from every kernel, must still be the
+    largest angle over all pairs (bit for bit the dense maximum, pi to rounding), not the
+    largest chord's angle (2.88 to 3.08 here) that the compact path would return."""
+    from envs.core.metrics import _align
+
+    rng = np.random.default_rng(seed)
+    turn = Rotation.random(random_state=rng).as_matrix() if seed else np.eye(3)
+    k = 40
+    order = np.arange(k + 3) if seed == 0 else rng.permutation(k + 3)
+    R = _straddling_cloud(theta, k, turn, order)
+    n = len(R)
+    q = quats(R)
+    # the cloud's side of the threshold, from its quaternions' largest angle to their mean
+    # (aligned to the first, as the compact test takes it)
+    aligned = q * np.where(q @ q[0] >= 0, 1.0, -1.0)[:, None]
+    c = aligned.sum(axis=0) / np.linalg.norm(aligned.sum(axis=0))
+    spread = np.arccos(np.abs(aligned @ c).min())
+    compact = theta < np.pi / 2 - 0.02
+    assert (spread < np.pi / 4 - 0.01) == compact, spread
+    if not compact:
+        assert spread < np.pi / 4 + 0.09  # just past the threshold
+    assert _align(q, np.empty((n, 4))) == compact  # the path this test means to take
+    dense = _diameter_dense(q, True)
+    if not compact:
+        assert abs(dense - np.pi) <= 1e-12
+    got = check_attitudes(R)  # _diameter == _diameter_dense bit for bit, == numpy within 1e-12
+    p = rng.normal(size=(n, 3))
+    off = np.zeros((n, 3))
+    ep, eR = errors_env(p, R, off, np.empty((n, 4)), np.empty((n, 3)))
+    assert eR == got == dense
+    for chunks in (1, 2):
+        assert errors_env_parallel(p, R, off, chunks) == (ep, eR)
+    assert errors_env_small(p, R, off, errors_workspace(n)) == (ep, eR)
+    assert sync_errors(p, R, off)[1] == eR
+
+
+def test_few_bodies_e_r_is_the_dense_maximum_bit_for_bit_on_rounding_level_near_ties():
+    """The few-bodies screen keeps the pairs whose ``|q_a . q_b|`` is within a margin of the
+    smallest, because the dot and the evaluated angle (4 atan2(|q_a - s q_b|, |q_a + s q_b|)),
+    each rounded, need not order near-tied pairs alike. Clouds of 32: two groups, about I and
+    about a rotation by ``angle`` about y, each body turned by a jitter of ~1e-8 about an axis
+    normal to y. That moves the quaternions by ~1e-8 (so all are distinct) but every cross pair's
+    angle only at second order, ~1e-16: 256 pairs tied to within a few ulp, where the smallest
+    dot often is not the pair of the largest angle (so a screen kept to the smallest dot alone
+    misses it on several of these clouds). e_R from the few-bodies kernel must be the largest
+    angle over all pairs bit for bit, as the pruned kernel's is."""
+    clouds = 0
+    for angle in (1.0, 2.0, 3.0, np.pi - 1e-3):
+        pair = np.stack([np.eye(3), exp_so3(angle * np.array([0.0, 1.0, 0.0]))])
+        for scale in (1e-8, 3e-8):
+            for seed in range(30):
+                rng = np.random.default_rng(seed)
+                d = rng.normal(size=(32, 3))
+                d[:, 1] = 0.0
+                R = np.einsum("nab,nbc->nac", pair[np.arange(32) % 2], exp_so3(scale * d))
+                q = quats(R)
+                dense = _diameter_dense(q, True)
+                assert abs(dense - angle) < 1e-12  # the ties are at the angle, to ~1e-16
+                p = rng.normal(size=(32, 3))
+                ref = errors_env(p, R, np.zeros((32, 3)), np.empty((32, 4)), np.empty((32, 3)))
+                assert small_errors(p, R) == ref, (angle, scale, seed)
+                assert ref[1] == _diameter(q, True) == dense
+                clouds += 1
+    assert clouds == 240
+
+
 def test_many_random_clouds_both_errors():
     rng = np.random.default_rng(3)
     for trial in range(60):

@@ -181,3 +181,72 @@ def test_the_mlp_sums_in_input_order_whatever_blas_the_cpu_picks(activation):
                 y.append(acc + float(b[j]))
             x = [act(v) for v in y] if k < 2 else [min(1.0, max(-1.0, v)) for v in y]
         assert got[idx].tolist() == x
+
+
+def _sb3_actor(arrays):
+    """SB3's own actor (an ``ActorCriticPolicy``, [64, 64] tanh as training builds it) holding
+    the file's layers, and a ``VecNormalize`` holding its observation statistics."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    D, A = arrays["w0"].shape[1], arrays["w2"].shape[0]
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (D,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (A,), np.float32)
+
+    class Blank(gym.Env):
+        observation_space, action_space = obs_space, act_space
+
+    norm = VecNormalize(DummyVecEnv([Blank]), training=False, norm_obs=True, norm_reward=False,
+                        clip_obs=float(arrays["clip_obs"]), epsilon=float(arrays["epsilon"]))
+    norm.obs_rms.mean = arrays["obs_mean"].copy()
+    norm.obs_rms.var = arrays["obs_var"].copy()
+    policy = ActorCriticPolicy(obs_space, act_space, lambda _: 3e-4, net_arch=[64, 64],
+                               activation_fn=torch.nn.Tanh)
+    linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for k, layer in enumerate(linears + [policy.action_net]):
+            layer.weight.copy_(torch.from_numpy(arrays[f"w{k}"]))
+            layer.bias.copy_(torch.from_numpy(arrays[f"b{k}"]))
+    return norm, policy
+
+
+def test_observations_far_outside_the_statistics_are_clipped_as_vecnormalize_clips_them(arrays,
+                                                                                      env):
+    """The numpy policy's observation map is VecNormalize's, clip included: observations tens of
+    ``clip_obs`` standard deviations from the mean (a body far off, a huge relative velocity) act
+    as if at ``+-clip_obs`` sigma, as SB3's VecNormalize + torch actor act on them. Checked two
+    ways: against SB3 itself (float32 in torch: 1e-5, the training test's 1e-6 with headroom for
+    the inputs at 10 sigma), and bit for bit against the file's layers run on the input
+    normalized and clipped by hand (float64, the same sums). The unclipped inputs give actions
+    > 0.05 away, so a policy without the clip fails both."""
+    import torch
+
+    from training.policy import MLP
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        norm, policy = _sb3_actor(arrays)
+        mlp, _ = read_policy_file(SYNC, required=META_KEYS)
+        obs, _ = env.reset(seed=0)
+        base = np.stack([np.asarray(o, dtype=np.float64) for o in obs.values()])
+        rng = np.random.default_rng(0)
+        mean, std = arrays["obs_mean"], np.sqrt(arrays["obs_var"] + arrays["epsilon"])
+        clip = float(arrays["clip_obs"])
+        far = np.tile(base, (8, 1))
+        out = rng.random(far.shape) < 0.3  # ~14 of 46 entries a row, at 2 to 60 clips out
+        sign = rng.choice([-1.0, 1.0], far.shape)
+        far[out] = (mean + sign * rng.uniform(2.0, 60.0, far.shape) * clip * std)[out]
+        got = mlp(far)
+        assert got.shape == (len(far), arrays["w2"].shape[0])
+        sb3, _ = policy.predict(norm.normalize_obs(far), deterministic=True)
+        np.testing.assert_allclose(got, sb3, rtol=0, atol=1e-5)
+        plain = MLP(dict(arrays, norm_obs=np.bool_(False)))
+        clipped = np.clip((far - mean) / std, -clip, clip)
+        assert np.array_equal(got, plain(clipped))
+        unclipped = plain((far - mean) / std)
+        assert np.abs(unclipped - sb3).max(axis=1).min() > 0.05  # every row tells them apart
+    finally:
+        torch.set_num_threads(threads)

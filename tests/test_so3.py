@@ -156,6 +156,42 @@ def test_se3_step_kernel_translation_uses_accurate_jacobian(t):
         np.testing.assert_allclose(p1[i], ref, rtol=0, atol=4e-15 * (1 + np.abs(v[i]).max()))
 
 
+def _rodrigues_mp(u):
+    """exp(hat(u)) = I + (sin t / t) hat(u) + ((1 - cos t) / t^2) hat(u)^2 in 40-digit mpmath
+    from the float entries of ``u``, rounded once to float64 (a reference exact to 1/2 ulp)."""
+    mpmath = pytest.importorskip("mpmath")  # sympy's, which torch brings
+
+    with mpmath.workdps(40):
+        x, y, z = (mpmath.mpf(float(c)) for c in u)
+        H = mpmath.matrix([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+        t = mpmath.sqrt(x * x + y * y + z * z)
+        E = mpmath.eye(3) + (mpmath.sin(t) / t) * H + ((1 - mpmath.cos(t)) / t**2) * (H * H)
+        return np.array([[float(E[r, c]) for c in range(3)] for r in range(3)])
+
+
+@pytest.mark.parametrize("t", [1e-5, 5e-5, 8e-5, 9.99e-5, 1.001e-4, 3e-4])
+def test_se3_step_kernel_rotation_is_rodrigues_to_rounding_near_the_series_switch(t):
+    """The numba kernel's R exp(hat(w dt)) with |w dt| = t on both sides of the series switch
+    (1e-4), against Rodrigues' formula in 40-digit arithmetic. From R = I the step returns
+    exp(hat(u)) itself: its entries are I + O(t), so each rounds to within 1/2 ulp of 1
+    (1.1e-16; measured at most that); 5e-16 bounds them. A series a = sin t / t off in its t^2
+    term (e.g. 1 - t^2/5 for 1 - t^2/6) errs by t^3/30 in the off-diagonal entries: 4e-15 at
+    t = 5e-5, 3e-14 just below 1e-4. From a random R the product's rounding adds ~3 eps: 4e-15
+    there."""
+    rng = np.random.default_rng(int(t * 1e8) + 3)
+    n = 8
+    dt = 0.25
+    w = unit(rng, n) * (t / dt)
+    v = rng.normal(size=(n, 3))
+    u = w * dt  # the kernel's own product, so the reference sees the same angle bits
+    ref = np.stack([_rodrigues_mp(uk) for uk in u])
+    E, _ = se3_step(np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3)), v, w, dt)
+    np.testing.assert_allclose(E, ref, rtol=0, atol=5e-16)
+    R = random_rotations(rng, n)
+    R1, _ = se3_step(R, np.zeros((n, 3)), v, w, dt)
+    np.testing.assert_allclose(R1, R @ ref, rtol=0, atol=4e-15)
+
+
 def test_se3_step_broadcasts_common_twist():
     rng = np.random.default_rng(5)
     R = random_rotations(rng, 6).reshape(2, 3, 3, 3)
