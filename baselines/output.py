@@ -280,8 +280,8 @@ def read_csv_rows(path: str, fields: tuple) -> list:
 def write_atomic(path: str, data: bytes | str) -> None:
     """Write ``path`` through a temporary file and a rename: a reader (or an interruption) sees
     the old file or the new one, never half of one. The file gets the mode a plain ``open``
-    gives (``0o666`` less the umask). A file that already holds these bytes is left as it is
-    (a resumed run that had finished rewrites nothing)."""
+    gives (``0o666`` less the umask). A file that already holds these bytes is left as it is,
+    mode and links included (a resumed run that had finished rewrites nothing)."""
     data = data.encode("utf-8") if isinstance(data, str) else data
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)

@@ -240,7 +240,10 @@ class Renderer:
         self.config = config
         self.size, self.dpi, self.elev, self.azim = (int(size[0]), int(size[1])), dpi, elev, azim
         self.edges, self.directed = graph_edges(config.graph.weights_sparse)
-        self._gamma = config.graph.gamma  # a linear solve: once, not per episode
+        try:
+            self._gamma = config.graph.gamma  # a linear solve: once, not per episode
+        except ValueError:  # not resolved in float64 (envs.core.graph): it only frames the view,
+            self._gamma = np.ones(config.n_agents)  # so the plain mean frames it instead
         self.ring = body_outline(config, elev, azim)
         # edges up to this long (neighbours in formation, or near each other) are drawn solid
         self.edge_length = 1.5 * max(config.avoidance_radius, config.formation_spacing)

@@ -413,11 +413,16 @@ def test_dense_gamma_resolves_entries_two_hundred_orders_of_magnitude_apart():
     i = np.arange(n - 1)
     W[i, i + 1] = 1.0
     W[i + 1, i] = 10.0
-    gamma = Graph(W).gamma
-    assert np.all(gamma > 0) and abs(np.linalg.norm(gamma) - 1.0) < 1e-15
-    np.testing.assert_allclose(gamma[1:] / gamma[:-1], 0.1, rtol=1e-13)
-    L = np.diag(W.sum(axis=1)) - W
-    assert np.all(np.abs(L.T @ gamma) <= 1e-14 * (np.abs(L).T @ gamma))
+    for ratio, M in ((0.1, W), (10.0, W.T)):  # entries falling, then rising (no overflow)
+        gamma = Graph(M).gamma
+        assert np.all(gamma > 0) and abs(np.linalg.norm(gamma) - 1.0) < 1e-15
+        np.testing.assert_allclose(gamma[1:] / gamma[:-1], ratio, rtol=1e-13)
+        L = np.diag(M.sum(axis=1)) - M
+        assert np.all(np.abs(L.T @ gamma) <= 1e-14 * (np.abs(L).T @ gamma))
+    W[i, i + 1] = 1e-9  # and past float64: 10^18 an edge over 199 edges
+    W[i + 1, i] = 1e9
+    with pytest.raises(ValueError, match=r"gamma \(SPEC 3\) of this 200-body graph"):
+        Graph(W).gamma
 
 
 def test_sparse_gamma_that_float64_does_not_resolve_is_refused_not_returned():
@@ -435,3 +440,24 @@ def test_sparse_gamma_that_float64_does_not_resolve_is_refused_not_returned():
     with pytest.raises(ValueError, match=r"gamma \(SPEC 3\) of this 5000-body graph is not "
                                          r"resolved"):
         g.gamma
+
+
+def test_the_renderer_frames_a_graph_whose_gamma_is_refused_by_the_plain_mean():
+    """gamma only frames the renderer's view: where it is refused (above), the view is framed
+    on the bodies' plain mean instead of failing."""
+    pytest.importorskip("matplotlib")
+    import scipy.sparse as sp
+
+    from envs import make_config
+    from envs.render import Renderer
+
+    n = 5000
+    rng = np.random.default_rng(0)
+    i = np.arange(n)
+    j = (i + 1) % n
+    S = sp.coo_matrix((rng.uniform(0.1, 3.0, 2 * n), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+    cfg = make_config("sync", n_agents=n, graph=S)
+    p0 = rng.normal(size=(n, 3))
+    r = Renderer(cfg, p0)
+    assert np.array_equal(r._gamma, np.ones(n)) and np.isfinite(r.centre).all()
+    r.close()

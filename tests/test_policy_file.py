@@ -221,7 +221,8 @@ def test_observations_far_outside_the_statistics_are_clipped_as_vecnormalize_cli
     the inputs at 10 sigma), and bit for bit against the file's layers run on the input
     normalized and clipped by hand (float64, the same sums). The unclipped inputs give actions
     > 0.05 away, so a policy without the clip fails both."""
-    import torch
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("stable_baselines3")
 
     from training.policy import MLP
 

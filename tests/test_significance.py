@@ -44,7 +44,7 @@ def test_pairs_are_by_seed_and_times_only_where_both_solve():
     assert (r["only_learned"], r["only_scripted"]) == (1, 1)
     assert r["both_solve"] == 3  # seeds 0, 2, 4: differences -1, 0, -2
     assert r["time_difference_median"] == -1.0
-    assert r["wilcoxon_p"] == pytest.approx(stats.wilcoxon([-1.0, -2.0]).pvalue)
+    assert r["wilcoxon_p"] == pytest.approx(stats.wilcoxon([-1.0, -2.0], method="approx").pvalue)
     shuffled = dict(scripted, episodes=scripted["episodes"][::-1])  # pairing is by seed
     assert sig.paired(learned, shuffled) == r
     other = _entry("t", [True] * 4, [1.0] * 4)
@@ -62,7 +62,8 @@ def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, caps
     assert sig.main([str(folder), "--out", str(out)]) == 0
     text = out.read_text()
     assert "| learned (x) | base | 10/10 " in text and "| 2 / 0 | 0.5 |" in text
-    assert "| 8, -1, 0.0078 |" in text
+    z = 18 / math.sqrt(8 * 9 * 17 / 24 - 8 * (8 * 8 - 1) / 48)  # W = 0, all 8 tied at |d| = 1
+    assert f"| 8, -1, {2 * stats.norm.sf(z):.2g} |" in text
     out.write_text("kept")
     assert sig.main([str(folder), "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err and out.read_text() == "kept"

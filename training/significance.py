@@ -12,7 +12,10 @@ scripted one seed by seed (no episodes are run; numpy and scipy only):
   exact McNemar test on them (two-sided binomial test of those discordant seeds at 1/2), the
   paired test for two success rates measured on the same starts;
 - time to sync, on the seeds both solve: the median of the paired differences (learned minus
-  scripted, s) and the two-sided Wilcoxon signed-rank test of them (zero differences dropped).
+  scripted, s) and the two-sided Wilcoxon signed-rank test of them (zero differences dropped;
+  the normal approximation with scipy's tie correction, named so that the figures do not move
+  with scipy's choice of method: times are whole steps, so ties are the rule; rough below ~10
+  pairs).
 
 Prints a markdown table a policy; with ``--out``, writes it too (refused if it exists, unless
 ``--overwrite``). The p-values are per row, not corrected for the rows of a table.
@@ -71,7 +74,8 @@ def paired(learned: dict, scripted: dict) -> dict:
             "mcnemar_p": mcnemar_exact(int((sa & ~sb).sum()), int((sb & ~sa).sum())),
             "both_solve": len(both),
             "time_difference_median": float(np.median(d)) if len(d) else None,
-            "wilcoxon_p": float(stats.wilcoxon(nonzero).pvalue) if len(nonzero) else None}
+            "wilcoxon_p": float(stats.wilcoxon(nonzero, method="approx").pvalue) if len(nonzero)
+            else None}
 
 
 def _p(x) -> str:

@@ -30,10 +30,10 @@ COMPLETE_MAX = 1000
 #: most bodies for which dense ``weights`` / ``laplacian`` views are built (8 n^2 bytes each)
 DENSE_MAX = 4096
 #: up to this many bodies ``gamma`` comes from a dense subtraction-free elimination
-#: (:func:`gth_left_null_vector`), above it from a sparse LU solve
-GAMMA_DENSE_MAX = 256
+#: (:func:`gth_left_null_vector`, O(n^3): 0.65 s at 1,024 bodies), above it from a sparse LU solve
+GAMMA_DENSE_MAX = 1024
 #: largest ``|L^T gamma|_j / (|L|^T gamma)_j`` the sparse solve's ``gamma`` may have (~2e-14 where
-#: it resolves the graph; entries resolved to fewer digits are refused, not returned)
+#: it resolves the graph; a result that fails some equation by more is refused, not returned)
 GAMMA_RESIDUAL = 1e-8
 
 
@@ -44,9 +44,11 @@ def gth_left_null_vector(W: np.ndarray) -> np.ndarray:
     Grassmann-Taksar-Heyman elimination. It subtracts nothing, so every entry has a small
     relative error and comes out positive, however many orders of magnitude the entries span
     (an SVD null vector has an absolute error, which turns entries below ~1e-16 of the largest
-    to noise, of either sign). scipy has no such routine; O(n^3)."""
+    to noise, of either sign). scipy has no such routine; O(n^3). ``ValueError`` where the
+    entries span more than float64 holds (the smallest would underflow to 0)."""
     A = np.array(W, dtype=float)
     np.fill_diagonal(A, 0.0)
+    A /= A.max()  # gamma does not change with the scale of W; this keeps the ratios below
     n = A.shape[0]
     for k in range(n - 1, 0, -1):
         s = A[k, :k].sum()  # the rate out of k into the states left: > 0 when connected
@@ -56,6 +58,15 @@ def gth_left_null_vector(W: np.ndarray) -> np.ndarray:
     x[0] = 1.0
     for k in range(1, n):
         x[k] = x[:k] @ A[:k, k]
+        if x[k] > 1e150:  # rescale before the entries (and the norm's squares) overflow
+            x[:k + 1] /= x[k]
+    if not (np.isfinite(A).all() and np.isfinite(x).all()):
+        raise ValueError(f"graph: gamma (SPEC 3) of this {n}-body graph overflows float64 "
+                         "(its weights' ratios along paths exceed 1e308)")
+    x /= x.max()
+    if x.min() <= 0.0:
+        raise ValueError(f"graph: gamma (SPEC 3) of this {n}-body graph has entries below "
+                         "float64's range relative to its largest (their ratio exceeds 1e308)")
     return x / np.linalg.norm(x)
 
 
@@ -78,7 +89,8 @@ def left_null_vector(L) -> np.ndarray:
         g -= lu.solve(A @ g - b)
     # the solve's error is relative to the largest entry: entries many orders of magnitude below
     # it (a long chain of unequal weights both ways) come out as noise, of either sign. Each
-    # equation (L^T g)_j = 0 is checked against the size of its terms
+    # equation (L^T g)_j = 0 is checked against the size of its terms: that catches noise, but
+    # bounds no entry's error (an accepted 1,200-body ring of such weights had entries 4e-4 off)
     worst = np.inf
     if np.all(np.isfinite(g)) and g.min() > 0.0:
         worst = float((np.abs(T @ g) / (abs(T) @ g)).max())  # T = L^T
@@ -312,8 +324,9 @@ class Graph:
     def is_balanced(self) -> bool:
         """In-weight equals out-weight at every node (``1^T L = 0``)."""
         S = self._S
+        # rtol 1e-12, not numpy's 1e-5: a uniform gamma is given for balanced graphs unchecked
         return bool(np.allclose(np.asarray(S.sum(axis=0)).ravel(),
-                                np.asarray(S.sum(axis=1)).ravel(), atol=1e-9))
+                                np.asarray(S.sum(axis=1)).ravel(), rtol=1e-12, atol=1e-9))
 
     @property
     def max_degree(self) -> int:
