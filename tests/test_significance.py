@@ -70,11 +70,13 @@ def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, caps
     assert sig.main([str(tmp_path / "nothing")]) == 2
 
 
-def test_the_committed_comparison_gives_the_committed_tables():
-    """docs/results/learned/significance.md is this command's output on the committed
-    comparison, not edited by hand."""
+@pytest.mark.parametrize("folder, name", [("compare", "significance.md"),
+                                          ("heldout_gap", "significance_heldout_gap.md")])
+def test_the_committed_comparisons_give_the_committed_tables(folder, name):
+    """docs/results/learned/significance*.md are this command's output on the committed
+    comparisons (seeds 0-49; the held-out gap_swap run), not edited by hand."""
     import os
 
-    path = os.path.join(os.path.dirname(sig.DEFAULT_DIR), "significance.md")
-    with open(path) as f:
-        assert f.read() == sig.tables(sig.DEFAULT_DIR)
+    learned = os.path.dirname(sig.DEFAULT_DIR)
+    with open(os.path.join(learned, name)) as f:
+        assert f.read() == sig.tables(os.path.join(learned, folder))
