@@ -752,6 +752,20 @@ def test_a_bad_override_leaves_no_out_directory(tmp_path, capsys):
     assert not out.exists()
 
 
+def _missing(*packages) -> str:
+    """Code that makes ``packages`` unimportable in a fresh interpreter as a missing install
+    does (``ModuleNotFoundError`` on import, nothing in ``sys.modules``: a ``None`` there reads
+    as an imported package to scipy's array-API probe, which then fails on ``torch.Tensor``)."""
+    return f"""
+import importlib.abc, sys
+class _Missing(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in {packages!r}:
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+sys.meta_path.insert(0, _Missing())
+"""
+
+
 def test_the_main_command_runs_without_the_training_extra(tmp_path):
     """``python -m training.compare`` (the README's main job) with what its install line
     (core and ``render`` dependencies) leaves out made unimportable: one shipped policy, one
@@ -762,12 +776,11 @@ def test_the_main_command_runs_without_the_training_extra(tmp_path):
         pytest.skip("no shipped policies yet")
     name = sorted(shipped_policies())[0]
     out = str(tmp_path / "cmp")
-    code = f"""
+    # any import of these raises ImportError: the training and test extras beyond the core and
+    # render dependencies of pyproject.toml
+    code = _missing('torch', 'stable_baselines3', 'tensorboard', 'tqdm', 'rich', 'supersuit',
+                    'ray') + f"""
 import runpy, sys
-# any import of these now raises ImportError: the training and test extras beyond the core
-# and render dependencies of pyproject.toml
-for m in ('torch', 'stable_baselines3', 'tensorboard', 'tqdm', 'rich', 'supersuit', 'ray'):
-    sys.modules[m] = None
 sys.argv = ['training.compare', '--policy', {name!r}, '--episodes', '1', '--out', {out!r},
             '--quiet']
 runpy.run_module('training.compare', run_name='__main__')
@@ -792,10 +805,8 @@ def test_results_need_no_matplotlib_without_plots(module, args, tmp_path):
             pytest.skip("no shipped policies yet")
         args = args + ["--policy", sorted(shipped_policies())[0]]
     out = str(tmp_path / "out")
-    code = f"""
+    code = _missing('matplotlib', 'torch', 'stable_baselines3') + f"""
 import runpy, sys
-for m in ('matplotlib', 'torch', 'stable_baselines3'):
-    sys.modules[m] = None
 sys.argv = [{module!r}] + {args!r} + ['--out', {out!r}, '--no-plots']
 runpy.run_module({module!r}, run_name='__main__')
 """

@@ -15,7 +15,8 @@ safety filter (:class:`baselines.safety.SafetyFilter`) where bodies can collide;
 baseline that accepts the env (``baselines.POLICIES``), and the shipped baseline behind the filter
 too. One table per policy (success, first time synchronized, time to sync, share of time
 synchronized after first, final errors, collisions, clearance, effort), printed and, with
-``--out``, written with plots that put learned and analytic on the same axes. ``--out`` is
+``--out``, written with plots that put learned and analytic on the same axes, and with
+``OUT/significance.md``, the paired tests of the seeds (:mod:`training.significance`). ``--out`` is
 checked before anything runs and refused when not empty, unless ``--overwrite`` (replaces an
 earlier comparison there, and is refused if the directory holds anything else) or ``--resume``
 (continues the same comparison, marked by ``OUT/run.json``; an entry, or a policy's tables and
@@ -65,7 +66,7 @@ OVERLAY_CODE = ("training.compare", "baselines.evaluate", "baselines.episode_met
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
 #: the files this tool writes at the top of ``--out`` (each policy's go to ``OUT/<name>/``)
-TOP_FILES = ("run.json", "results.md")
+TOP_FILES = ("run.json", "results.md", "significance.md")
 
 
 def out_layout() -> tuple:
@@ -484,7 +485,13 @@ def _run(args, runs: dict) -> int:
         from baselines.output import write_atomic
 
         write_atomic(os.path.join(args.out, "results.md"), "\n".join(md))
-        print(f"wrote {args.out}")
+        from .significance import tables as paired_tests
+
+        try:  # the paired tests of these seeds (training.significance)
+            write_atomic(os.path.join(args.out, "significance.md"), paired_tests(args.out))
+        except ValueError:  # no entry of a policy wrote its results (every one was stubbed)
+            pass
+        print(f"wrote {args.out} (paired tests of the seeds: significance.md)")
     return 0
 
 
