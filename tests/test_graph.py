@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.core.graph import GRAPH_NAMES, SEED_LAPLACIAN, Graph
+from envs.core.graph import GAMMA_DENSE_MAX, GRAPH_NAMES, SEED_LAPLACIAN, Graph
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -425,18 +425,21 @@ def test_dense_gamma_resolves_entries_two_hundred_orders_of_magnitude_apart():
         Graph(W).gamma
 
 
+def _unequal_ring(n, rng, low=0.1, high=3.0):
+    """A ring whose arcs both ways have independent weights uniform in [low, high] (sparse)."""
+    import scipy.sparse as sp
+
+    i = np.arange(n)
+    j = (i + 1) % n
+    return sp.coo_matrix((rng.uniform(low, high, 2 * n), (np.r_[i, j], np.r_[j, i])),
+                         shape=(n, n))
+
+
 def test_sparse_gamma_that_float64_does_not_resolve_is_refused_not_returned():
     """Above the dense size gamma is a sparse LU solve, whose error is relative to the largest
     entry: on a 5,000-body ring with random unequal weights both ways (entries spanning ~1e40)
     it came out with negative entries. It is refused, naming gamma, instead of returned."""
-    import scipy.sparse as sp
-
-    n = 5000
-    rng = np.random.default_rng(0)
-    i = np.arange(n)
-    j = (i + 1) % n
-    S = sp.coo_matrix((rng.uniform(0.1, 3.0, 2 * n), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
-    g = Graph(S)
+    g = Graph(_unequal_ring(5000, np.random.default_rng(0)))
     with pytest.raises(ValueError, match=r"gamma \(SPEC 3\) of this 5000-body graph is not "
                                          r"resolved"):
         g.gamma
@@ -446,18 +449,29 @@ def test_the_renderer_frames_a_graph_whose_gamma_is_refused_by_the_plain_mean():
     """gamma only frames the renderer's view: where it is refused (above), the view is framed
     on the bodies' plain mean instead of failing."""
     pytest.importorskip("matplotlib")
-    import scipy.sparse as sp
-
     from envs import make_config
     from envs.render import Renderer
 
     n = 5000
     rng = np.random.default_rng(0)
-    i = np.arange(n)
-    j = (i + 1) % n
-    S = sp.coo_matrix((rng.uniform(0.1, 3.0, 2 * n), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
-    cfg = make_config("sync", n_agents=n, graph=S)
+    cfg = make_config("sync", n_agents=n, graph=_unequal_ring(n, rng))
     p0 = rng.normal(size=(n, 3))
     r = Renderer(cfg, p0)
     assert np.array_equal(r._gamma, np.ones(n)) and np.isfinite(r.centre).all()
     r.close()
+
+
+def test_a_nearly_balanced_graph_is_not_given_the_uniform_gamma():
+    """``is_balanced`` (which gives the uniform gamma unchecked above the dense size) holds
+    in-weights equal to out-weights to rounding, not to numpy's default 1e-5: a 2,000-body ring
+    with one arc of weight 1 + 9e-6 is not balanced, and its gamma solves L^T gamma = 0."""
+    n = 2000
+    W = _unequal_ring(n, np.random.default_rng(0), 1.0, 1.0).tocsr()
+    W[0, 1] = 1.0 + 9e-6
+    g = Graph(W)
+    assert n > GAMMA_DENSE_MAX and not g.is_balanced
+    assert Graph(_unequal_ring(n, np.random.default_rng(0), 1.0, 1.0)).is_balanced
+    L = g.laplacian_sparse
+    gamma = g.gamma
+    assert np.abs(L.T @ gamma).max() <= 1e-12 * np.abs(L).max()
+    assert np.abs(L.T @ np.full(n, 1 / np.sqrt(n))).max() > 1e-7  # the uniform one does not

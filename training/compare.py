@@ -485,12 +485,10 @@ def _run(args, runs: dict) -> int:
         from baselines.output import write_atomic
 
         write_atomic(os.path.join(args.out, "results.md"), "\n".join(md))
-        from .significance import tables as paired_tests
+        if any(os.path.isfile(os.path.join(args.out, name, "results.json")) for name in names):
+            from .significance import tables as paired_tests  # the paired tests of these seeds
 
-        try:  # the paired tests of these seeds (training.significance)
             write_atomic(os.path.join(args.out, "significance.md"), paired_tests(args.out))
-        except ValueError:  # no entry of a policy wrote its results (every one was stubbed)
-            pass
         print(f"wrote {args.out} (paired tests of the seeds: significance.md)")
     return 0
 
