@@ -70,6 +70,22 @@ def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, caps
     assert sig.main([str(tmp_path / "nothing")]) == 2
 
 
+@pytest.mark.parametrize("content, says", [
+    ("{not json", "JSONDecodeError"),
+    ('{"runs": []}', "KeyError"),
+    ('{"results": [{"policy": "learned (x)", "episodes": []}, {"policy": "b", "episodes": []}]}',
+     "'learned (x)' ran no episodes")])
+def test_a_damaged_results_file_is_named_and_nothing_is_written(content, says, tmp_path, capsys):
+    (tmp_path / "cmp" / "x").mkdir(parents=True)
+    bad = tmp_path / "cmp" / "x" / "results.json"
+    bad.write_text(content)
+    out = tmp_path / "sig.md"
+    assert sig.main([str(tmp_path / "cmp"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {bad}: not a comparison's results") and says in err, err
+    assert err.count("\n") == 1 and not out.exists()
+
+
 @pytest.mark.parametrize("folder, name", [("compare", "significance.md"),
                                           ("heldout_gap", "significance_heldout_gap.md")])
 def test_the_committed_comparisons_give_the_committed_tables(folder, name):

@@ -59,6 +59,8 @@ def paired(learned: dict, scripted: dict) -> dict:
     if a.keys() != b.keys():
         raise ValueError(f"{learned['policy']!r} and {scripted['policy']!r} ran different seeds; "
                          "only entries of one comparison pair up")
+    if not a:
+        raise ValueError(f"{learned['policy']!r} ran no episodes: nothing to pair")
     seeds = sorted(a)
     sa = np.array([bool(a[s]["success"]) for s in seeds])
     sb = np.array([bool(b[s]["success"]) for s in seeds])
@@ -103,18 +105,23 @@ def tables(folder: str) -> str:
                          "python -m training.compare --out wrote")
     out = []
     for name in names:
-        with open(os.path.join(folder, name, "results.json")) as f:
-            results = json.load(f)["results"]
-        learned = [r for r in results if r["policy"].startswith("learned")]
-        scripted = [r for r in results if not r["policy"].startswith("learned")]
-        n = len(results[0]["episodes"]) if results else 0
-        out.append(f"### {name} ({n} seeds)\n\n{HEADER}\n" + "\n".join(
-            row(paired(a, b)) for a in learned for b in scripted) + "\n")
+        path = os.path.join(folder, name, "results.json")
+        try:
+            with open(path) as f:
+                results = json.load(f)["results"]
+            learned = [r for r in results if r["policy"].startswith("learned")]
+            scripted = [r for r in results if not r["policy"].startswith("learned")]
+            n = len(results[0]["episodes"]) if results else 0
+            rows = [row(paired(a, b)) for a in learned for b in scripted]
+        except (ValueError, KeyError, TypeError, IndexError) as err:  # JSONDecodeError included
+            raise ValueError(f"{path}: not a comparison's results ({type(err).__name__}: "
+                             f"{err})") from None
+        out.append(f"### {name} ({n} seeds)\n\n{HEADER}\n" + "\n".join(rows) + "\n")
     return "\n".join(out)
 
 
 def main(argv=None) -> int:
-    from baselines.output import OutputError, check_out_file, write_atomic
+    from baselines.output import check_out_file, write_atomic
 
     p = argparse.ArgumentParser(prog="python -m training.significance",
                                 description=__doc__.split("\n\n")[0])
@@ -128,8 +135,8 @@ def main(argv=None) -> int:
         if args.out is not None:
             check_out_file(args.out, args.overwrite)
         text = tables(args.folder)
-    except (OSError, ValueError, KeyError) as err:  # OutputError is a ValueError
-        msg = err if isinstance(err, OutputError) else f"{type(err).__name__}: {err}"
+    except (OSError, ValueError) as err:  # OutputError is a ValueError
+        msg = f"{type(err).__name__}: {err}" if isinstance(err, OSError) else err
         print(f"error: {msg}", file=sys.stderr)
         return 2
     print(text)
