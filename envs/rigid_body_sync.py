@@ -403,6 +403,8 @@ class raw_env(ParallelEnv):
     @property
     def twists(self) -> np.ndarray:
         """Copy of the body twists (n, 6) = (v, w) applied in the last step."""
+        if not self._started:
+            raise ValueError("twists: call reset() first")
         return self._sim.twist[0].copy()
 
     @property
@@ -414,6 +416,10 @@ class raw_env(ParallelEnv):
             warnings.warn("render() called with render_mode=None; pass render_mode='rgb_array' "
                           "or 'human' to the constructor", stacklevel=2)
             return None
+        if not self._started:
+            # the sim holds placeholder poses until reset(): drawing them would show a start
+            # that is not the episode's
+            raise ValueError("render: call reset() first")
         if self._renderer is None:
             from .render import Renderer  # matplotlib only when rendering
 

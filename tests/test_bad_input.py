@@ -235,15 +235,30 @@ def test_step_before_reset_says_call_reset():
     assert env.num_steps == 1
 
 
-def test_state_and_poses_before_reset_say_call_reset():
-    """Before the first reset there are no poses: the global state is refused, not zeros."""
-    env = rigid_body_sync_v0.parallel_env("sync")
-    for read in (env.state, env.poses):
+def test_state_poses_twists_and_render_before_reset_say_call_reset():
+    """Before the first reset there are no poses: the global state, the poses, the twists and a
+    frame are refused, not zeros or a drawing of placeholder poses."""
+    env = rigid_body_sync_v0.parallel_env("sync", render_mode="rgb_array")
+    for read in (env.state, env.poses, lambda: env.twists, env.render):
         with pytest.raises(ValueError, match=r"call reset\(\) first"):
             read()
     env.reset(seed=0)
     p, R = env.poses()
     assert np.array_equal(env.state(), np.concatenate([p.ravel(), R.ravel()]).astype(np.float32))
+    assert np.array_equal(env.twists, np.zeros((env.config.n, 6)))
+    pytest.importorskip("matplotlib")
+    assert env.render().ndim == 3
+
+
+def test_vec_env_frames_before_reset_say_call_reset():
+    """The vector envs draw no frame of placeholder poses either."""
+    from training.gym_vec import make_gym_vec_env
+    from training.vec_env import make_vec_env
+
+    for venv, read in ((make_vec_env("sync", num_envs=2, render_mode="rgb_array"), "get_images"),
+                       (make_gym_vec_env("sync", num_envs=2, render_mode="rgb_array"), "render")):
+        with pytest.raises(ValueError, match=rf"{read}: call reset\(\) first"):
+            getattr(venv, read)()
 
 
 # ---------------------------------------------------------------------------- configs

@@ -302,6 +302,8 @@ class BatchSlots:
         if self.render_mode != "rgb_array":
             raise ValueError(f"{who}: needs render_mode='rgb_array', this vec env has "
                              f"{self.render_mode!r}")
+        if not self._started:
+            raise ValueError(f"{who}: call reset() first")
         if self._renderers is None:
             from envs.render import Renderer  # matplotlib only when rendering
 
