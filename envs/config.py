@@ -89,9 +89,18 @@ class Config:
         """A new validated config with ``overrides`` applied to this one's raw fields."""
         raw = getattr(self, "_raw", None)
         if raw is None:  # built directly, not by build_config: start from its field values
-            raw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                   if f.name != "scenario"}
-        return build_config(dict(raw, **overrides), scenario=self.scenario)
+            raw = {name: getattr(self, name) for name in FIELD_NAMES}
+        cfg = build_config(dict(raw, **overrides), scenario=self.scenario)
+        if type(self) is Config:
+            return cfg
+        # a subclass keeps its class and the values of the fields it adds (validated by it, if
+        # at all: build_config knows only Config's)
+        out = object.__new__(type(self))
+        out.__dict__.update(cfg.__dict__)
+        for f in dataclasses.fields(self):
+            if f.name not in cfg.__dict__:
+                object.__setattr__(out, f.name, getattr(self, f.name))
+        return out
 
     def to_dict(self) -> dict:
         """Plain-Python fields (JSON-friendly)."""
@@ -254,7 +263,7 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         except ValueError as err:
             raise ValueError(f"config field 'graph': {err}") from None
     if graph.n != n:
-        _fail("graph", f"an {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
+        _fail("graph", f"a {n} x {n} weight matrix (n_agents = {n})", f"{graph.n} bodies")
     if graph.max_degree > MAX_DEGREE:  # every body's observation has max_degree slots
         _fail("graph", f"at most {MAX_DEGREE} neighbours a body (each body's observation holds "
               f"14 floats for each of max_degree slots: {graph.max_degree} would make "

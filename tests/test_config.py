@@ -287,6 +287,34 @@ def test_replace_on_a_directly_built_config_validates_it():
     assert Config().replace().collisions is False  # the defaults are a valid rendezvous set-up
 
 
+def test_replace_and_batchsim_keep_a_config_subclass_and_its_fields():
+    """A subclass (a lab's own config with a field or property of its own) stays one through
+    replace() and BatchSim's validation, with its own fields' values."""
+    import dataclasses
+
+    from envs.core.batch import BatchSim
+
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Tagged(Config):
+        tag: str = "untagged"
+
+        @property
+        def label(self) -> str:
+            return f"{self.tag}-{self.n_agents}"
+
+    plain = make_config("sync")
+    cfg = Tagged(**{name: getattr(plain, name) for name in FIELD_NAMES}, tag="lab")
+    new = cfg.replace(dt=0.02)
+    assert type(new) is Tagged and (new.label, new.dt) == ("lab-4", 0.02)
+    again = new.replace(v_max=2.0)  # now from the validated raw fields
+    assert type(again) is Tagged and (again.tag, again.dt, again.v_max) == ("lab", 0.02, 2.0)
+    sim = BatchSim(cfg)
+    assert type(sim.cfg) is Tagged and sim.cfg.label == "lab-4"
+    assert type(plain.replace()) is Config
+    with pytest.raises(ValueError, match="'dt'"):
+        cfg.replace(dt=-1.0)
+
+
 # ---------------------------------------------------------------------------- obstacles
 def test_obstacles_in_both_forms_agree():
     rows = [(1.0, 2.0, 3.0, 0.5), (-1.0, 0.0, 4.0, 1.5)]
