@@ -189,6 +189,15 @@ def test_gymnasium_make_vec_builds_it_and_counts_slots():
         gym.make_vec(ENV_ID, num_envs=6, scenario="sync")
 
 
+def test_gymnasium_make_of_the_id_says_to_use_make_vec():
+    """There is no single-agent env behind the id: gym.make and make_vec's copying modes say
+    what to build instead (Gymnasium's own error says only 'entry_point is not specified')."""
+    for make in (lambda: gym.make(ENV_ID, scenario="sync"),
+                 lambda: gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="sync")):
+        with pytest.raises(gym.error.Error, match=r"multi-agent.*gymnasium\.make_vec\("):
+            make()
+
+
 def test_passes_gymnasiums_checks_of_spaces_data_and_determinism():
     """Gymnasium ships no vector-env checker: its env checker's pieces, applied to each call."""
     env = make_gym_vec_env("formation_obstacles", 2, max_steps=5)

@@ -195,10 +195,20 @@ def _from_slots(num_envs: int = 8, scenario: str = "sync", **kwargs) -> GymVecEn
 _VEC_ARGS = ("seed", "render_mode", "action_filter", "threads", "autoreset_mode")
 
 
+def _no_single_env(**kwargs):
+    """``gymnasium.make(ENV_ID)``: there is no one-agent env to make; say what there is (else
+    Gymnasium's own error says only that the id has no entry point)."""
+    raise gym.error.Error(
+        f"{ENV_ID} is multi-agent (one slot per body) and has no single-agent env: build its "
+        f"vector env with gymnasium.make_vec('training.gym_vec:{ENV_ID}', num_envs=E * n, "
+        "scenario=...) (the default vectorization_mode; 'sync' and 'async' have no env to copy), "
+        "or the PettingZoo env with envs.rigid_body_sync_v0.parallel_env(scenario)")
+
+
 def register() -> None:
     """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
     if ENV_ID not in gym.registry:
-        gym.register(ENV_ID, vector_entry_point=_from_slots)
+        gym.register(ENV_ID, entry_point=_no_single_env, vector_entry_point=_from_slots)
 
 
 register()
