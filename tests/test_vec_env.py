@@ -143,6 +143,30 @@ def test_same_seed_same_trajectory_and_seed_takes_effect_at_next_reset():
     assert np.array_equal(v.reset(), w.reset())
 
 
+def test_per_step_figures_read_from_the_batch_are_the_parallel_envs_infos():
+    """README: between episode ends the infos are empty, and env e's current SPEC 7 figures are
+    venv.sim.e_p[e], e_R[e] and clearance[e], the ParallelEnv's infos of the same seed and step."""
+    v = make_vec_env("formation_obstacles", 2, seed=5)
+    n = v.n_agents
+    envs = [rigid_body_sync_v0.parallel_env("formation_obstacles") for _ in range(2)]
+    for e, env in enumerate(envs):
+        env.reset(seed=5 + e)
+    v.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a = rng.uniform(-1, 1, (v.num_envs, v.action_size)).astype(np.float32)
+        _, _, dones, infos = v.step(a)
+        assert not dones.any() and all(i == {} for i in infos)
+        for e, env in enumerate(envs):
+            *_, info = env.step({x: a[e * n + i] for i, x in enumerate(env.possible_agents)})
+            first = info[env.possible_agents[0]]
+            assert (v.sim.e_p[e], v.sim.e_R[e]) == (first["position_error"],
+                                                     first["attitude_error"])
+            assert [info[x]["min_clearance"] for x in env.possible_agents] == \
+                v.sim.clearance[e].tolist()
+    assert v.get_attr("sim")[0] is v.sim
+
+
 def test_attribute_access_acts_on_the_shared_batched_env():
     v = make_vec_env("sync", 2)
     N = v.num_envs
