@@ -10,10 +10,10 @@ CLIs.
   refuses a directory holding anything but an earlier run of that tool, then deletes that run.
 - :func:`append_csv_row` adds one row and flushes it, so an interrupted run keeps every finished
   row; :func:`read_csv_rows` reads them back for a resume, dropping a torn last line.
-- :func:`prepare_out_dir` also locks the directory (``flock``), so that a second process
-  writing into it is refused instead of mixing its files with the first's; the lock holds until
-  the outermost call decorated with :func:`releases_out_locks` during which it was taken
-  returns, or the process ends, however it ends.
+- :func:`prepare_out_dir` also locks the directory (``flock``), so that a second process, or a
+  second thread of this one, writing into it is refused instead of mixing its files with the
+  first's; the lock holds until the outermost call decorated with :func:`releases_out_locks`
+  during which it was taken returns, or the process ends, however it ends.
 - :func:`safe_component` turns a name (a policy's, a scenario's) into one path component that
   cannot leave its parent directory.
 """
@@ -42,18 +42,28 @@ _GUARD = threading.Lock()  # over _LOCKED's changes and reads
 
 
 def lock_out_dir(path: str) -> None:
-    """Lock the directory ``path`` for this process (``flock`` on a descriptor of it, which the
-    system drops when the process ends, a kill included); ``OutputError`` if another process
-    holds it. Again for a directory this process already holds (from any thread): nothing, so
-    threads of one process writing one directory are not kept apart. Where ``fcntl`` is missing
+    """Lock the directory ``path`` for this thread of this process (``flock`` on a descriptor of
+    it, which the system drops when the process ends, a kill included); ``OutputError`` if
+    another process holds it, or another thread of this one that is still running (``flock``
+    knows processes only: threads are told apart here). Again for a directory this thread
+    already holds: nothing; one a finished thread held: taken over. Where ``fcntl`` is missing
     (Windows), or the file system takes no ``flock``: nothing, the run goes on unlocked."""
     try:
         import fcntl
     except ImportError:
         return
     key = os.path.realpath(path)
+    me = threading.get_ident()
     with _GUARD:
-        if key in _LOCKED:
+        held = _LOCKED.get(key)
+        if held is not None:
+            # a finished thread's lock stays until a release: what it guarded is no longer
+            # being written
+            if held[1] != me and any(t.ident == held[1] for t in threading.enumerate()):
+                raise OutputError(f"output directory {path!r} is in use by another run in "
+                                  "this process (a thread holds its lock); wait for that run "
+                                  "to end, or choose another directory")
+            _LOCKED[key] = (held[0], me)
             return
     try:
         fd = os.open(key, os.O_RDONLY)
@@ -70,7 +80,12 @@ def lock_out_dir(path: str) -> None:
         os.close(fd)
         return
     with _GUARD:
-        _LOCKED[key] = (fd, threading.get_ident())
+        if key in _LOCKED:  # another thread took it meanwhile: its descriptor holds the lock
+            os.close(fd)
+            raise OutputError(f"output directory {path!r} is in use by another run in this "
+                              "process (a thread holds its lock); wait for that run to end, "
+                              "or choose another directory")
+        _LOCKED[key] = (fd, me)
 
 
 _DEPTH = threading.local()  # a thread's decorated calls in progress

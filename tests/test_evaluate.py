@@ -1207,6 +1207,52 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
     assert ev.main(args[:-2] + ["--resume", "--quiet", "--no-plots"]) == 0  # this process again
 
 
+def test_a_run_into_a_directory_another_thread_holds_is_refused_and_a_finished_ones_is_not(
+        tmp_path, capsys):
+    """flock tells processes apart, not threads: a run from a second thread of this process into
+    a directory the first is writing is refused with nothing written; once the first has ended,
+    the directory is free again."""
+    import threading
+
+    from baselines.output import _LOCKED, lock_out_dir, releases_out_locks
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    took, finish = threading.Event(), threading.Event()
+
+    @releases_out_locks
+    def hold():
+        lock_out_dir(str(out))
+        took.set()
+        finish.wait(60)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    def args(into):
+        return ["--scenario", "sync", "--policy", "passivity", "--episodes", "1", "--out",
+                str(into), "--override", "max_steps=5", "--quiet", "--no-plots"]
+
+    try:
+        assert took.wait(60)
+        assert ev.main(args(out)) == 2
+        assert "in use by another run in this process" in capsys.readouterr().err
+        assert os.listdir(out) == []
+    finally:
+        finish.set()
+        holder.join()
+    assert os.path.realpath(out) not in _LOCKED  # released when hold() returned
+    assert ev.main(args(out)) == 0 and (out / "episodes.csv").exists()
+
+    # a thread that took a lock outside any releasing call and ended: its lock is taken over
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    t = threading.Thread(target=lock_out_dir, args=(str(stale),))
+    t.start()
+    t.join()
+    assert os.path.realpath(stale) in _LOCKED
+    assert ev.main(args(stale)) == 0
+
+
 def test_a_sparse_weight_matrix_override_is_evaluated_and_recorded_as_the_dense_one():
     """make_config takes a scipy sparse weight matrix; the harness's records write it as the
     dense one (it raised TypeError: csr_matrix is not JSON serializable)."""
