@@ -6,6 +6,7 @@ overrides; a misspelled override, an impossible value or an inconsistent combina
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import math
@@ -71,6 +72,15 @@ class Config:
     init_jitter: float = 0.25
     init_attitude: float = math.pi / 4
     scenario: str = field(default="custom", compare=False)
+
+    def __setstate__(self, state):
+        # pickle and deepcopy hand back writable copies of the arrays build_config froze: frozen
+        # again, a copy cannot be changed past the checks its original passed
+        self.__dict__.update(state)
+        if state.get("_raw") is not None:
+            for v in state.values():
+                if isinstance(v, np.ndarray):
+                    v.setflags(write=False)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -385,7 +395,8 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
         raise ValueError(f"config: {problem}")
     for arr in (m_arr, obstacles, offsets, v_c, w_c, centre):
         arr.setflags(write=False)
-    object.__setattr__(cfg, "_raw", dict(raw))
+    # a copy: replace() starts from these, which the caller may change after this returns
+    object.__setattr__(cfg, "_raw", copy.deepcopy(dict(raw)))
     return cfg
 
 

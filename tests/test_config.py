@@ -287,6 +287,32 @@ def test_replace_on_a_directly_built_config_validates_it():
     assert Config().replace().collisions is False  # the defaults are a valid rendezvous set-up
 
 
+def test_a_copied_config_stays_frozen_and_replace_ignores_later_changes_to_given_arrays():
+    """A pickled or deep-copied config cannot be changed past its checks (its arrays came back
+    writable, and BatchSim trusts a built config: NaN offsets gave NaN observations), and
+    replace() starts from the values given, not from the caller's arrays as they are now."""
+    import copy
+    import pickle
+
+    from envs.core.batch import BatchSim, seeded_rng
+
+    cfg = make_config("formation_obstacles")
+    for dup in (pickle.loads(pickle.dumps(cfg)), copy.deepcopy(cfg)):
+        for name in ("obstacles", "offsets", "constraints", "init_center", "v_c", "w_c"):
+            with pytest.raises(ValueError, match="read-only"):
+                getattr(dup, name)[...] = np.nan
+        assert np.array_equal(BatchSim(dup).reset(seeded_rng(0)),
+                              BatchSim(cfg).reset(seeded_rng(0)))
+    off = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]])
+    rows = np.array([[5.0, 5.0, 0.0, 0.5]])
+    given = make_config("sync", offsets=off, obstacles=rows)
+    off[1] = 50.0
+    rows[0, 3] = 1e3
+    new = given.replace(dt=0.1)
+    assert new.offsets[1].tolist() == [1.0, 0.0, 0.0]
+    assert new.obstacles.tolist() == [[5.0, 5.0, 0.0, 0.5]]
+
+
 def test_replace_and_batchsim_keep_a_config_subclass_and_its_fields():
     """A subclass (a lab's own config with a field or property of its own) stays one through
     replace() and BatchSim's validation, with its own fields' values."""
