@@ -1,5 +1,6 @@
 """How the project's command-line tools end when the reader of their output goes away
-(``python -m baselines.evaluate ... | head -3``): quietly, as ``cat`` does, not with a traceback.
+(``python -m baselines.evaluate ... | head -3``): quietly, as ``cat`` does, not with a traceback;
+and how they read a ``key=value`` argument's value (:func:`literal`).
 
 Every ``python -m`` tool (:mod:`baselines.evaluate`, :mod:`training.compare`,
 :mod:`training.curves`, :mod:`training.export`, :mod:`training.train`) runs its ``main`` through
@@ -9,6 +10,7 @@ so one stopped at a ``print`` leaves no file half-written, and what it wrote sta
 """
 from __future__ import annotations
 
+import ast
 import os
 import select
 import sys
@@ -16,6 +18,15 @@ import sys
 #: the exit status when stdout's reader has gone: 128 + SIGPIPE, what a shell reports for a tool
 #: that signal ended (1 already means a failure in these tools)
 BROKEN_PIPE_EXIT = 141
+
+
+def literal(text: str):
+    """A command-line value: the Python literal ``text`` spells, else ``text`` itself (also
+    where parsing it runs out of memory or recursion: a 60,000-character ``---...1``)."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError, MemoryError, RecursionError):
+        return text
 
 
 def run_main(main, argv=None) -> int:

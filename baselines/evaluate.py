@@ -34,7 +34,6 @@ uninterrupted run gives). Bad arguments, gains included, exit 2 with one line on
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import io
 import itertools
@@ -47,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .base import Policy, PolicyInputError
-from .cli import reader_gone, run_main
+from .cli import literal, reader_gone, run_main
 from .episode_log import RUN_LAYOUT, EpisodeLog, open_run_dir, run_identity
 from .episode_metrics import ROW_FIELDS, EpisodeRecorder, aggregate, padded, summarize
 from .output import (  # noqa: F401
@@ -690,10 +689,7 @@ def parse_assignments(items, what: str, numbers: bool = False) -> dict:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--{what}: expected key=value, got {item!r}")
-        try:
-            value = ast.literal_eval(text)
-        except (ValueError, SyntaxError, MemoryError, RecursionError):
-            value = text
+        value = literal(text)
         if numbers and value is not None and (isinstance(value, bool) or
                                               not isinstance(value, (int, float))):
             raise ValueError(f"--{what} {key.strip()}: expected a real number, got {text!r}")

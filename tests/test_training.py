@@ -101,6 +101,26 @@ def test_bad_settings_exit_2_naming_the_key_before_any_output(argv, key, expect,
     assert not out.exists()
 
 
+@pytest.mark.parametrize("argv, expect", [
+    # TINY sets ppo's keys first
+    (["--set", "ppo=1", "--set", "ppo.gamma=0.9"], "--set ppo: its keys are given too"),
+    (["--set", "policy.log_std_init=0", "--set", "policy.log_std_init.x=1"],
+     "--set policy.log_std_init.x: policy.log_std_init is given a value of its own"),
+    (["--override", "dt=0.1", "--override", "dt.x=2"], "--override dt.x: dt is given a value"),
+    (["--set", "ppo.gamma=" + "-" * 60000 + "1"], "ppo.gamma must be a finite number"),
+])
+def test_clashing_or_unparsable_settings_exit_2_on_one_short_line(argv, expect, tmp_path,
+                                                                  capsys):
+    """A key given a value and keys of its own, and a value too deeply nested for Python's
+    parser (a MemoryError in ast.literal_eval), end in one line, not a traceback."""
+    out = tmp_path / "run"
+    rc = train_main(["--out", str(out), "--timesteps", "64"] + TINY + _SYNC + argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1, err[:300]
+    assert expect in err and len(err) < 400, err[:300]
+    assert not out.exists()
+
+
 def test_every_config_key_has_a_rule():
     def keys(d, where=""):
         for k, v in d.items():

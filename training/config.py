@@ -10,7 +10,6 @@ against :data:`RULES` (type and range), so a bad one fails before a run writes a
 """
 from __future__ import annotations
 
-import ast
 import copy
 import difflib
 import hashlib
@@ -75,15 +74,16 @@ def merge(base: dict, update: dict) -> dict:
 
 
 def parse_value(text: str):
-    """A command-line value: a Python literal if it parses as one, else the string."""
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
+    """A command-line value: a Python literal if it parses as one, else the string
+    (:func:`baselines.cli.literal`)."""
+    from baselines.cli import literal  # here: importing baselines loads numba, ~1 s
+
+    return literal(text)
 
 
 def dotted(assignments, what: str = "--set") -> dict:
-    """``["ppo.learning_rate=1e-4", ...]`` as a nested dict."""
+    """``["ppo.learning_rate=1e-4", ...]`` as a nested dict; ``ValueError`` naming both where
+    one assignment's key is a prefix of another's (``ppo=1`` and ``ppo.gamma=0.9``)."""
     out: dict = {}
     for item in assignments or ():
         key, sep, value = item.partition("=")
@@ -91,8 +91,14 @@ def dotted(assignments, what: str = "--set") -> dict:
             raise ValueError(f"{what}: expected key=value, got {item!r}")
         node = out
         parts = key.split(".")
-        for part in parts[:-1]:
+        for k, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{what} {key}: {'.'.join(parts[:k + 1])} is given a value of "
+                                 "its own, so it has no keys to set")
+        if isinstance(node.get(parts[-1]), dict):
+            raise ValueError(f"{what} {key}: its keys are given too ({key}.<key>=...); give "
+                             "either")
         node[parts[-1]] = parse_value(value)
     return out
 
@@ -199,6 +205,12 @@ RULES: dict = {
 }
 
 
+def _shown(value, limit: int = 200) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error line stays one line to read."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 24]}... ({len(text):,} characters)"
+
+
 def validate(cfg: dict) -> dict:
     """Check ``cfg`` (a full config) against :data:`RULES` and return it; errors name the key
     and what it expects."""
@@ -208,10 +220,10 @@ def validate(cfg: dict) -> dict:
         value = cfg[section][sub] if section else cfg[key]
         if not rule.ok(value):
             expect = rule.expect() if callable(rule.expect) else rule.expect
-            raise ValueError(f"training config: {key} must be {expect}, got {value!r}")
+            raise ValueError(f"training config: {key} must be {expect}, got {_shown(value)}")
     if not isinstance(cfg["overrides"], dict):
         raise ValueError(f"training config: overrides must be a mapping of envs.config fields, "
-                         f"got {cfg['overrides']!r}")
+                         f"got {_shown(cfg['overrides'])}")
     if cfg["eval_seeds"] > cfg["seed"]:
         raise ValueError(f"training config: eval_seeds ({cfg['eval_seeds']}) must stay below the "
                          f"training seed ({cfg['seed']}): evaluation seeds are 0 .. eval_seeds - 1")
