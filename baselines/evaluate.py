@@ -372,8 +372,9 @@ def run_episode(env, policy, seed: int, keep_poses: bool = False):
 
 
 def checked_seeds(seeds, *, sized: bool = False):
-    """``seeds`` as ints >= 0, each checked before it is used (``ValueError`` naming it); a
-    ``range`` stays a range and an iterator stays lazy (never a list of a billion seeds), unless
+    """``seeds`` as distinct ints >= 0, each checked before it is used (``ValueError`` naming
+    it; a seed given twice would be one episode counted twice, its series file written twice);
+    a ``range`` stays a range and an iterator stays lazy (never a list of a billion seeds), unless
     ``sized`` asks for something that has a length and answers ``in``."""
     from envs.rigid_body_sync import check_seed
 
@@ -381,16 +382,29 @@ def checked_seeds(seeds, *, sized: bool = False):
         if len(seeds) and min(seeds[0], seeds[-1]) < 0:
             check_seed(min(seeds[0], seeds[-1]), "evaluate", allow_none=False)
     elif hasattr(seeds, "__len__") or sized:
-        seeds = [check_seed(s, "evaluate", allow_none=False) for s in seeds]
+        seeds = list(_distinct(s for s in seeds))
     else:
         it = iter(seeds)
         for first in it:  # at least one: lazily checked from here
-            return (check_seed(s, "evaluate", allow_none=False)
-                    for s in itertools.chain([first], it))
+            return _distinct(itertools.chain([first], it))
         seeds = []
     if not len(seeds):
         raise ValueError("evaluate: seeds is empty; give at least one seed")
     return seeds
+
+
+def _distinct(seeds):
+    """The checked seeds of ``seeds``, in order; ``ValueError`` at the first given again."""
+    from envs.rigid_body_sync import check_seed
+
+    seen = {}
+    for k, s in enumerate(seeds):
+        s = check_seed(s, "evaluate", allow_none=False)
+        if s in seen:
+            raise ValueError(f"evaluate: seed {s} is given twice (seeds[{seen[s]}] and "
+                             f"seeds[{k}]); each seed is one episode")
+        seen[s] = k
+        yield s
 
 
 @releases_out_locks
@@ -441,6 +455,10 @@ def _evaluate(scenario, policy, seeds, *, overrides, gains, record, keep_poses, 
     from .parallel import check_workers
 
     check_workers(workers, ray_address)
+    if isinstance(keep_poses, (bool, np.bool_)) or not isinstance(keep_poses, (int, np.integer)) \
+            or keep_poses < 0:
+        raise ValueError(f"evaluate: keep_poses must be an integer >= 0 (how many of the first "
+                         f"episodes keep their poses), got {keep_poses!r}")
     seeds = checked_seeds(seeds, sized=resume)
     total = len(seeds) if hasattr(seeds, "__len__") else None
     overrides = dict(overrides or {})

@@ -767,6 +767,23 @@ def test_bad_seeds_are_a_valueerror_naming_the_seed(seeds):
         ev.evaluate("sync", TowardNeighbours, seeds, overrides={"max_steps": 3}, record=False)
 
 
+@pytest.mark.parametrize("seeds", [[3, 3], [0, 1, np.int64(0)], iter([5, 6, 5])],
+                         ids=["list", "numpy-int", "iterator"])
+def test_a_seed_given_twice_is_refused_naming_it_and_both_places(seeds, tmp_path):
+    """Each seed is one episode: a repeat would be counted twice in the summary while its
+    series file is written twice, the second replacing the first."""
+    with pytest.raises(ValueError, match=r"evaluate: seed (3|0|5) is given twice \(seeds\[0\] "
+                                         r"and seeds\[(1|2)\]\)"):
+        ev.evaluate("sync", TowardNeighbours, seeds, overrides={"max_steps": 3},
+                    out=str(tmp_path / "r"))
+
+
+@pytest.mark.parametrize("keep", [-1, 1.5, True, "2"])
+def test_a_bad_keep_poses_is_refused_naming_it(keep):
+    with pytest.raises(ValueError, match=r"keep_poses must be an integer >= 0"):
+        ev.evaluate("sync", TowardNeighbours, [0], overrides={"max_steps": 3}, keep_poses=keep)
+
+
 @pytest.mark.parametrize("gain, words", [
     ("k_p=abc", "--gain k_p: expected a real number, got 'abc'"),
     ("k_p=True", "--gain k_p: expected a real number, got 'True'"),
