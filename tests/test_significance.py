@@ -67,7 +67,9 @@ def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, caps
     out.write_text("kept")
     assert sig.main([str(folder), "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err and out.read_text() == "kept"
-    assert sig.main([str(tmp_path / "nothing")]) == 2
+    assert sig.main([str(tmp_path / "nothing"), "--out", str(tmp_path / "new" / "deep" / "s.md")]) \
+        == 2
+    assert "folder" in capsys.readouterr().err and not (tmp_path / "new").exists()
 
 
 @pytest.mark.parametrize("content, says", [
@@ -84,6 +86,9 @@ def test_a_damaged_results_file_is_named_and_nothing_is_written(content, says, t
     err = capsys.readouterr().err
     assert err.startswith(f"error: {bad}: not a comparison's results") and says in err, err
     assert err.count("\n") == 1 and not out.exists()
+    deep = tmp_path / "new" / "deep" / "sig.md"  # nor are the folders of an --out made
+    assert sig.main([str(tmp_path / "cmp"), "--out", str(deep)]) == 2
+    assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.parametrize("folder, name", [("compare", "significance.md"),

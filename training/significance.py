@@ -132,9 +132,13 @@ def main(argv=None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = p.parse_args(argv)
     try:
+        if not os.path.isdir(args.folder):
+            raise ValueError(f"{args.folder!r} is not an existing folder; give one that "
+                             "python -m training.compare --out wrote")
+        # read first: check_out_file creates --out's folders, which a bad input would leave
+        text = tables(args.folder)
         if args.out is not None:
             check_out_file(args.out, args.overwrite)
-        text = tables(args.folder)
     except (OSError, ValueError) as err:  # OutputError is a ValueError
         msg = f"{type(err).__name__}: {err}" if isinstance(err, OSError) else err
         print(f"error: {msg}", file=sys.stderr)
