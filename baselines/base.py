@@ -69,6 +69,10 @@ class Policy:
 
     def __init__(self, env, **gains):
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        if not all(hasattr(self.env, a) for a in ("config", "obs_layout", "action_model",
+                                                   "possible_agents")):
+            raise TypeError(f"{type(self).__name__}: env must be a rigid_body_sync_v0 env "
+                            f"(parallel_env(...), or its AEC env), got {type(env).__name__}")
         self.config = self.env.config
         self.layout = self.env.obs_layout
         self.action_model = self.env.action_model

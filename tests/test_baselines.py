@@ -720,3 +720,9 @@ def test_graph_diameter_counts_hops_both_ways_on_a_graph_that_passes_as_symmetri
     assert exact == n // 2
     monkeypatch.setattr(nh, "EXACT_DIAMETER_BODIES", 8)
     assert exact <= graph_diameter(g) <= 2 * exact
+
+
+@pytest.mark.parametrize("env", [None, "sync", 3])
+def test_a_policy_given_no_env_says_what_env_it_needs(env):
+    with pytest.raises(TypeError, match=r"Passivity: env must be a rigid_body_sync_v0 env.*got "):
+        baselines.make("passivity", env)

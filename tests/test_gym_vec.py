@@ -187,6 +187,8 @@ def test_gymnasium_make_vec_builds_it_and_counts_slots():
     assert data_equivalence(env.step(a), ref.step(a), exact=True)
     with pytest.raises(ValueError, match="multiple of n_agents = 4"):
         gym.make_vec(ENV_ID, num_envs=6, scenario="sync")
+    with pytest.raises(KeyError, match="did you mean the argument 'scenario'"):
+        gym.make_vec(ENV_ID, num_envs=8, scenaro="sync")
 
 
 def test_gymnasium_make_of_the_id_says_to_use_make_vec():

@@ -180,8 +180,12 @@ def make_gym_vec_env(scenario: str = "sync", num_envs: int = 8, seed: int = 0,
 def _from_slots(num_envs: int = 8, scenario: str = "sync", **kwargs) -> GymVecEnv:
     """``gymnasium.make_vec``'s entry point: ``num_envs`` counts slots (Gymnasium's meaning), so
     it must be a multiple of the scenario's body count."""
+    from envs.config import check_names
     from envs.rigid_body_sync import _options_config  # the one home of the override aliases
 
+    # a misspelt argument is named as one (else it is only "unknown config field")
+    check_names({k: v for k, v in kwargs.items() if k not in _VEC_ARGS and k != "max_cycles"},
+                arguments=("num_envs", "scenario") + _VEC_ARGS)
     n = _options_config(scenario, {k: v for k, v in kwargs.items()
                                    if k not in _VEC_ARGS}).n_agents
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
