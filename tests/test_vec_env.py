@@ -256,7 +256,7 @@ class _Unconvertible:
         raise RuntimeError("Can't call numpy() on Tensor that requires grad")
 
 
-@pytest.mark.parametrize("bad", ["nan", "shape", "type", "unconvertible"])
+@pytest.mark.parametrize("bad", ["nan", "shape", "type", "unconvertible", "beyond float64"])
 def test_bad_actions_raise_and_change_nothing(bad):
     v = make_vec_env("sync", 2, seed=0)
     v.reset()
@@ -271,6 +271,12 @@ def test_bad_actions_raise_and_change_nothing(bad):
     elif bad == "type":
         act = act.astype(str)
         match = r"real numbers .*got <U\d+ \(8, 6\)"
+    elif bad == "beyond float64":  # finite as given, inf once cast (where numpy has them)
+        if np.finfo(np.longdouble).max <= np.finfo(np.float64).max:
+            pytest.skip("this numpy's long double is float64")
+        act = act.astype(np.longdouble)
+        act[5, 2] = np.longdouble("1e400")
+        match = r"slot 5 \(env 1, body_1\) must be finite in float64 .*got \[0\.0, 0\.0, 1e\+400,"
     else:  # its own conversion raises (a torch tensor that requires grad)
         act = _Unconvertible()
         match = "real numbers .*got a _Unconvertible that numpy cannot read"

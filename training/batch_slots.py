@@ -207,15 +207,22 @@ class BatchSlots:
                              f"per slot e * n + i), got {got}")
         sim = self.sim
         waiting = sim.terminated | sim.truncated  # ended before this step: not stepped
+        given = a
+        if a.dtype.itemsize > 8:  # a long double: finite ones beyond float64's range overflow
+            with np.errstate(over="ignore"):
+                a = a.astype(np.float64)
         if not np.isfinite(a).all():
             # an env that waits for its restart ignores its slots' actions (gym_vec's
             # NEXT_STEP), as SyncVectorEnv never hands them to the env
             bad = ~np.isfinite(a).all(axis=1) & np.repeat(~waiting, n)
             if bad.any():
                 slot = int(np.flatnonzero(bad)[0])
+                wide = np.isfinite(given[slot]).all()
+                shown = "[" + ", ".join(str(x) for x in given[slot]) + "]"
                 raise ValueError(f"step: action of slot {slot} (env {slot // n}, "
-                                 f"{self.possible_agents[slot % n]}) must be finite, got "
-                                 f"{a[slot].tolist()}")
+                                 f"{self.possible_agents[slot % n]}) must be finite"
+                                 + (f" in float64 (at most {np.finfo(np.float64).max:.4g})"
+                                    if wide else "") + f", got {shown}")
         self._padded[:, :, :k] = a.reshape(E, n, k)
         if waiting.any():
             self._padded[waiting] = 0.0
