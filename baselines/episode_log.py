@@ -94,8 +94,9 @@ class EpisodeLog:
             return None if row is None else (row, None)
         path = self._series_path(seed)
         if not os.path.exists(path):
-            raise OutputError(f"{path!r} is missing for the finished seed {seed}; resume with "
-                              "the settings of the first run, or --overwrite")
+            raise OutputError(f"{path!r} is missing for the finished seed {seed} (deleted, or "
+                              "the run that finished it kept no series); delete its row from "
+                              f"{os.path.basename(self.csv)} to run it again, or --overwrite")
         try:
             return row, EpisodeSeries.load(path)
         except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as err:

@@ -1179,6 +1179,13 @@ def test_a_damaged_row_or_truncated_series_stops_a_resume_naming_the_file(tmp_pa
     series.write_bytes(series.read_bytes()[:50])
     with pytest.raises(ev.OutputError, match="seed_1.npz.*cannot be read"):
         ev.evaluate("sync", "toward", range(3), resume=True, **kw)
+    series.unlink()  # missing: the message's remedy, deleting the seed's row, runs it again
+    with pytest.raises(ev.OutputError, match="seed_1.npz' is missing .*delete its row from "
+                                             "episodes.csv to run it again"):
+        ev.evaluate("sync", "toward", range(3), resume=True, **kw)
+    csv_path.write_text("\n".join(good.splitlines()[:-1]) + "\n")  # the header, seed 0's row
+    result = ev.evaluate("sync", "toward", range(3), resume=True, **kw)
+    assert [r["seed"] for r in result.rows] == [0, 1, 2] and series.exists()
 
 
 def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_ends_with_it(
