@@ -390,7 +390,7 @@ def test_an_interrupted_run_keeps_a_checkpoint_and_its_segment(tmp_path, capsys,
                         lambda self, *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     assert _tiny(tmp_path / "early") == 130
     err = capsys.readouterr().err
-    assert "holds no checkpoint" in err and "start again with --overwrite" in err
+    assert "holds no checkpoint" in err and "run the same command with --overwrite" in err
 
 
 def test_a_resume_from_an_earlier_checkpoint_moves_the_later_curve_rows_aside(tmp_path):
@@ -458,7 +458,7 @@ def test_an_interrupted_training_says_so_in_one_line_and_a_key_error_is_unquoted
     assert train_main(["--scenario", "sync", "--out", str(tmp_path / "r")] + TINY) == 130
     err = capsys.readouterr().err
     assert err.startswith("interrupted before any training step was kept: ") and \
-        "start again as it was" in err and err.count("\n") == 1
+        "run the same command again)" in err and err.count("\n") == 1
     assert train_main(["--scenario", "nosuch", "--out", str(tmp_path / "s")] + TINY) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and not err.startswith("error: \"") and "nosuch" in err

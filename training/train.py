@@ -841,10 +841,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         ckpt = latest_checkpoint(args.out) if os.path.isdir(args.out) else None
         if ckpt is None:
-            again = "with --overwrite" if os.path.isdir(args.out) and os.listdir(args.out) \
-                else "as it was"
+            again = ("run the same command with --overwrite" if os.path.isdir(args.out)
+                     and os.listdir(args.out) else "run the same command again")
             print(f"interrupted before any training step was kept: {args.out} holds no "
-                  f"checkpoint to resume from (start again {again})", file=sys.stderr)
+                  f"checkpoint to resume from ({again})", file=sys.stderr)
         else:
             print(f"interrupted: what was trained is kept in {args.out} (a checkpoint at "
                   f"{ckpt[0]} agent-steps, the curve; continue with --resume)", file=sys.stderr)
