@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from baselines import evaluate as ev
-from training.train import write_info
+from training.run_dir import write_info
 
 
 def _strict(text: str):

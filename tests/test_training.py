@@ -975,7 +975,7 @@ def test_compare_stops_on_a_damaged_policy_file_naming_it(tiny_run, tmp_path, ca
 def test_a_resume_of_a_run_with_damaged_records_changes_nothing(tiny_run, tmp_path, capsys):
     """A damaged train_info.json, curve.csv row or checkpoint stops a resume with one line
     naming the file, before any file of the run is written."""
-    from training.train import latest_checkpoint
+    from training.run_dir import latest_checkpoint
 
     def damaged(name, edit):
         run = tmp_path / name
@@ -1196,7 +1196,7 @@ def test_overwrite_clears_an_rllib_runs_checkpoint_folders_whole(tiny_run, tmp_p
     checkpoints/final/), nested deeper than SB3's: --overwrite removes them whole, not only the
     file names it knows, so that none is left to mix with the new run's."""
     from baselines.output import releases_out_locks
-    from training.train import prepare_out
+    from training.run_dir import prepare_out
 
     run = tmp_path / "rl"
     shutil.copytree(tiny_run, run)
@@ -1218,7 +1218,7 @@ def test_overwrite_names_a_checkpoint_folder_it_cannot_remove(tiny_run, tmp_path
     permission bits, so the failure is injected) ends in the tool's OutputError naming it, not
     in a traceback of shutil's."""
     from baselines.output import OutputError, releases_out_locks
-    from training.train import prepare_out
+    from training.run_dir import prepare_out
 
     run = tmp_path / "rl"
     shutil.copytree(tiny_run, run)

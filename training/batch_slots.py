@@ -1,4 +1,4 @@
-"""The batched core seen as ``num_envs * n`` slots: what the SB3 and the Gymnasium vector envs share.
+"""The batched core as ``num_envs * n`` slots: what the SB3 and the Gymnasium vector envs share.
 
 :class:`BatchSlots` is a mixin holding one :class:`envs.core.batch.BatchSim`, slot ``e * n + i``
 being body ``i`` of env ``e``. It owns the construction checks (one action size for parameter

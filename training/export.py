@@ -104,7 +104,8 @@ def export_checkpoint(run: str, out: str, steps: int | None = None,
     from stable_baselines3.common.vec_env import VecNormalize
 
     from .config import load_run_config
-    from .train import latest_checkpoint, policy_meta
+    from .run_dir import latest_checkpoint
+    from .train import policy_meta
     from .vec_env import make_vec_env
 
     check_policy_path(out, overwrite)  # before any work

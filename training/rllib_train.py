@@ -223,7 +223,8 @@ def train(cfg: dict, out: str, *, env_runners: int = 1, ray_address: str | None 
     """Run the training ``cfg`` with RLlib into ``out``; returns the ``train_info`` dict (see the
     module docstring). ``ray_address``: join that Ray cluster, else a local Ray with
     ``env_runners + 1`` CPUs."""
-    from .train import CURVE_FIELDS, _fmt, policy_meta, prepare_out, quick_eval, write_info
+    from .run_dir import CURVE_FIELDS, prepare_out, write_info
+    from .train import _fmt, policy_meta, quick_eval
 
     if resume:
         raise ValueError("--resume is not supported with --backend rllib yet; start a new --out")
