@@ -61,7 +61,7 @@ _PCT = {"success_rate", "collision_rate", "sync_fraction_after_first_median",
 #: the series :func:`overlay_plots` draws, one ``compare_<key>.png`` each
 OVERLAY_KEYS = ("e_p", "e_R", "clearance")
 #: the modules whose code draws the overlays (baselines.output.drawing_code)
-OVERLAY_CODE = ("training.compare", "baselines.evaluate", "baselines.episode_metrics")
+OVERLAY_CODE = ("training.compare", "baselines.eval_result", "baselines.episode_metrics")
 
 #: what ``OUT/run.json`` names as its tool
 TOOL = "training.compare"
