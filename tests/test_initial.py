@@ -482,11 +482,11 @@ def test_the_never_fitting_ring_certificate_is_the_worst_case_draw():
     assert refused >= 40 and kept >= 40
 
 
-def test_lattice_sites_clear_of_obstacles_are_the_same_in_blocks(monkeypatch):
-    """The sites are filtered against the obstacles in blocks (a sites x obstacles x 3 array took
-    5.3 GB at 100,000 bodies and 2,000 obstacles): any block size keeps the same sites."""
-    import envs.core.initial as initial
-    from envs.core.potentials import obstacle_distances
+def test_lattice_sites_clear_of_obstacles_are_those_numpy_keeps():
+    """The sites are filtered against the obstacles by a compiled loop (numpy's sites x
+    obstacles x 3 array took 5.3 GB at 100,000 bodies and 2,000 obstacles, and ~13 s): it keeps
+    the sites numpy's formula keeps, a site exactly at the margin left out in both."""
+    from envs.core.potentials import clear_of_obstacles, obstacle_distances
 
     rng = np.random.default_rng(3)
     obst = np.c_[rng.uniform(-6, 6, (40, 3)), rng.uniform(0.2, 1.5, 40)]
@@ -494,11 +494,41 @@ def test_lattice_sites_clear_of_obstacles_are_the_same_in_blocks(monkeypatch):
     whole = lattice_sites(cfg)
     free = lattice_sites(make_config("crowd", n_agents=300))
     assert len(whole) >= 300 and not (len(whole) == len(free) and np.array_equal(whole, free))
+    r, a = cfg.collision_radius, cfg.init_spacing
     gap = obstacle_distances(whole, cfg.obstacle_centres, cfg.obstacle_radii)
-    assert (gap > cfg.collision_radius + cfg.init_spacing).all()
-    for block in (1, 7, 40, 1000):
-        monkeypatch.setattr(initial, "SITE_BLOCK", block)
-        assert np.array_equal(lattice_sites(cfg), whole)
+    assert (gap - r - a > 0).all()
+    pts = np.r_[rng.uniform(-8, 8, (5000, 3)), [[0.0, 0.0, 0.0]]]
+    cen, rad = np.array([[1.75, 0.0, 0.0]]), np.array([0.5])  # the last point: gap - r - a == 0
+    for c, rr, rn, an in ((cfg.obstacle_centres, cfg.obstacle_radii, r, a), (cen, rad, 0.25, 1.0)):
+        expect = (obstacle_distances(pts, c, rr) - rn - an > 0).all(axis=1)
+        assert np.array_equal(clear_of_obstacles(pts, c, rr, rn, an), expect)
+    assert not clear_of_obstacles(pts, cen, rad, 0.25, 1.0)[-1]
+
+
+def test_a_given_start_is_checked_against_obstacles_naming_the_body_numpy_names():
+    """pose_problem (given positions, given rotations, a failed draw's message) finds the
+    smallest body-obstacle gap by a compiled loop (numpy's n x K x 3 array took 12.5 GB at
+    100,000 bodies and 2,000 obstacles): the gap bit for bit, and the body and obstacle of
+    numpy's argmin, the first of equal minima included."""
+    from envs.core.initial import pose_problem
+    from envs.core.potentials import nearest_obstacle_gap, obstacle_distances
+
+    rng = np.random.default_rng(11)
+    obst = np.c_[rng.uniform(-8, 8, (30, 3)), rng.uniform(0.2, 1.0, 30)]
+    cfg = make_config("sync", n_agents=50, graph="ring", obstacles=obst.tolist())
+    R = np.broadcast_to(np.eye(3), (50, 3, 3))
+    starts = [rng.uniform(-9, 9, (50, 3)) for _ in range(40)]
+    tie = starts[0].copy()  # bodies 7 and 31 the same gap inside obstacle 4: body 7 is named
+    tie[[7, 31]] = obst[4, :3] + [0.0, 0.0, 0.1]
+    starts.append(tie)
+    for p in starts:
+        gap = obstacle_distances(p, cfg.obstacle_centres, cfg.obstacle_radii)
+        i, k = np.unravel_index(np.argmin(gap), gap.shape)
+        assert nearest_obstacle_gap(p, cfg.obstacle_centres, cfg.obstacle_radii) == \
+            (gap[i, k], i, k)
+    problems = [pose_problem(cfg, p, R) for p in starts]
+    assert sum(w is None for w in problems) >= 1 and sum(w is not None for w in problems) >= 5
+    assert problems[-1].startswith("body_7 is inside obstacle 4")
 
 
 def test_a_given_start_exactly_r_from_an_obstacle_surface_is_refused():

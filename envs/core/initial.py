@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from .neighbours import closest_pair
-from .potentials import obstacle_distance_blocks, obstacle_distances
+from .potentials import clear_of_obstacles, nearest_obstacle_gap, obstacle_distances
 from .so3 import exp_so3, rotation_defect
 from .start_draws import draw_starts
 
@@ -139,11 +139,6 @@ def start_always_valid(cfg) -> bool:
     return True
 
 
-#: site-obstacle distances :func:`lattice_sites` computes at a time (``None``: the default of
-#: :func:`~envs.core.potentials.obstacle_distance_blocks`)
-SITE_BLOCK = None
-
-
 def lattice_sites(cfg):
     """The lattice's sites clear of every obstacle (k, 3), or a message naming the fields when
     fewer than ``n_agents`` remain within :data:`SITE_LIMIT` sites.
@@ -186,11 +181,8 @@ def lattice_sites(cfg):
             sites[:, k] = grids[k].ravel()
         sites += cfg.init_center
         if K:
-            keep = np.empty(len(sites), dtype=bool)
-            for i, ds in obstacle_distance_blocks(sites, cfg.obstacle_centres,
-                                                  cfg.obstacle_radii, SITE_BLOCK):
-                keep[i:i + len(ds)] = (ds - cfg.collision_radius - a > 0).all(axis=1)
-            sites = sites[keep]
+            sites = sites[clear_of_obstacles(sites, cfg.obstacle_centres, cfg.obstacle_radii,
+                                             float(cfg.collision_radius), float(a))]
         if len(sites) >= n:
             return sites
         side += 1
@@ -393,9 +385,9 @@ def pose_problem(cfg, p, R):
             return (f"body_{i} and body_{j} overlap: |p_{i} - p_{j}| = {math.sqrt(d2):.4g} <= "
                     f"collision_radius = {r}")
     if len(cfg.obstacles):
-        gap = obstacle_distances(p, cfg.obstacle_centres, cfg.obstacle_radii)
-        if gap.min() <= r:
-            i, k = np.unravel_index(np.argmin(gap), gap.shape)
+        g, i, k = nearest_obstacle_gap(np.ascontiguousarray(p, dtype=float),
+                                       cfg.obstacle_centres, cfg.obstacle_radii)
+        if g <= r:
             return (f"body_{i} is inside obstacle {k} or touches it: |p_{i} - o_{k}| - rho_{k} = "
-                    f"{gap[i, k]:.4g} <= collision_radius = {r}")
+                    f"{g:.4g} <= collision_radius = {r}")
     return None

@@ -113,6 +113,43 @@ def obstacle_distances(p, centres, radii) -> np.ndarray:
     return np.linalg.norm(p - np.asarray(centres, dtype=float), axis=-1) - np.asarray(radii, float)
 
 
+@njit(cache=True, nogil=True)
+def nearest_obstacle_gap(p, centres, radii):
+    """``(g, i, k)``: the smallest :func:`obstacle_distances` entry of ``p`` (n, 3) and its first
+    ``(i, k)`` in row-major order (``np.argmin``'s), bit for bit, without the (n, K) array (its
+    numpy form took 12.5 GB and ~5 s at 100,000 bodies and 2,000 obstacles). ``inf`` for none."""
+    best = math.inf
+    bi = 0
+    bk = 0
+    for i in range(p.shape[0]):
+        for k in range(centres.shape[0]):
+            dx = p[i, 0] - centres[k, 0]
+            dy = p[i, 1] - centres[k, 1]
+            dz = p[i, 2] - centres[k, 2]
+            g = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]  # summed as norm sums
+            if g < best:
+                best = g
+                bi = i
+                bk = k
+    return best, bi, bk
+
+
+@njit(cache=True, nogil=True)
+def clear_of_obstacles(p, centres, radii, r, a):
+    """Rows of ``p`` (n, 3) whose :func:`obstacle_distances` minus ``r``, then minus ``a``, is
+    above 0 for every obstacle (the lattice's free sites), as numpy computes it, bit for bit."""
+    keep = np.ones(p.shape[0], dtype=np.bool_)
+    for i in range(p.shape[0]):
+        for k in range(centres.shape[0]):
+            dx = p[i, 0] - centres[k, 0]
+            dy = p[i, 1] - centres[k, 1]
+            dz = p[i, 2] - centres[k, 2]
+            if not (math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k] - r - a > 0):
+                keep[i] = False
+                break
+    return keep
+
+
 #: body-obstacle distances :func:`obstacle_distance_blocks` computes at a time (~100 MB)
 DISTANCE_BLOCK = 1 << 22
 
