@@ -1,5 +1,5 @@
 """Fixed-radius neighbour search (envs/core/neighbours.py): the cell grid finds exactly what
-checking all pairs finds, for clouds that stress it (clustered, spread past the grid's key range,
+checking all pairs finds, for clouds that stress it (clustered, spread past 2^20 cells an axis,
 planar, cell boundaries, duplicates, sizes around the grid threshold)."""
 import math
 
@@ -87,20 +87,37 @@ def test_all_pairs_path_lists_candidates_by_index():
         assert np.array_equal(j, jr) and np.array_equal(d2, dr)
 
 
-def test_bodies_too_spread_for_grid_keys_fall_back_to_all_pairs():
+@pytest.mark.parametrize("name, spread, radius", [
+    ("two clusters 1e7 apart", 1e7, 1.0),  # 1e7 cells of edge 1 along x, past 2^20
+    ("a radius far below the spacing", 0.0, 1e-7),  # 2e7 cells of edge 1e-7 on every axis
+    ("1e300 apart", 1e300, 0.5),
+])
+def test_bodies_spread_past_the_key_range_get_wider_cells_and_the_same_neighbours(
+        name, spread, radius):
+    """Past 2^20 cells an axis the cells widen (to the extent / (2^20 - 2)) instead of the
+    search falling back to all pairs (15 s a step at 100,000 bodies): the same neighbours."""
+    from envs.core.neighbours import build_grid
+
     rng = np.random.default_rng(3)
     p = rng.uniform(-1, 1, (80, 3))
-    p[:40, 0] += 1e7  # 1e7 cells of edge 1 along x: beyond the 2^20 cells the keys allow
-    lists, used = neighbour_lists(p, 1.0, force_grid=True)
-    assert not used
-    same_as_sets(lists, brute(p, 1.0))
+    p[:40, 0] += spread
+    p[41] = p[40] + radius * 0.5  # a pair within even the tiny radius
+    p[43] = p[42] + [radius * 0.999, 0.0, 0.0]
+    lists, used = neighbour_lists(p, radius, force_grid=True)
+    assert used and (build_grid(p, radius)[3] <= (1 << 20) + 2).all()
+    ref = brute(p, radius)
+    same_as_sets(lists, ref)
+    assert 41 in ref[40][0] and 43 in ref[42][0]
 
 
-@pytest.mark.parametrize("bad", [np.nan, 1e300], ids=["nan", "1e300"])
-def test_coordinates_without_an_int64_cell_fall_back_to_all_pairs(bad):
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1.7e308], ids=["nan", "inf", "1.7e308"])
+def test_coordinates_without_a_keyable_cell_fall_back_to_all_pairs(bad):
+    """A coordinate that is not finite, or an extent that overflows (1.7e308 - (-1.7e308)): no
+    cell keys, all pairs."""
     rng = np.random.default_rng(6)
     p = rng.uniform(-1, 1, (60, 3))
     p[7, 1] = bad
+    p[8, 1] = -bad
     lists, used = neighbour_lists(p, 0.5)
     assert not used
     same_as_sets(lists, brute(p, 0.5))

@@ -67,9 +67,12 @@ def build_grid(p, radius):
     """Bodies sorted by cell (edge ``radius``, stable in index): ``(order, keys, rank, dims, ps)``.
 
     ``order[a]`` is the body at sorted position ``a``, ``keys[a]`` its cell key, ``rank`` the
-    inverse of ``order``, ``dims`` the padded cells per axis, ``ps[a]`` its position. ``order`` is
-    empty when the bodies are spread too far for 63-bit keys, or a coordinate is not finite (then
-    callers check all pairs)."""
+    inverse of ``order``, ``dims`` the padded cells per axis, ``ps[a]`` its position. Bodies
+    spread over more than ``_MAX_CELLS_AXIS - 2`` edges on an axis get larger cells (edge
+    ``extent / (_MAX_CELLS_AXIS - 2)``): a cell at least ``radius`` wide still holds every body
+    within ``radius`` in its 27-cell block, so only the cost changes (the all-pairs fallback
+    this replaces took 15 s a step at 100,000 bodies). ``order`` is empty when a coordinate is
+    not finite or the cells cannot be keyed in 63 bits (then callers check all pairs)."""
     n = p.shape[0]
     cell = np.empty((n, 3), dtype=np.int64)
     lo = np.empty(3, dtype=np.int64)
@@ -79,9 +82,19 @@ def build_grid(p, radius):
         hi[k] = -(1 << 62)
     e = np.empty(0, np.int64)
     dims = np.empty(3, dtype=np.int64)
+    edge = radius
+    for k in range(3):
+        pmin = math.inf
+        pmax = -math.inf
+        for i in range(n):
+            pmin = min(pmin, p[i, k])
+            pmax = max(pmax, p[i, k])
+        if n and math.isfinite(pmax - pmin) and \
+                np.floor(pmax / edge) - np.floor(pmin / edge) + 1.0 > _MAX_CELLS_AXIS:
+            edge = max(edge, (pmax - pmin) / (_MAX_CELLS_AXIS - 2))
     for i in range(n):
         for k in range(3):
-            f = np.floor(p[i, k] / radius)  # a float (math.floor is an int in numba)
+            f = np.floor(p[i, k] / edge)  # a float (math.floor is an int in numba)
             if not abs(f) < 2.0**62:  # also NaN: no int64 cell, check all pairs instead
                 return (e, e, e, dims, np.empty((0, 3)))
             c = int(f)
