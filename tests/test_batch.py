@@ -329,16 +329,17 @@ def test_a_split_env_in_three_runs_steps_as_on_one_thread():
 
 
 def test_a_split_env_without_a_grid_steps_as_on_one_thread():
-    """A split env whose bodies are spread too far for the cell grid (one body 3e6 away: more
-    than 2^20 cells an axis) checks all pairs, its threads' runs are runs of indices, and it
-    steps as on one thread, bit for bit."""
+    """A split env whose cells cannot be keyed in 63 bits (bodies 1e-6 apart at x = 1e9 with a
+    sensing radius of 1e-10: cell indices near 1e19) checks all pairs, its threads' runs are
+    runs of indices, and it steps as on one thread, bit for bit. (Bodies merely spread wide get
+    wider cells, test_neighbours.py.)"""
     from envs.core.neighbours import build_grid
     from envs.core.so3 import random_rotations
 
     n = 80
-    cfg = make_config("crowd", n_agents=n)
-    P = np.stack([np.arange(n) * 0.7, np.zeros(n), np.zeros(n)], axis=1)
-    P[5, 0] = 3e6
+    cfg = make_config("crowd", n_agents=n, collision_radius=2e-11, avoidance_radius=5e-11,
+                      sensing_radius=1e-10)
+    P = np.stack([1e9 - np.arange(n) * 1e-6, np.zeros(n), np.zeros(n)], axis=1)
     R = random_rotations(np.random.default_rng(3), n)
     assert build_grid(P, cfg.sensing_radius)[0].shape == (0,)
     out = []
@@ -349,7 +350,9 @@ def test_a_split_env_without_a_grid_steps_as_on_one_thread():
         g = np.random.default_rng(0)
         states = []
         for _ in range(5):
-            sim.step(g.uniform(-1, 1, (1, n, 6)), active=np.ones(1, np.bool_))
+            # small moves: the bodies stay within ~1e-4, so the cells stay unkeyable
+            sim.step(1e-9 * g.uniform(-1, 1, (1, n, 6)), active=np.ones(1, np.bool_))
+            assert build_grid(sim.p[0], cfg.sensing_radius)[0].shape == (0,)
             states.append([x.copy() for x in sim._state_arrays()])
         out.append(states)
     for x, y in zip(*out):
