@@ -98,6 +98,43 @@ def test_sample_poses_reports_impossible_setup():
         sample_poses(cfg, np.random.default_rng(0))
 
 
+def test_a_start_every_retry_of_which_hits_many_bodies_is_given_up_early():
+    """A ring start that every draw crowds (formation_obstacles' ring of radius 5 at 1,000
+    bodies: ~0.03 apart against r = 0.2) fails after 21 tries, not 1,000 (7 s here, minutes
+    at 100,000 bodies), saying why, with the generator as it was; a small env whose draws hit
+    fewer bodies still gets every try (sample_starts' bool checks never give up early)."""
+    from envs.core import initial
+
+    cfg = make_config("formation_obstacles", n_agents=1000)
+    sim = BatchSim(cfg, 1)
+    rng = seeded_rng(0)
+    before = rng.bit_generator.state
+    calls = []
+    sense = sim._run
+
+    def counted(*args):
+        calls.append(1)
+        return sense(*args)
+
+    sim._run = counted
+    with pytest.raises(ValueError, match=r"could not draw valid initial poses for init='ring' "
+                                         r"in 21 tries .*each draw had at least \d+ bodies in "
+                                         r"collision, where a valid one has none\).*init_radius"):
+        sim.reset([rng])
+    assert len(calls) == 1 + initial._HOPELESS_TRIES and rng.bit_generator.state == before
+    tries = []
+    small = make_config("sync", init="ring", init_radius=0.2, n_agents=8, graph="ring",
+                        collisions=True, offsets="circle")
+
+    def check(idx, P, R):
+        tries.append(1)
+        return np.array([pose_problem(small, P[k], R[k]) is None for k in range(len(idx))])
+
+    with pytest.raises(ValueError, match=r"in 1000 tries"):
+        sample_starts(small, [np.random.default_rng(0)], check=check)
+    assert len(tries) == initial._TRIES
+
+
 @pytest.fixture(scope="module")
 def valid():
     cfg = make_config("formation_obstacles")

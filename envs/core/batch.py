@@ -658,13 +658,13 @@ class BatchSim:
                 raise ValueError(f"config: {self._start_problem}")
             sensed = self._state_arrays(m)
 
-            def check(idx, P, R):  # sense the candidates: a hit is an invalid start
+            def check(idx, P, R):  # sense the candidates: each one's bodies in collision
                 sensed[0][idx] = P
                 sensed[1][idx] = R
                 active = np.zeros(m, np.bool_)
                 active[idx] = True
                 self._run(True, active, False, sensed)
-                return ~sensed[6][idx].any(axis=1)
+                return sensed[6][idx].sum(axis=1)
 
             # a draw that may fail keeps the generators' states to put back
             fallible = not self.start_always_valid or fixed_R is not None

@@ -40,6 +40,12 @@ SITE_LIMIT = 4_000_000
 #: with q near 2 %: 100 tries failed one seed in ten, which stops a vector env's training);
 #: seeds that found one within 100 find the same start
 _TRIES = 1000
+#: an env whose first this many retries each had at least _HOPELESS_HITS bodies in collision is
+#: given up then: where pairs collide independently (neighbours on a crowded ring), about
+#: _HOPELESS_HITS / 2 colliding pairs a draw leave a draw with none about exp(-32) = 1e-14 of
+#: them (the 1,000 tries took 80 s at 10,000 bodies, over 10 minutes at 100,000, to fail)
+_HOPELESS_TRIES = 20
+_HOPELESS_HITS = 64
 
 
 def distinct(x: float, other: float, digits: int = 4) -> str:
@@ -207,8 +213,11 @@ def sample_starts(cfg, rngs, sites=None, check=None):
     tries; ``ValueError`` naming the field to change if impossible.
 
     ``sites`` caches :func:`lattice_sites`. ``check(idx, P, R)`` says which candidates
-    ``P[k], R[k]`` of envs ``idx[k]`` are valid (default :func:`pose_problem`; the batch checks
-    by sensing them, one compiled call); an env's last checked candidate is its start."""
+    ``P[k], R[k]`` of envs ``idx[k]`` are valid: bools (True: valid; default
+    :func:`pose_problem`), or each candidate's count of bodies in collision (0: valid; the
+    batch senses them, one compiled call), with which an env whose first :data:`_HOPELESS_TRIES`
+    retries each had at least :data:`_HOPELESS_HITS` is given up early. An env's last checked
+    candidate is its start."""
     if cfg.init == "lattice" and sites is None:
         sites = lattice_sites(cfg)
     problem = start_problem(cfg, sites)
@@ -226,7 +235,7 @@ def sample_starts(cfg, rngs, sites=None, check=None):
         if shared:  # every generator's state before this batch's draws
             saved = {id(g): (g, g.bit_generator.state) for g in rngs[start:]}
         p, R = _build(cfg, draw_starts(cfg, rngs[start:], sites), sites)
-        bad = start + np.flatnonzero(~check(np.arange(start, m), p, R))
+        bad = start + np.flatnonzero(~_valid(check(np.arange(start, m), p, R))[0])
         # own generators: every env keeps its first try or goes on from it alone; a shared one:
         # the envs after the first failure drew too early, and are drawn again after its retries
         stop = m if not bad.size else (m if not shared else int(bad[0]))
@@ -244,12 +253,27 @@ def sample_starts(cfg, rngs, sites=None, check=None):
     return P, Rs
 
 
+def _valid(result):
+    """``(valid, hits or None)`` of a check's result (:func:`sample_starts`)."""
+    result = np.asarray(result)
+    if result.dtype == np.bool_:
+        return result, None
+    return result == 0, result
+
+
 def _retry(cfg, rng, sites, check, e):
-    """Tries 2 to ``_TRIES`` of env ``e`` (its first failed), drawn from ``rng``."""
+    """Tries 2 to ``_TRIES`` of env ``e`` (its first failed), drawn from ``rng``; fewer where
+    each of the first :data:`_HOPELESS_TRIES` had :data:`_HOPELESS_HITS` bodies in collision."""
+    fewest = None
     for attempt in range(1, _TRIES):
         p, R = _build(cfg, draw_starts(cfg, [rng], sites), sites)
-        if check(np.array([e]), p, R)[0]:
+        valid, hits = _valid(check(np.array([e]), p, R))
+        if valid[0]:
             return p[0], R[0]
+        if hits is not None:
+            fewest = int(hits[0]) if fewest is None else min(fewest, int(hits[0]))
+            if attempt == _HOPELESS_TRIES and fewest >= _HOPELESS_HITS:
+                raise ValueError(_failure(cfg, p[0], R[0], attempt + 1, fewest))
     raise ValueError(_failure(cfg, p[0], R[0]))
 
 
@@ -268,8 +292,11 @@ def planar_exact(p, R):
     return p, R
 
 
-def _failure(cfg, p, R):
+def _failure(cfg, p, R, tries=_TRIES, fewest=None):
     why = pose_problem(cfg, p, R) or "a body starts in a collision"
+    if fewest is not None:  # given up early
+        why += (f"; each draw had at least {fewest} bodies in collision, where a valid one has "
+                "none")
     if cfg.init == "ring":
         fix = ("raise init_radius (bodies must start more than collision_radius apart)"
                if "overlap" in why else
@@ -277,7 +304,7 @@ def _failure(cfg, p, R):
                "init_radius, init_center or obstacles")
     else:
         fix = "move init_center or the obstacles"
-    return (f"config: could not draw valid initial poses for init={cfg.init!r} in {_TRIES} tries "
+    return (f"config: could not draw valid initial poses for init={cfg.init!r} in {tries} tries "
             f"({why}); {fix}")
 
 
