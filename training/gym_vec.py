@@ -21,9 +21,9 @@ E)`` (Gymnasium counts slots; a ``num_envs`` that is not a multiple of ``n`` is 
   ``infos["final_info"]`` its step info (the episode infos below), batched as Gymnasium's
   ``SyncVectorEnv`` does (``VectorEnv._add_info``, with ``_final_obs`` / ``_final_info`` masks).
   Either way the starts are the same: each env's next draw from its own stream. A restart that
-  finds no valid start in 1,000 tries (only a ring start crowded past
-  :func:`envs.core.initial.start_always_valid` can) raises ``ValueError`` from ``step`` with
-  the step undone: the vec env is as it was before it.
+  finds no valid start (in 1,000 tries, or 21 that each crowd many bodies; only a ring start
+  crowded past :func:`envs.core.initial.start_always_valid` can) raises ``ValueError`` from
+  ``step`` with the step undone: the vec env is as it was before it.
 - episode infos, in the step where env ``e`` ends (batched by ``VectorEnv._add_info``, its
   ``_key`` masks marking the slots):
   ``episode`` (``r`` the body's return, ``l`` the length, ``t`` the episode's seconds, as

@@ -11,8 +11,9 @@ call steps every env. Semantics are those of SB3's own vector envs:
   (``r`` the body's return, ``l`` the length, ``t`` seconds since the vec env was built) and
   ``is_success`` (synchronized at the end without a collision, SPEC 7); slot ``e * n`` also
   carries ``metrics`` (the SPEC 7 figures of the episode, for logging). The returned observation
-  is the first of the next episode. A restart that finds no valid start in 1,000 tries (only a
-  ring start crowded past :func:`envs.core.initial.start_always_valid` can) raises
+  is the first of the next episode. A restart that finds no valid start (in 1,000 tries, or 21
+  that each crowd many bodies: :func:`envs.core.initial.sample_starts`; only a ring start
+  crowded past :func:`envs.core.initial.start_always_valid` can) raises
   ``ValueError`` from ``step_wait`` with the step undone: the vec env is as it was before it.
 - seeding: env ``e`` draws its starts from its own generator, ``seeded_rng(seed + e)``
   (``seed(s)`` re-seeds at the next ``reset()``), so env ``e``'s first episode starts as
