@@ -396,8 +396,24 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     for arr in (m_arr, obstacles, offsets, v_c, w_c, centre):
         arr.setflags(write=False)
     # a copy: replace() starts from these, which the caller may change after this returns
-    object.__setattr__(cfg, "_raw", copy.deepcopy(dict(raw)))
+    object.__setattr__(cfg, "_raw", {k: _snapshot(v) for k, v in raw.items()})
     return cfg
+
+
+def _snapshot(value):
+    """A copy of a given field value that later changes to ``value`` do not reach. A large
+    numeric nested list (a weight matrix) becomes a read-only array: deepcopy of a 1,000 x
+    1,000 one took 0.24 s, 6x what validating it takes; build_config reads both alike."""
+    if isinstance(value, list) and len(value) and isinstance(value[0], (list, tuple)) and \
+            len(value) * len(value[0]) > 10_000:
+        try:
+            arr = np.array(value)
+        except ValueError:  # ragged: validation will have refused it, or keeps it as it is
+            arr = None
+        if arr is not None and arr.dtype.kind in "iuf":
+            arr.setflags(write=False)
+            return arr
+    return copy.deepcopy(value)
 
 
 def _closest_offsets(d, radius):

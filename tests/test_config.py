@@ -311,6 +311,11 @@ def test_a_copied_config_stays_frozen_and_replace_ignores_later_changes_to_given
     new = given.replace(dt=0.1)
     assert new.offsets[1].tolist() == [1.0, 0.0, 0.0]
     assert new.obstacles.tolist() == [[5.0, 5.0, 0.0, 0.5]]
+    for n in (5, 120):  # a nested list, small (deep-copied) and large (kept as an array)
+        W = (np.ones((n, n)) - np.eye(n)).tolist()
+        ring = make_config("sync", n_agents=n, graph=W)
+        W[0][1] = 9.0
+        assert ring.replace(dt=0.1).graph == ring.graph
 
 
 def test_replace_and_batchsim_keep_a_config_subclass_and_its_fields():
