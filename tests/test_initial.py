@@ -98,17 +98,8 @@ def test_sample_poses_reports_impossible_setup():
         sample_poses(cfg, np.random.default_rng(0))
 
 
-def test_a_start_every_retry_of_which_hits_many_bodies_is_given_up_early():
-    """A ring start that every draw crowds (formation_obstacles' ring of radius 5 at 1,000
-    bodies: ~0.03 apart against r = 0.2) fails after 21 tries, not 1,000 (7 s here, minutes
-    at 100,000 bodies), saying why, with the generator as it was; a small env whose draws hit
-    fewer bodies still gets every try (sample_starts' bool checks never give up early)."""
-    from envs.core import initial
-
-    cfg = make_config("formation_obstacles", n_agents=1000)
-    sim = BatchSim(cfg, 1)
-    rng = seeded_rng(0)
-    before = rng.bit_generator.state
+def _counting(sim):
+    """``sim`` with its sensing calls counted (one a start check)."""
     calls = []
     sense = sim._run
 
@@ -117,22 +108,58 @@ def test_a_start_every_retry_of_which_hits_many_bodies_is_given_up_early():
         return sense(*args)
 
     sim._run = counted
+    return calls
+
+
+def test_a_start_every_retry_of_which_hits_many_bodies_is_given_up_early():
+    """Without obstacles, a ring start every draw crowds (formation_obstacles' ring of radius 5
+    at 1,000 bodies: ~0.03 apart against r = 0.2) fails after 21 tries, not 1,000 (7 s here,
+    minutes at 100,000 bodies), saying why, with the generator as it was."""
+    from envs.core import initial
+
+    cfg = make_config("formation_obstacles", n_agents=1000, obstacles=[])
+    sim = BatchSim(cfg, 1)
+    calls = _counting(sim)
+    rng = seeded_rng(0)
+    before = rng.bit_generator.state
     with pytest.raises(ValueError, match=r"could not draw valid initial poses for init='ring' "
-                                         r"in 21 tries .*each draw had at least \d+ bodies in "
-                                         r"collision, where a valid one has none\).*init_radius"):
+                                         r"in 21 tries .*each of the 20 draws after the first had "
+                                         r"at least \d+ bodies in collision, where a valid one "
+                                         r"has none\).*init_radius"):
         sim.reset([rng])
     assert len(calls) == 1 + initial._HOPELESS_TRIES and rng.bit_generator.state == before
-    tries = []
+
+
+def test_a_start_with_obstacles_or_few_bodies_hit_gets_every_try():
+    """Every try is made where the draws hit fewer than _HOPELESS_HITS bodies (8 bodies on a
+    ring too small for any but a rare draw), and wherever there are obstacles: there the
+    ring's one random phase decides for every body at once (a review's ring of 100 bodies on a
+    ring of 100 obstacles was valid at ~2 % of phases: the early give-up refused 17 of 30
+    seeds that 1,000 tries all solve)."""
+    from envs.core import initial
+
     small = make_config("sync", init="ring", init_radius=0.2, n_agents=8, graph="ring",
                         collisions=True, offsets="circle")
-
-    def check(idx, P, R):
-        tries.append(1)
-        return np.array([pose_problem(small, P[k], R[k]) is None for k in range(len(idx))])
-
-    with pytest.raises(ValueError, match=r"in 1000 tries"):
-        sample_starts(small, [np.random.default_rng(0)], check=check)
-    assert len(tries) == initial._TRIES
+    crowded = make_config("formation_obstacles", n_agents=200)  # obstacles, and a ring too small
+    for cfg in (small, crowded):
+        sim = BatchSim(cfg, 1)
+        calls = _counting(sim)
+        with pytest.raises(ValueError, match=r"in 1000 tries"):
+            sim.reset([seeded_rng(0)])
+        assert len(calls) == initial._TRIES
+    n, rho = 100, 20.0  # the review's case: bodies matching obstacles, ~3 % of phases valid
+    ang = 2 * np.pi * (np.arange(n) + 0.5) / n
+    obst = np.c_[rho * np.cos(ang), rho * np.sin(ang), np.zeros(n), np.full(n, 0.41)]
+    cfg = make_config("crowd", n_agents=n, init="ring", init_radius=rho, init_jitter=0.0,
+                      obstacles=obst.tolist())
+    sim = BatchSim(cfg, 1)
+    calls = _counting(sim)
+    tries = []
+    for seed in range(10):
+        calls.clear()
+        sim.reset([seeded_rng(seed)])  # found, by most seeds after more than 21 tries
+        tries.append(len(calls))
+    assert sum(t > 1 + initial._HOPELESS_TRIES for t in tries) >= 5, tries
 
 
 @pytest.fixture(scope="module")

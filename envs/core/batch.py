@@ -612,8 +612,9 @@ class BatchSim:
         are drawn: every env's draws come first (as :func:`envs.core.initial.sample_poses` makes
         them), then one array pass builds the starts, one compiled call validates them and one
         senses the reset envs (the drawn rotations are then replaced by the given). On a
-        ``ValueError`` (a bad pose, or no valid start in 1,000 tries) nothing changes, the
-        generators' states included.
+        ``ValueError`` (a bad pose, or no valid start: :func:`envs.core.initial.sample_starts`'
+        1,000 tries, fewer where each crowds many bodies) nothing changes, the generators' states
+        included.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         if ids.dtype.kind not in "iu" or ids.ndim != 1 or \

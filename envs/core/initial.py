@@ -40,10 +40,14 @@ SITE_LIMIT = 4_000_000
 #: with q near 2 %: 100 tries failed one seed in ten, which stops a vector env's training);
 #: seeds that found one within 100 find the same start
 _TRIES = 1000
-#: an env whose first this many retries each had at least _HOPELESS_HITS bodies in collision is
-#: given up then: where pairs collide independently (neighbours on a crowded ring), about
-#: _HOPELESS_HITS / 2 colliding pairs a draw leave a draw with none about exp(-32) = 1e-14 of
-#: them (the 1,000 tries took 80 s at 10,000 bodies, over 10 minutes at 100,000, to fail)
+#: without obstacles, an env whose first this many retries each had at least _HOPELESS_HITS
+#: bodies in collision is given up then. There only bodies collide, and the ring's one random
+#: phase moves them all together, so pairs collide through their own jitters, nearly
+#: independently: about _HOPELESS_HITS / 2 colliding pairs a draw leave a draw with none about
+#: exp(-32) = 1e-14 of them (the 1,000 tries took 80 s at 10,000 bodies, over 10 minutes at
+#: 100,000, to fail). With obstacles the phase decides for every body at once (a ring of bodies
+#: matching a ring of obstacles is valid at ~2 % of phases, each other phase hitting most
+#: bodies), so every try is made.
 _HOPELESS_TRIES = 20
 _HOPELESS_HITS = 64
 
@@ -262,15 +266,17 @@ def _valid(result):
 
 
 def _retry(cfg, rng, sites, check, e):
-    """Tries 2 to ``_TRIES`` of env ``e`` (its first failed), drawn from ``rng``; fewer where
-    each of the first :data:`_HOPELESS_TRIES` had :data:`_HOPELESS_HITS` bodies in collision."""
+    """Tries 2 to ``_TRIES`` of env ``e`` (its first failed), drawn from ``rng``; fewer where,
+    without obstacles, each of the first :data:`_HOPELESS_TRIES` had :data:`_HOPELESS_HITS`
+    bodies in collision."""
     fewest = None
+    early = not len(cfg.obstacle_radii)
     for attempt in range(1, _TRIES):
         p, R = _build(cfg, draw_starts(cfg, [rng], sites), sites)
         valid, hits = _valid(check(np.array([e]), p, R))
         if valid[0]:
             return p[0], R[0]
-        if hits is not None:
+        if hits is not None and early:
             fewest = int(hits[0]) if fewest is None else min(fewest, int(hits[0]))
             if attempt == _HOPELESS_TRIES and fewest >= _HOPELESS_HITS:
                 raise ValueError(_failure(cfg, p[0], R[0], attempt + 1, fewest))
@@ -295,8 +301,8 @@ def planar_exact(p, R):
 def _failure(cfg, p, R, tries=_TRIES, fewest=None):
     why = pose_problem(cfg, p, R) or "a body starts in a collision"
     if fewest is not None:  # given up early
-        why += (f"; each draw had at least {fewest} bodies in collision, where a valid one has "
-                "none")
+        why += (f"; each of the {tries - 1} draws after the first had at least {fewest} bodies "
+                "in collision, where a valid one has none")
     if cfg.init == "ring":
         fix = ("raise init_radius (bodies must start more than collision_radius apart)"
                if "overlap" in why else
