@@ -53,13 +53,15 @@ def lock_out_dir(path: str) -> None:
     except ImportError:
         return
     key = os.path.realpath(path)
-    me = threading.get_ident()
+    # the thread itself, not its ident: a finished thread's ident is given to new ones (a thread
+    # threading did not start is a _DummyThread, always alive: its locks are never taken over)
+    me = threading.current_thread()
     with _GUARD:
         held = _LOCKED.get(key)
         if held is not None:
             # a finished thread's lock stays until a release: what it guarded is no longer
             # being written
-            if held[1] != me and any(t.ident == held[1] for t in threading.enumerate()):
+            if held[1] is not me and held[1].is_alive():
                 raise OutputError(f"output directory {path!r} is in use by another run in "
                                   "this process (a thread holds its lock); wait for that run "
                                   "to end, or choose another directory")
@@ -99,19 +101,19 @@ def releases_out_locks(func):
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         depth = getattr(_DEPTH, "n", 0)
-        with _GUARD:
-            before = set(_LOCKED)
+        me = threading.current_thread()
+        with _GUARD:  # who held what: a lock this call takes over from a finished thread is its
+            before = {key: held[1] for key, held in _LOCKED.items()}
         _DEPTH.n = depth + 1
         try:
             return func(*args, **kwargs)
         finally:
             _DEPTH.n = depth
             if depth == 0:
-                me = threading.get_ident()
                 with _GUARD:
-                    for key in set(_LOCKED) - before:
-                        if _LOCKED[key][1] == me:
-                            os.close(_LOCKED.pop(key)[0])
+                    for key in [k for k, held in _LOCKED.items()
+                                if held[1] is me and before.get(k) is not me]:
+                        os.close(_LOCKED.pop(key)[0])
     return wrapper
 
 
@@ -136,8 +138,8 @@ def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
     in ``path`` and in its subdirectories down to ``depth`` levels; ``overwrite`` deletes exactly
     those (then the subdirectories it leaves empty). ``OutputError`` if ``path`` is a file, cannot
     be created or written, is not empty while neither ``overwrite`` nor ``resume`` is given,
-    or (``lock``) is locked by another process (:func:`lock_out_dir`, taken before anything in
-    it is deleted).
+    or (``lock``) is locked by another process or running thread (:func:`lock_out_dir`, taken
+    before anything in it is deleted).
     """
     if overwrite and resume:
         raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")

@@ -1267,7 +1267,8 @@ def test_a_run_into_a_directory_another_thread_holds_is_refused_and_a_finished_o
     assert os.path.realpath(out) not in _LOCKED  # released when hold() returned
     assert ev.main(args(out)) == 0 and (out / "episodes.csv").exists()
 
-    # a thread that took a lock outside any releasing call and ended: its lock is taken over
+    # a thread that took a lock outside any releasing call and ended: its lock is taken over,
+    # and released when the run that took it over returns, so a later thread's run may go
     stale = tmp_path / "stale"
     stale.mkdir()
     t = threading.Thread(target=lock_out_dir, args=(str(stale),))
@@ -1275,6 +1276,12 @@ def test_a_run_into_a_directory_another_thread_holds_is_refused_and_a_finished_o
     t.join()
     assert os.path.realpath(stale) in _LOCKED
     assert ev.main(args(stale)) == 0
+    assert os.path.realpath(stale) not in _LOCKED
+    codes = []
+    later = threading.Thread(target=lambda: codes.append(ev.main(args(stale) + ["--overwrite"])))
+    later.start()
+    later.join()
+    assert codes == [0]
 
 
 def test_a_sparse_weight_matrix_override_is_evaluated_and_recorded_as_the_dense_one():
