@@ -41,6 +41,18 @@ def test_config_defaults_files_and_dotted_settings():
     assert cfg["num_envs"] == 4 and cfg["torch_threads"] == 1 and cfg["env_threads"] == 1
 
 
+def test_dotted_settings_given_again_take_the_last_value_dicts_included():
+    """A key given twice takes its last value, a dict literal too (a diff review found the
+    second dict refused as if its keys had been given one by one)."""
+    obst = ['obstacles={"centres": [1, 2, 3], "radii": 1}', 'obstacles={"centres": [0, 0, 9], '
+            '"radii": 2}']
+    assert tc.dotted(obst, "--override") == {"obstacles": {"centres": [0, 0, 9], "radii": 2}}
+    assert tc.dotted(["ppo.gamma=0.9", "ppo.gamma=0.8", "ppo.n_steps=3"]) == \
+        {"ppo": {"gamma": 0.8, "n_steps": 3}}
+    with pytest.raises(ValueError, match="--set a.b: a is given a value of its own"):
+        tc.dotted(['a={"b": 1}', "a.b=2"])
+
+
 @pytest.mark.parametrize("sets, match", [
     (["ppo.learnig_rate=1e-4"], "did you mean 'ppo.learning_rate'"),
     (["timestep=5"], "timesteps"),

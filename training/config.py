@@ -85,6 +85,7 @@ def dotted(assignments, what: str = "--set") -> dict:
     """``["ppo.learning_rate=1e-4", ...]`` as a nested dict; ``ValueError`` naming both where
     one assignment's key is a prefix of another's (``ppo=1`` and ``ppo.gamma=0.9``)."""
     out: dict = {}
+    made = set()  # the dicts made here for dotted keys (a value given as a dict is not one)
     for item in assignments or ():
         key, sep, value = item.partition("=")
         if not sep or not key:
@@ -92,14 +93,17 @@ def dotted(assignments, what: str = "--set") -> dict:
         node = out
         parts = key.split(".")
         for k, part in enumerate(parts[:-1]):
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
+            if part not in node:
+                node[part] = {}
+                made.add(id(node[part]))
+            node = node[part]
+            if id(node) not in made:
                 raise ValueError(f"{what} {key}: {'.'.join(parts[:k + 1])} is given a value of "
                                  "its own, so it has no keys to set")
-        if isinstance(node.get(parts[-1]), dict):
+        if id(node.get(parts[-1])) in made:
             raise ValueError(f"{what} {key}: its keys are given too ({key}.<key>=...); give "
                              "either")
-        node[parts[-1]] = parse_value(value)
+        node[parts[-1]] = parse_value(value)  # given again: the last value stands
     return out
 
 

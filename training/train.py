@@ -597,8 +597,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         ckpt = latest_checkpoint(args.out) if os.path.isdir(args.out) else None
         if ckpt is None:
-            again = ("run the same command with --overwrite" if os.path.isdir(args.out)
-                     and os.listdir(args.out) else "run the same command again")
+            again = ("run the same command with --overwrite" if not args.resume and
+                     os.path.isdir(args.out) and os.listdir(args.out)
+                     else "run the same command again")
             print(f"interrupted before any training step was kept: {args.out} holds no "
                   f"checkpoint to resume from ({again})", file=sys.stderr)
         else:
