@@ -759,3 +759,26 @@ def test_policy_act_rejects_bad_observations_naming_the_body(name, case):
     # and a good call afterwards still acts, with finite actions
     acts = policy.act(obs, infos)
     assert acts.keys() == obs.keys() and all(np.isfinite(a).all() for a in acts.values())
+
+
+def test_a_batch_too_large_for_this_machine_is_refused_naming_the_fields(monkeypatch):
+    """Each of num_envs, n_agents, n_nearby and n_obstacle_slots is bounded, their product is
+    not: a batch over half of this machine's memory is refused before anything is allocated
+    (a lazily granted allocation is killed when touched, not a MemoryError)."""
+    import envs.core.batch as batch
+    from envs import make_config
+    from envs.core.batch import BatchSim
+
+    cfg = make_config("crowd", n_agents=1000, n_nearby=64)
+    D = BatchSim(cfg, 1).layout.size
+    one = 1000 * (8 * D + batch._BODY_BYTES)  # an env's estimate
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 4 * one // 4096}  # half: two envs' worth
+    monkeypatch.setattr(batch.os, "sysconf", lambda name: pages[name])
+    BatchSim(cfg, 1)
+    with pytest.raises(ValueError, match=rf"BatchSim: 4 env\(s\) x 1000 bodies \(n_agents\) with "
+                                         rf"{D} observation floats each \(graph degree 4, n_nearby"
+                                         r" 64, n_obstacle_slots 0\).*lower num_envs, n_agents, "
+                                         r"n_nearby or n_obstacle_slots"):
+        BatchSim(cfg, 4)
+    monkeypatch.undo()  # this machine's memory: four such envs fit
+    BatchSim(cfg, 4)

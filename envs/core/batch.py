@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 
 import numpy as np
 import numba
@@ -566,6 +567,7 @@ class BatchSim:
         self.action_model = ActionModel.build(cfg.constraints, cfg.planar, cfg.v_max, cfg.w_max)
         k_near = min(cfg.n_nearby, n - 1)
         self.layout = ObservationLayout(cfg.graph.max_degree, k_near, cfg.n_obstacle_slots)
+        _check_memory(E, n, self.layout.size, cfg, k_near)
         self._csr = cfg.graph.csr()
         self._force_grid = bool(force_grid)
         self._small = n <= SMALL_BODIES and not self._force_grid
@@ -873,6 +875,30 @@ def _any_not_finite(bits):
     for q in range(bits.shape[0]):
         top = max(top, bits[q] & 0x7FF0000000000000)
     return top == 0x7FF0000000000000
+
+
+#: bytes of state a body holds beside its observation: poses, twists, shares, flags, step
+#: scratch (measured: 100,000 crowd bodies peak at 410 MB with 98-float observations)
+_BODY_BYTES = 2_000
+
+
+def _check_memory(E, n, D, cfg, k_near):
+    """``ValueError`` naming the fields if ``E`` envs of ``n`` bodies with ``D``-float
+    observations (a reset holds them twice) would take more than half of this machine's memory:
+    each field is bounded, their product is not, and an allocation the system grants lazily
+    ends in the process being killed when it is touched, not in a MemoryError."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows): no check
+        return
+    need = E * n * (2 * 4 * D + _BODY_BYTES)
+    if need > total // 2:
+        raise ValueError(
+            f"BatchSim: {E} env(s) x {n} bodies (n_agents) with {D} observation floats each "
+            f"(graph degree {cfg.graph.max_degree}, n_nearby {k_near}, n_obstacle_slots "
+            f"{cfg.n_obstacle_slots}) would take about {need / 1e9:,.1f} GB, more than half of "
+            f"this machine's {total / 1e9:,.1f} GB; lower num_envs, n_agents, n_nearby or "
+            "n_obstacle_slots")
 
 
 def thread_count(threads, where="BatchSim"):
