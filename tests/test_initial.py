@@ -140,7 +140,7 @@ def test_a_start_with_obstacles_or_few_bodies_hit_gets_every_try():
 
     small = make_config("sync", init="ring", init_radius=0.2, n_agents=8, graph="ring",
                         collisions=True, offsets="circle")
-    crowded = make_config("formation_obstacles", n_agents=200)  # obstacles, and a ring too small
+    crowded = make_config("formation_obstacles", n_agents=100, init_radius=2.0)  # too small
     for cfg in (small, crowded):
         sim = BatchSim(cfg, 1)
         calls = _counting(sim)
