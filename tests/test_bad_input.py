@@ -782,3 +782,21 @@ def test_a_batch_too_large_for_this_machine_is_refused_naming_the_fields(monkeyp
         BatchSim(cfg, 4)
     monkeypatch.undo()  # this machine's memory: four such envs fit
     BatchSim(cfg, 4)
+
+
+def test_given_rotations_alone_are_checked_before_any_position_is_drawn():
+    """A bad rotation is named at once, not after a draw of positions that may take long to fail
+    (a crowded ring of 10,000 bodies said only 'could not draw valid initial poses')."""
+    from envs import make_config
+    from envs.core.batch import BatchSim, seeded_rng
+
+    cfg = make_config("sync", init="ring", init_radius=0.2, n_agents=8, graph="ring",
+                      collisions=True, offsets="circle")  # almost no draw fits
+    sim = BatchSim(cfg, 1)
+    R = np.tile(np.eye(3), (8, 1, 1))
+    R[3] = np.diag([1.0, 1.0, -1.0])  # a reflection
+    rng = seeded_rng(0)
+    before = rng.bit_generator.state
+    with pytest.raises(ValueError, match=r"reset options: 'rotations' of body_3 is not a rotation"):
+        sim.reset([rng], rotations=R)
+    assert rng.bit_generator.state == before

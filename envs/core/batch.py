@@ -33,8 +33,8 @@ from numba import njit, prange
 
 from . import LEAF, compile_notice, noticed
 from .constraints import ActionModel
-from .initial import (ROTATION_TOL, lattice_sites, planar_exact, pose_problem, sample_rotations,
-                      sample_starts, start_always_valid, start_problem)
+from .initial import (ROTATION_TOL, lattice_sites, planar_exact, pose_problem, rotation_problem,
+                      sample_rotations, sample_starts, start_always_valid, start_problem)
 from .layout import ObservationLayout
 from .metrics import (SMALL_BODIES, errors_attitudes, errors_env_small_ws, errors_env_ws,
                       errors_positions, errors_workspace_jit)
@@ -554,7 +554,10 @@ class BatchSim:
     ``GRID_MIN_BODIES``): the same results but for the last bits of ``V`` and the rewards,
     whose avoidance terms it adds in another order (:mod:`envs.core.sensing`).
     A config not built by :func:`envs.make_config` / ``build_config`` (``Config(...)``,
-    ``dataclasses.replace``) is validated first (``ValueError`` names the field).
+    ``dataclasses.replace``) is validated first (``ValueError`` names the field). A batch whose
+    observations (held twice during a reset) and state would take more than half of this
+    machine's memory is refused (``ValueError`` naming ``num_envs``, ``n_agents``, ``n_nearby``
+    and ``n_obstacle_slots``).
     """
 
     def __init__(self, cfg, num_envs: int = 1, force_grid: bool = False, threads=None,
@@ -615,8 +618,8 @@ class BatchSim:
         them), then one array pass builds the starts, one compiled call validates them and one
         senses the reset envs (the drawn rotations are then replaced by the given). On a
         ``ValueError`` (a bad pose, or no valid start: :func:`envs.core.initial.sample_starts`'
-        1,000 tries, fewer where each crowds many bodies) nothing changes, the generators' states
-        included.
+        1,000 tries, fewer without obstacles where each crowds many bodies) nothing changes, the
+        generators' states included.
         """
         ids = np.arange(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
         if ids.dtype.kind not in "iu" or ids.ndim != 1 or \
@@ -657,6 +660,10 @@ class BatchSim:
                 raise ValueError(f"reset options: {problem}")
             P, Rs, sensed = fixed_p, sample_rotations(self.cfg, rngs), None
         else:
+            if fixed_R is not None:  # before any draw, which may take long to fail
+                problem = rotation_problem(self.cfg, fixed_R)
+                if problem is not None:
+                    raise ValueError(f"reset options: {problem}")
             if self._start_problem is not None:
                 raise ValueError(f"config: {self._start_problem}")
             sensed = self._state_arrays(m)

@@ -1,10 +1,11 @@
 """Initial poses: seeded sampling, and validation of given ones (SPEC 1, 4).
 
 ``lattice``: bodies on randomly chosen sites of a cubic (planar: square) lattice of spacing
-``init_spacing`` around ``init_center``, with ``ceil(n / init_fill)`` sites, each jittered by up to
-``init_jitter * init_spacing`` per axis, so no two start closer than
-``init_spacing * (1 - 2 init_jitter) > r``. Sites too close to an obstacle are dropped (the lattice
-grows until enough remain, up to :data:`SITE_LIMIT` sites).
+``init_spacing`` around ``init_center``, the smallest cube (square) of at least
+``ceil(n / init_fill)`` sites, each jittered by up to ``init_jitter * init_spacing`` per axis, so
+no two start closer than ``init_spacing * (1 - 2 init_jitter) > r``. Sites too close to an
+obstacle are dropped (the lattice grows until enough remain, up to ``max(SITE_LIMIT,
+2 ceil(n / init_fill))`` sites).
 ``ring``: bodies evenly spaced on a circle of radius ``init_radius`` in the xy-plane with a random
 phase, radius and angle jittered, and (3D) height jittered. Attitudes: uniform axis, angle uniform
 in ``[0, init_attitude]`` (planar: yaw in ``[-init_attitude, init_attitude]``).
@@ -17,6 +18,7 @@ them all in one compiled call.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 
@@ -219,9 +221,9 @@ def sample_starts(cfg, rngs, sites=None, check=None):
     ``sites`` caches :func:`lattice_sites`. ``check(idx, P, R)`` says which candidates
     ``P[k], R[k]`` of envs ``idx[k]`` are valid: bools (True: valid; default
     :func:`pose_problem`), or each candidate's count of bodies in collision (0: valid; the
-    batch senses them, one compiled call), with which an env whose first :data:`_HOPELESS_TRIES`
-    retries each had at least :data:`_HOPELESS_HITS` is given up early. An env's last checked
-    candidate is its start."""
+    batch senses them, one compiled call), with which an env without obstacles whose first
+    :data:`_HOPELESS_TRIES` retries each had at least :data:`_HOPELESS_HITS` is given up early.
+    An env's last checked candidate is its start."""
     if cfg.init == "lattice" and sites is None:
         sites = lattice_sites(cfg)
     problem = start_problem(cfg, sites)
@@ -365,6 +367,16 @@ def sample_rotations(cfg, rngs):
             axis[e] = rng.normal(size=(n, 3))
             angle[e] = rng.uniform(0.0, cfg.init_attitude, n)
     return _rotations(cfg, axis, angle)
+
+
+def rotation_problem(cfg, R):
+    """:func:`pose_problem`'s message on the rotations ``R`` alone (shape, finite, in SO(3),
+    about z in the planar variant), or ``None``: given rotations are checked before any
+    position is drawn for them."""
+    n = cfg.n_agents
+    alone = types.SimpleNamespace(n_agents=n, planar=cfg.planar, collisions=False, obstacles=(),
+                                  collision_radius=cfg.collision_radius)
+    return pose_problem(alone, np.zeros((n, 3)), R)
 
 
 def pose_problem(cfg, p, R):

@@ -24,7 +24,7 @@ from . import LEAF
 # Below this many bodies checking all pairs beats building a grid (measured on the crowd
 # scenario's dense start: the grid costs 5-10% more per step at 16-40 bodies, break-even near 48).
 GRID_MIN_BODIES = 48
-# Cells per axis beyond which linear cell keys could overflow int64: fall back to all pairs.
+# Cells per axis beyond which linear cell keys could overflow int64: wider cells (build_grid).
 _MAX_CELLS_AXIS = 1 << 20
 # Sort by counting when the padded grid has at most this many cells per body, else by radix.
 _COUNTING_CELLS_PER_BODY = 8
