@@ -1079,7 +1079,7 @@ def test_overwrite_refuses_a_rollout_too_big_for_memory_before_clearing_the_run(
     run = tmp_path / "ow"
     shutil.copytree(tiny_run, run)
     before = _files(run)
-    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 4}  # a 16 kB machine
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 16}  # 64 kB: the env fits, its rollouts not
     sysconf = os.sysconf
     monkeypatch.setattr(tt.os, "sysconf", lambda name: pages.get(name) or sysconf(name))
     rc = train_main(["--scenario", "sync", "--out", str(run), "--timesteps", "1024",
