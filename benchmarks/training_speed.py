@@ -47,6 +47,7 @@ def vec_rate(num_envs: int, seconds: float, safety: bool) -> float:
 def ppo_split(timesteps: int) -> dict:
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecNormalize
 
     from training.config import config_path, learning_rate, load_config
@@ -74,6 +75,7 @@ def ppo_split(timesteps: int) -> dict:
     model = PPO("MlpPolicy", norm, seed=0, device="cpu", policy_kwargs=dict(
         net_arch=pol["net_arch"], log_std_init=pol["log_std_init"],
         activation_fn=torch.nn.Tanh), **ppo)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes a /tmp folder
     model.learn(cfg["ppo"]["n_steps"] * v.num_envs)  # warm-up rollout (compiles)
     spent["env"] = 0.0
     t0 = time.perf_counter()

@@ -402,7 +402,11 @@ def test_supersuit_recipe_runs_on_the_parallel_env():
     for _ in range(5):
         obs, rew, dones, infos = venv.step(np.zeros((8, 6), np.float32))
     assert dones.all() and "terminal_observation" in infos[0]
-    PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1).learn(64)
+    from stable_baselines3.common.logger import Logger
+
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes a /tmp folder
+    model.learn(64)
 
 
 #: a ring start that validates but often cannot be drawn: bodies 0.74 apart at most ~0.77
