@@ -113,6 +113,15 @@ def obstacle_distances(p, centres, radii) -> np.ndarray:
     return np.linalg.norm(p - np.asarray(centres, dtype=float), axis=-1) - np.asarray(radii, float)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _surface_gap(p, i, centres, radii, k):
+    """``|p_i - o_k| - rho_k`` (SPEC 4), summed as :func:`obstacle_distances`' norm sums."""
+    dx = p[i, 0] - centres[k, 0]
+    dy = p[i, 1] - centres[k, 1]
+    dz = p[i, 2] - centres[k, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]
+
+
 @njit(cache=True, nogil=True)
 def nearest_obstacle_gap(p, centres, radii):
     """``(g, i, k)``: the smallest :func:`obstacle_distances` entry of ``p`` (n, 3) and its first
@@ -123,10 +132,7 @@ def nearest_obstacle_gap(p, centres, radii):
     bk = 0
     for i in range(p.shape[0]):
         for k in range(centres.shape[0]):
-            dx = p[i, 0] - centres[k, 0]
-            dy = p[i, 1] - centres[k, 1]
-            dz = p[i, 2] - centres[k, 2]
-            g = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k]  # summed as norm sums
+            g = _surface_gap(p, i, centres, radii, k)
             if g < best:
                 best = g
                 bi = i
@@ -141,10 +147,7 @@ def clear_of_obstacles(p, centres, radii, r, a):
     keep = np.ones(p.shape[0], dtype=np.bool_)
     for i in range(p.shape[0]):
         for k in range(centres.shape[0]):
-            dx = p[i, 0] - centres[k, 0]
-            dy = p[i, 1] - centres[k, 1]
-            dz = p[i, 2] - centres[k, 2]
-            if not (math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k] - r - a > 0):
+            if not (_surface_gap(p, i, centres, radii, k) - r - a > 0):
                 keep[i] = False
                 break
     return keep
