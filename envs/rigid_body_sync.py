@@ -321,10 +321,12 @@ class raw_env(ParallelEnv):
             for a in actions:
                 if a not in self._index:
                     raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
-            missing = [a for a in self.agents if a not in actions]
+            # every body lives until the episode ends, so the check reads possible_agents:
+            # `self.agents` is a public list a caller may have changed by hand
+            missing = [a for a in self.possible_agents if a not in actions]
             if missing:
                 raise KeyError(f"step: no action for {missing}; expected one for every live "
-                               f"agent {self.agents}")
+                               f"agent {self.possible_agents}")
         n = self.config.n_agents
         out = np.zeros((n, 6))
         if self._uniform_size:

@@ -212,6 +212,18 @@ def test_missing_agent_is_a_keyerror_naming_it(kind):
     check_rejected(env, twin, lambda e: e.step({}), KeyError, ["no action for", "body_0"])
 
 
+def test_missing_agent_is_named_even_after_env_agents_was_changed_by_hand():
+    env, twin = make(), make()
+    for e in (env, twin):  # `agents` is a public list; the step must not trust it
+        e.agents.remove("body_3")
+    acts = {a: np.zeros(env.action_space(a).shape) for a in env.agents}
+    with pytest.raises(KeyError, match=r"no action for \['body_3'\]"):
+        env.step(acts)
+    for e in (env, twin):
+        e.agents.append("body_3")
+    assert_unchanged(env, twin)
+
+
 def test_step_after_the_episode_ended_says_call_reset():
     env, twin = make(steps=0, max_steps=3), make(steps=0, max_steps=3)
     rng1, rng2 = np.random.default_rng(5), np.random.default_rng(5)
