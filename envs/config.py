@@ -388,13 +388,19 @@ def build_config(raw: dict, scenario: str = "custom") -> Config:
     )
     # a config on which every reset would fail is refused here, where that can be decided
     # without drawing (issue 7 item 18); the rest is said at reset
-    from .core.initial import start_problem
+    from .core.initial import lattice_sites, start_problem
 
-    problem = start_problem(cfg)
+    sites = lattice_sites(cfg) if init == "lattice" else None
+    problem = start_problem(cfg, sites)
     if problem is not None:
         raise ValueError(f"config: {problem}")
     for arr in (m_arr, obstacles, offsets, v_c, w_c, centre):
         arr.setflags(write=False)
+    # kept for BatchSim, which would otherwise search them again (0.7 s at 100,000 bodies and
+    # 2,000 obstacles); read-only, as the fields they derive from
+    if sites is not None:
+        sites.setflags(write=False)
+    object.__setattr__(cfg, "_lattice_sites", sites)
     # a copy: replace() starts from these, which the caller may change after this returns
     object.__setattr__(cfg, "_raw", {k: _snapshot(v) for k, v in raw.items()})
     return cfg

@@ -614,3 +614,30 @@ def test_a_given_start_exactly_r_from_an_obstacle_surface_is_refused():
     assert pose_problem(cfg, p, R) is None
     sim.reset(positions=p, rotations=R)
     assert not sim.hit.any()
+
+
+def test_lattice_sites_are_searched_once_per_config_and_kept_read_only(monkeypatch):
+    """build_config keeps its search's sites on the config for BatchSim (each search took 0.7 s
+    at 100,000 bodies and 2,000 obstacles); they are lattice_sites' own, read-only, and travel
+    with pickled and deep-copied configs."""
+    import copy
+    import pickle
+
+    import envs.core.batch as batch
+
+    rng = np.random.default_rng(4)
+    obst = np.c_[rng.uniform(-6, 6, (20, 3)), rng.uniform(0.2, 1.0, 20)]
+    cfg = make_config("crowd", n_agents=200, obstacles=obst.tolist())
+    kept = cfg._lattice_sites
+    assert np.array_equal(kept, lattice_sites(cfg)) and not kept.flags.writeable
+
+    def searched_again(_cfg):
+        raise AssertionError("BatchSim searched the lattice's sites again")
+
+    monkeypatch.setattr(batch, "lattice_sites", searched_again)
+    for c in (cfg, pickle.loads(pickle.dumps(cfg)), copy.deepcopy(cfg)):
+        assert not c._lattice_sites.flags.writeable
+        sim = BatchSim(c, 2)
+        sim.reset(seeded_rng(1))
+        assert np.array_equal(sim._sites, kept)
+    assert make_config("sync", init="ring")._lattice_sites is None

@@ -576,7 +576,10 @@ class BatchSim:
         self._small = n <= SMALL_BODIES and not self._force_grid
         self._fc, self._ic = _pack(cfg, self.action_model.basis, self._csr, self._force_grid,
                                    k_near, self.metrics_every)
-        self._sites = lattice_sites(cfg) if cfg.init == "lattice" else None
+        # build_config's (a Config made otherwise has none: searched here)
+        self._sites = getattr(cfg, "_lattice_sites", None)
+        if self._sites is None and cfg.init == "lattice":
+            self._sites = lattice_sites(cfg)
         self._start_problem = start_problem(cfg, self._sites)
         #: every start drawn is valid (never retried, a reset of sampled starts never fails)
         self.start_always_valid = self._start_problem is None and start_always_valid(cfg)
