@@ -61,3 +61,9 @@ def reader_gone(err: BaseException) -> bool:
     poll = select.poll()
     poll.register(fd, 0)  # POLLERR and POLLHUP are reported whatever the mask
     return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+
+
+if __name__ == "__main__":  # a library module: say where the tools are, not exit silently
+    sys.exit("baselines.cli holds the command-line tools' shared helpers and is not a tool; the "
+             "tools are python -m baselines.evaluate, training.compare, training.curves, "
+             "training.export, training.significance and training.train (each with --help)")

@@ -90,3 +90,11 @@ def test_another_broken_pipe_is_not_taken_for_stdouts():
 
 def test_run_main_returns_mains_status():
     assert run_main(lambda argv: 7, ["x"]) == 7
+
+
+def test_the_helpers_module_run_as_a_tool_names_the_tools():
+    done = subprocess.run([sys.executable, "-m", "baselines.cli"], check=False, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "not a tool" in done.stderr
+    for tool in ("baselines.evaluate", "training.compare", "training.train"):
+        assert tool in done.stderr
