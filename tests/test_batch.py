@@ -256,7 +256,7 @@ def test_the_kept_nearby_order_changes_no_bit(scenario, overrides):
 def test_few_bodies_kernels_are_bit_identical_to_the_full_ones(scenario, overrides, threads):
     """Up to SMALL_BODIES bodies the kernels without the grid and the pruned diameters (faster
     to compile) step, sense, score and auto-reset exactly as the full kernels do."""
-    from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
+    from envs.core.step_kernel import _FULL, _SMALL, SMALL_BODIES
 
     cfg = make_config(scenario, **overrides)
     assert cfg.n_agents <= SMALL_BODIES
@@ -283,7 +283,7 @@ def test_few_bodies_kernels_are_bit_identical_to_the_full_ones(scenario, overrid
 def test_a_lone_large_env_split_between_threads_is_bit_identical(scenario, overrides):
     """One env of at least SPLIT_MIN_BODIES bodies on two threads (its bodies split between
     them, _kernel_bodies) steps, senses, scores and resets exactly as on one thread."""
-    from envs.core.batch import SPLIT_MIN_BODIES, _kernel_bodies
+    from envs.core.step_kernel import SPLIT_MIN_BODIES, _kernel_bodies
 
     cfg = make_config(scenario, **overrides)
     assert cfg.n_agents >= SPLIT_MIN_BODIES
@@ -311,7 +311,7 @@ def test_a_split_env_measuring_every_third_step_is_bit_identical_to_one_thread()
 def test_a_split_env_in_three_runs_steps_as_on_one_thread():
     """The split kernel with 3 runs (more than this machine's threads: numba deals them out)
     steps an env as the serial kernel does, bit for bit, on its own copy of the state."""
-    from envs.core.batch import _kernel, _kernel_bodies
+    from envs.core.step_kernel import _kernel, _kernel_bodies
 
     cfg = make_config("crowd", n_agents=150)
     sim = BatchSim(cfg, 1, threads=1)
@@ -366,7 +366,7 @@ def test_a_split_env_without_a_grid_steps_as_on_one_thread():
 def test_split_runs_cover_the_bodies_in_order_and_balance_the_threads(n, chunks, w_first, w_last):
     """_runs: runs from 0 to n, in order, none negative; run sizes plus each thread's extra
     work (n w_first on the first, n w_last on the last) within one body of an even share."""
-    from envs.core.batch import _runs
+    from envs.core.step_kernel import _runs
 
     b = _runs(n, chunks, w_first, w_last)
     assert b[0] == 0 and b[-1] == n and len(b) == chunks + 1
@@ -395,7 +395,7 @@ def test_a_batch_on_threads_uses_one_kernel_for_steps_and_single_env_resets(monk
 
 
 def test_the_kernel_follows_the_body_count_and_force_grid():
-    from envs.core.batch import _FULL, _SMALL, SMALL_BODIES
+    from envs.core.step_kernel import _FULL, _SMALL, SMALL_BODIES
 
     assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES))._kernels is _SMALL
     assert BatchSim(make_config("crowd", n_agents=SMALL_BODIES + 1))._kernels is _FULL
@@ -542,14 +542,15 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         sim.reset(seeded_rng(0))
         sim.step(np.zeros((sim.num_envs, n, 6)))
     leaves = {}
-    for name in ("batch", "sensing", "neighbours", "metrics", "spread_search", "pair_distance",
+    for name in ("step_kernel", "sensing", "neighbours", "metrics", "spread_search", "pair_distance",
                  "so3", "potentials"):
         mod = importlib.import_module(f"envs.core.{name}")
         for attr, obj in vars(mod).items():
             if getattr(obj, "targetoptions", {}).get("_nrt") is False:
                 leaves[f"{name}.{attr}"] = obj
-    for must in ("batch._move", "batch._graph_part", "batch._sense_grid", "batch._sense_grid_env",
-                 "batch._sense_all_pairs", "batch._score", "batch._run_envs_small",
+    for must in ("step_kernel._move", "step_kernel._graph_part", "step_kernel._sense_grid",
+                 "step_kernel._sense_grid_env", "step_kernel._sense_all_pairs",
+                 "step_kernel._score", "step_kernel._run_envs_small",
                  "sensing._k_nearest", "neighbours.scan", "neighbours.visit",
                  "so3.se3_step_scalars", "metrics.errors_env_small_ws"):
         assert must in leaves, f"{must} counts references again"

@@ -418,8 +418,8 @@ def errors_env_threads(p, R, offsets, ws, chunks):
     """:func:`errors_env_ws` on numba's threads (inside a parallel kernel), bit for bit:
     :func:`errors_positions` on one thread while another runs :func:`errors_attitudes`; a spread
     cloud's search is then split between ``chunks`` threads (:func:`_spread_angle_threads`).
-    The split kernel runs the same parts beside its sensing instead (:mod:`envs.core.batch`);
-    this standalone form serves :func:`errors_env_parallel`."""
+    The split kernel runs the same parts beside its sensing instead
+    (:mod:`envs.core.step_kernel`); this standalone form serves :func:`errors_env_parallel`."""
     q = ws[5]
     qt = ws[6]
     out = np.zeros(2)
