@@ -1,5 +1,7 @@
 """BatchSim (envs/core/batch.py): reset with one generator per env and the ParallelEnv's seeded
 start; parallel envs, metrics every k steps, caps and 100,000 bodies."""
+import os
+
 import numpy as np
 import pytest
 
@@ -676,3 +678,34 @@ def test_a_collision_on_the_last_step_terminates_and_is_not_a_truncation():
     assert sim.hit[0, 0] and not sim.hit[1].any()
     np.testing.assert_array_equal(sim.terminated, [True, False])
     np.testing.assert_array_equal(sim.truncated, [False, True])
+
+
+def _forked_threaded_step(_):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        sim = BatchSim(make_config("crowd", n_agents=10), 4, threads=2)
+        sim.reset([seeded_rng(s) for s in range(4)])
+        sim.step(np.full((4, 10, 6), 0.3))
+    return sim.p, sim.obs, [str(w.message) for w in seen]
+
+
+def test_a_child_forked_after_openmp_threads_steps_on_one_thread_with_the_same_results():
+    """GNU OpenMP aborts a child forked after its parent ran it ("fork() called from a process
+    already using GNU OpenMP"), and a fork Pool then waits forever: such a child steps on one
+    thread, says so once, and gets the threads' results bit for bit."""
+    import multiprocessing
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2 or not hasattr(os, "fork"):
+        pytest.skip("needs two numba threads and fork")
+    sim = BatchSim(make_config("crowd", n_agents=10), 4, threads=2)
+    sim.reset([seeded_rng(s) for s in range(4)])
+    sim.step(np.full((4, 10, 6), 0.3))
+    if numba.threading_layer() != "omp":
+        pytest.skip(f"numba's threading layer here is {numba.threading_layer()!r}, not omp")
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        p, obs, said = pool.map_async(_forked_threaded_step, [0]).get(timeout=240)[0]
+    assert np.array_equal(p, sim.p) and np.array_equal(obs, sim.obs)
+    assert len(said) == 1 and "forked after its parent started numba's OpenMP" in said[0]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 
 import numpy as np
 import numba
@@ -366,6 +367,10 @@ class BatchSim:
             elif self.threads == 1 or self.num_envs == 1:
                 serial(*args)
                 return
+            if _fork.unsafe:  # the same results, on one thread (see _ForkGuard)
+                _fork.warn()
+                serial(*args)
+                return
             # a batch on threads resets single envs with the threaded kernel too (one chunk):
             # one compiled kernel per batch instead of two
             before = numba.get_num_threads()
@@ -434,6 +439,39 @@ def _check_memory(E, n, D, cfg, k_near):
             f"{cfg.n_obstacle_slots}) would take about {need / 1e9:,.1f} GB, more than half of "
             f"this machine's {total / 1e9:,.1f} GB; lower num_envs, n_agents, n_nearby or "
             "n_obstacle_slots")
+
+
+class _ForkGuard:
+    """Whether numba's threads can run in this process. GNU OpenMP (numba's ``omp`` layer, the
+    one found here when TBB is not installed) cannot run in a child forked after the parent
+    started it: the child aborts ("fork() called from a process already using GNU OpenMP") and
+    a ``multiprocessing`` pool waits for it forever. Such a child steps on one thread instead;
+    results do not depend on the thread count, so only its speed differs. (An ``omp`` layer
+    started but never run also counts: a false alarm costs only speed.)"""
+
+    def __init__(self):
+        self.unsafe = False  # forked after the omp layer started, here or in an ancestor
+        self._warned = False
+        if hasattr(os, "register_at_fork"):
+            os.register_at_fork(after_in_child=self._forked)
+
+    def _forked(self):
+        try:
+            self.unsafe = self.unsafe or numba.threading_layer() == "omp"
+        except ValueError:  # no layer started yet: the child may start its own
+            pass
+        self._warned = False
+
+    def warn(self):
+        if not self._warned:
+            self._warned = True
+            warnings.warn("BatchSim: this process was forked after its parent started numba's "
+                          "OpenMP threads, which cannot run in it; stepping on one thread (the "
+                          "same results). The 'spawn' or 'forkserver' start method keeps the "
+                          "threads", RuntimeWarning, stacklevel=2)
+
+
+_fork = _ForkGuard()
 
 
 def thread_count(threads, where="BatchSim"):
