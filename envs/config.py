@@ -174,6 +174,8 @@ def _positive(name, x, allow_zero=False, limit=WORLD_LIMIT):
 
 
 def _int(name, x, lo, hi=None):
+    if isinstance(x, np.ndarray) and x.ndim == 0:  # as _positive takes one
+        x = x[()]
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < lo \
             or (hi is not None and x > hi):
         _fail(name, f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"), x)

@@ -39,8 +39,10 @@ Built from the body's share `-V_i` of the potential `V_c` (SPEC 6), each avoidan
 `u_cap`; modes `potential` (default, `-V_i dt`), `progress` (`V_i(t) - V_i(t + dt)`), `global`
 (`-mean V dt` to everyone), `log_progress` (`log(V_i(t) + c) - log(V_i(t + dt) + c)`, `c =
 log_progress_c`, default 1e-3: the mode that trains to the thresholds, since `V` is quadratic and
-the other modes pay almost nothing for the last factor of ten of precision); scaled by `reward_scale`, minus `effort_weight (|v|^2 + |w|^2) dt`, minus
-`collision_penalty` for a body in a collision. Always finite.
+the other modes pay almost nothing for the last factor of ten of precision); scaled by
+`reward_scale`, minus `effort_weight (|v|^2 + |w|^2) dt`, minus `collision_penalty` for a body in
+a collision (under `global` both are averaged over the bodies too: every body gets the same
+reward). Always finite.
 
 ## Starting state
 Seeded from `np_random` (`reset(seed=...)`, an integer >= 0; anything else is a `ValueError`):
@@ -53,7 +55,8 @@ exactly in it.
 
 ## Episode end
 Termination for every body at the first collision (body-body when `collisions`, body-obstacle
-always). Truncation at `max_steps` (alias `max_cycles`). Then `agents` is empty; the parallel
+always). Truncation at `max_steps` (alias `max_cycles`); a collision at the last step is a
+termination only (`truncated` stays False). Then `agents` is empty; the parallel
 env's `step` raises until `reset` (the AEC env's, PettingZoo's order-enforcing wrapper, warns and
 does nothing, as for any AEC env).
 
@@ -93,6 +96,14 @@ from .core.batch import REAL_KINDS, BatchSim, thread_count
 from .scenarios import make_config
 
 _OPTION_KEYS = ("positions", "rotations")
+
+
+def _few(names: list, many: str | None = None, limit: int = 8) -> str:
+    """``names`` as a list when at most ``limit``, else ``many``, or its first ``limit`` and a
+    count."""
+    if len(names) <= limit:
+        return repr(list(names))
+    return many or f"{list(names[:limit])!r} and {len(names) - limit} more"
 
 
 def pose_options(options, n: int, where: str = "reset", stacklevel: int = 2):
@@ -255,9 +266,13 @@ class raw_env(ParallelEnv):
 
     def _check_agent(self, agent):
         if agent not in self._index:
-            raise KeyError(f"unknown agent {agent!r}; agents are body_0 ... "
-                           f"body_{self.config.n_agents - 1}")
+            raise KeyError(f"unknown agent {agent!r}; agents are {self._all_text()}")
         return agent
+
+    def _all_text(self) -> str:
+        """The agents for a message: a list up to a few, else the range (a list of 100,000
+        names made a 1 MB message)."""
+        return _few(self.possible_agents, "body_0 ... body_" + str(self.config.n_agents - 1))
 
     # ------------------------------------------------------------------ seeding
     @property
@@ -276,8 +291,10 @@ class raw_env(ParallelEnv):
         positions, rotations = pose_options(options, self.config.n_agents)
         if seed is not None:
             rng, seed_used = seeding.np_random(seed)
+        elif self._np_random is None:  # kept only if the reset succeeds, as a seeded one
+            rng, seed_used = seeding.np_random()
         else:
-            rng, seed_used = self.np_random, self._np_random_seed
+            rng, seed_used = self._np_random, self._np_random_seed
         # a rejected start consumes no randomness: BatchSim.reset puts the generator back
         self._sim.reset(rng, positions=positions, rotations=rotations)
         self._np_random, self._np_random_seed = rng, seed_used
@@ -320,13 +337,13 @@ class raw_env(ParallelEnv):
         if actions.keys() != self._agent_set:  # the common case costs one set comparison
             for a in actions:
                 if a not in self._index:
-                    raise KeyError(f"step: unknown agent {a!r}; agents are {self.agents}")
+                    raise KeyError(f"step: unknown agent {a!r}; agents are {self._all_text()}")
             # every body lives until the episode ends, so the check reads possible_agents:
             # `self.agents` is a public list a caller may have changed by hand
             missing = [a for a in self.possible_agents if a not in actions]
             if missing:
-                raise KeyError(f"step: no action for {missing}; expected one for every live "
-                               f"agent {self.possible_agents}")
+                raise KeyError(f"step: no action for {_few(missing)}; expected one for every "
+                               f"live agent, {self._all_text()}")
         n = self.config.n_agents
         out = np.zeros((n, 6))
         if self._uniform_size:
@@ -350,7 +367,7 @@ class raw_env(ParallelEnv):
         """Raise as :meth:`step` would on ``agent``'s ``action`` alone (the AEC env's check at
         the agent's own turn); returns it checked, as a float64 copy of its own."""
         if agent not in self._index:
-            raise KeyError(f"step: unknown agent {agent!r}; agents are {self.agents}")
+            raise KeyError(f"step: unknown agent {agent!r}; agents are {self._all_text()}")
         return self._one_action(agent, action, self._sizes[self._index[agent]])
 
     @staticmethod

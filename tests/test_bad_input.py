@@ -13,7 +13,7 @@ import warnings
 import numpy as np
 import pytest
 
-from envs import rigid_body_sync_v0
+from envs import make_config, rigid_body_sync_v0
 from envs.core.graph import Graph
 from envs.core.potentials import potential_shares
 from envs.core.so3 import exp_so3
@@ -812,3 +812,39 @@ def test_given_rotations_alone_are_checked_before_any_position_is_drawn():
     with pytest.raises(ValueError, match=r"reset options: 'rotations' of body_3 is not a rotation"):
         sim.reset([rng], rotations=R)
     assert rng.bit_generator.state == before
+
+
+def test_agent_errors_of_a_large_env_name_the_range_not_every_agent():
+    """A list of 100,000 names made a 1 MB message: past a few, the agents are named as a
+    range and a missing list by its first names and a count."""
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=300)
+    env.reset(seed=0)
+    for call, words in ((lambda: env.step({}), ["no action for ['body_0',", "and 292 more",
+                                                 "body_0 ... body_299"]),
+                        (lambda: env.step({"body_300": np.zeros(6)}),
+                         ["'body_300'", "body_0 ... body_299"]),
+                        (lambda: env.action_space("x"), ["'x'", "body_0 ... body_299"])):
+        with pytest.raises(KeyError) as err:
+            call()
+        msg = str(err.value)
+        assert len(msg) < 300, msg
+        for w in words:
+            assert w in msg, msg
+
+
+def test_a_failed_first_unseeded_reset_leaves_the_env_without_a_generator():
+    env = rigid_body_sync_v0.parallel_env("crowd", n_agents=4)
+    with pytest.raises(ValueError, match="collision"):
+        env.reset(options={"positions": np.zeros((4, 3))})  # every body at one point
+    assert env.np_random_seed is None and env._np_random is None
+    env.reset()
+    assert env.np_random_seed is not None
+
+
+def test_a_0d_integer_array_is_an_integer_field_as_a_0d_float_is_a_real_one():
+    cfg = make_config("crowd", n_agents=np.array(5), max_steps=np.array(7), dt=np.array(0.04))
+    assert (cfg.n_agents, cfg.max_steps, cfg.dt) == (5, 7, 0.04)
+    assert type(cfg.n_agents) is int
+    for bad in (np.array(True), np.array(5.0), np.array([5])):
+        with pytest.raises(ValueError, match="'n_agents'"):
+            make_config("crowd", n_agents=bad)
