@@ -13,7 +13,9 @@ CLIs.
 - :func:`prepare_out_dir` also locks the directory (``flock``), so that a second process, or a
   second thread of this one, writing into it is refused instead of mixing its files with the
   first's; the lock holds until the outermost call decorated with :func:`releases_out_locks`
-  during which it was taken returns, or the process ends, however it ends.
+  during which it was taken returns, or the process ends, however it ends. A run's tree is its
+  own: a run into a folder below one another run holds is refused too, and an ``overwrite``
+  locks every folder it would delete into before deleting anything.
 - :func:`safe_component` turns a name (a policy's, a scenario's) into one path component that
   cannot leave its parent directory.
 """
@@ -88,6 +90,54 @@ def lock_out_dir(path: str) -> None:
                               "process (a thread holds its lock); wait for that run to end, "
                               "or choose another directory")
         _LOCKED[key] = (fd, me)
+    busy = _locked_ancestor(key, me, fcntl)
+    if busy is not None:
+        unlock_out_dir(key)
+        raise OutputError(f"output directory {path!r} is inside {busy!r}, which is in use by "
+                          "another run (its whole tree may be written or cleared); wait for "
+                          "that run to end, or choose another directory")
+
+
+def _locked_ancestor(key: str, me, fcntl):
+    """The nearest folder above ``key`` that another process, or another running thread of
+    this one, holds locked, or ``None``. (A run's tree is its own: another run's ``--overwrite``
+    of a folder above it would delete its files, and its own of a folder below another's.)
+    Tested with a shared lock, which only an exclusive holder refuses, so that two runs into
+    sibling folders testing their parent at once do not refuse each other."""
+    top = os.path.dirname(key)
+    while True:
+        with _GUARD:
+            held = _LOCKED.get(top)
+        if held is not None:
+            if held[1] is not me and held[1].is_alive():
+                return top
+        else:
+            try:
+                fd = os.open(top, os.O_RDONLY)
+            except OSError:
+                fd = None
+            if fd is not None:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    return top
+                except OSError:
+                    pass
+                finally:
+                    os.close(fd)  # closing drops the shared lock
+        up = os.path.dirname(top)
+        if up == top:
+            return None
+        top = up
+
+
+def unlock_out_dir(path: str) -> None:
+    """Drop this process's lock of ``path``, if it holds one (for a directory it removed: a
+    folder made again at that path is another, unlocked one)."""
+    with _GUARD:
+        held = _LOCKED.pop(os.path.realpath(path), None)
+    if held is not None:
+        os.close(held[0])
 
 
 _DEPTH = threading.local()  # a thread's decorated calls in progress
@@ -170,13 +220,33 @@ def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
 
 def _clear(path: str, patterns: tuple, depth: int) -> None:
     """Delete the files under ``path`` (to ``depth`` levels) whose names match ``patterns``,
-    then the directories this leaves empty; anything else stays."""
+    then the directories this leaves empty; anything else stays. Every folder it would delete
+    into is locked first (``OutputError`` before anything is deleted, if another run holds one:
+    a run into a subfolder)."""
+    folders = _subfolders(path, depth)
+    for d in folders:
+        lock_out_dir(d)
+    _clear_locked(path, patterns, depth)
+
+
+def _subfolders(path: str, depth: int) -> list:
+    out = []
+    if depth > 0:
+        for entry in os.scandir(path):
+            if entry.is_dir(follow_symlinks=False):
+                out.append(entry.path)
+                out += _subfolders(entry.path, depth - 1)
+    return out
+
+
+def _clear_locked(path: str, patterns: tuple, depth: int) -> None:
     for entry in os.scandir(path):
         if entry.is_dir(follow_symlinks=False):
             if depth > 0:
-                _clear(entry.path, patterns, depth - 1)
+                _clear_locked(entry.path, patterns, depth - 1)
                 if not os.listdir(entry.path):
                     os.rmdir(entry.path)
+                    unlock_out_dir(entry.path)
         elif any(fnmatch.fnmatch(entry.name, p) for p in patterns):
             os.remove(entry.path)
 
@@ -217,11 +287,14 @@ def clear_run(path: str, layout: tuple, tool: str) -> None:
     if (files or folders) and _run_tool(path) != tool:
         raise OutputError(f"--overwrite: {path!r} holds no run of {tool} (its run.json is "
                           "missing or names another tool); choose another directory")
+    for d in folders:  # a run into one of them is refused before anything is deleted
+        lock_out_dir(d)
     for f in files:
         os.remove(f)
     for d in sorted(folders, key=len, reverse=True):  # the deepest first
         if not os.listdir(d):
             os.rmdir(d)
+            unlock_out_dir(d)
 
 
 def _covers(layout: tuple, parts: tuple, folder: bool) -> bool:

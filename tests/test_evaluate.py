@@ -1231,6 +1231,89 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
     assert ev.main(args[:-2] + ["--resume", "--quiet", "--no-plots"]) == 0  # this process again
 
 
+def _hold_lock(path):
+    """Another process holding ``path``'s output lock (as a running tool does) until killed."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time\n"
+         "fd = os.open(sys.argv[1], os.O_RDONLY)\nfcntl.flock(fd, fcntl.LOCK_EX)\n"
+         "print('held', flush=True)\ntime.sleep(120)\n", str(path)],
+        stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_an_overwrite_of_a_folder_above_another_run_is_refused_with_nothing_deleted(
+        tmp_path, capsys):
+    """--overwrite of a results folder deleted the files of a run another process was writing
+    in one of its subfolders (a review lost 13 of 80 series that way): every folder it would
+    delete into is locked first, and one another run holds refuses the whole clear."""
+    from baselines.output import _LOCKED, releases_out_locks
+
+    from baselines.output import OutputError, prepare_out_dir
+
+    out = tmp_path / "table"
+    kw = dict(episodes=2, overrides={"max_steps": 5}, out=str(out), plots=False, progress=False)
+    ev.results_table(["sync"], ["passivity"], **kw)
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    assert (out / "sync" / "passivity" / "episodes.csv") in [out / p for p in before]
+    holder = _hold_lock(out / "sync" / "passivity")
+    try:
+        with pytest.raises(OutputError, match="passivity' is in use by another run"):
+            ev.results_table(["sync"], ["passivity"], overwrite=True, **kw)
+        # the generic clear of prepare_out_dir, which training.train's --overwrite uses
+        with pytest.raises(OutputError, match="passivity' is in use by another run"):
+            releases_out_locks(prepare_out_dir)(str(out), overwrite=True, patterns=("*",),
+                                                depth=3)
+        assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+        assert not any(k.startswith(os.path.realpath(out)) for k in _LOCKED)
+    finally:
+        holder.kill()
+        holder.wait()
+    ev.results_table(["sync"], ["passivity"], overwrite=True, **kw)  # free again: it goes
+
+
+def test_a_run_inside_a_folder_another_run_holds_is_refused_and_beside_one_is_not(tmp_path,
+                                                                                   capsys):
+    """A run's tree is its own: a run into a subfolder of a folder another process holds is
+    refused, naming that folder (its --overwrite could delete the new run's files); a run into
+    a sibling of a held folder goes on. A folder this process removed while clearing is no
+    longer counted as locked (a folder made again there is another, unlocked one)."""
+    from baselines.output import _LOCKED, prepare_out_dir, releases_out_locks
+
+    top = tmp_path / "results"
+    (top / "held").mkdir(parents=True)
+
+    def args(into):
+        return ["--scenario", "sync", "--policy", "passivity", "--episodes", "1", "--out",
+                str(into), "--override", "max_steps=5", "--quiet", "--no-plots"]
+
+    holder = _hold_lock(top)
+    try:
+        assert ev.main(args(top / "sync" / "run")) == 2
+        err = capsys.readouterr().err
+        assert "is inside" in err and repr(str(top)) in err and "in use by another run" in err
+        assert not (top / "sync" / "run" / "episodes.csv").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    holder = _hold_lock(top / "held")
+    try:
+        assert ev.main(args(top / "beside")) == 0
+    finally:
+        holder.kill()
+        holder.wait()
+    (top / "gone" / "deep").mkdir(parents=True)
+    (top / "gone" / "deep" / "x.csv").write_text("1\n")
+
+    @releases_out_locks
+    def clear_then_check():
+        prepare_out_dir(str(top / "gone"), overwrite=True, patterns=("*.csv",), depth=1)
+        assert not (top / "gone" / "deep").exists()
+        assert os.path.realpath(top / "gone" / "deep") not in _LOCKED
+
+    clear_then_check()
+
+
 def test_a_run_into_a_directory_another_thread_holds_is_refused_and_a_finished_ones_is_not(
         tmp_path, capsys):
     """flock tells processes apart, not threads: a run from a second thread of this process into
