@@ -166,7 +166,8 @@ def compile_notice(key, delay: float = 0.5, seconds: int = _COMPILE_SECONDS, on_
 
     def say():
         print(f"{_APP}: compiling {what} with numba (first run only, up to "
-              f"about {seconds} s; cached in {CACHE_DIR})", file=sys.stderr, flush=True)
+              f"about {seconds} s on a quiet machine; cached in {CACHE_DIR})", file=sys.stderr,
+              flush=True)
         if on_slow is not None:
             on_slow()
 
