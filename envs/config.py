@@ -24,7 +24,7 @@ OFFSET_NAMES = ("none", "circle", "lattice")
 INIT_NAMES = ("lattice", "ring")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False)  # __eq__ below: arrays compared by value
 class Config:
     """One validated set-up. Arrays are normalised: ``graph`` a :class:`Graph`, ``constraints``
     (n,) ints, ``offsets`` (n, 3), ``obstacles`` (K, 4) rows ``(x, y, z, radius)``.
@@ -72,6 +72,21 @@ class Config:
     init_jitter: float = 0.25
     init_attitude: float = math.pi / 4
     scenario: str = field(default="custom", compare=False)
+
+    def __eq__(self, other):
+        """The same class and the same values of every field but ``scenario`` (a label), arrays
+        and the graph compared entry by entry: a pickled, copied or rebuilt config equals its
+        original."""
+        if type(other) is not type(self):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def _key(self) -> tuple:
+        return tuple(_hashable(getattr(self, f.name)) for f in dataclasses.fields(self)
+                     if f.compare)
 
     def __setstate__(self, state):
         # pickle and deepcopy hand back writable copies of the arrays build_config froze: frozen
@@ -148,6 +163,17 @@ _ELSEWHERE = {"seed": "the seed goes to reset(seed=...)"}
 
 def _fail(name, expected, got):
     raise ValueError(f"config field {name!r}: expected {expected}, got {_short(got)}")
+
+
+def _hashable(v):
+    """A field's value as a hashable that is equal exactly when the values are."""
+    if isinstance(v, np.ndarray):
+        return ("array", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (list, tuple)):
+        return (type(v).__name__,) + tuple(_hashable(x) for x in v)
+    if isinstance(v, dict):
+        return ("dict",) + tuple(sorted((k, _hashable(x)) for k, x in v.items()))
+    return v
 
 
 def _short(x, limit=200) -> str:

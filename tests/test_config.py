@@ -492,3 +492,25 @@ def test_an_error_prints_its_value_apart_from_the_bound_it_misses():
         make_config("crowd", offsets="circle", formation_spacing=0.5999999)
     with pytest.raises(ValueError, match=r"puts bodies 1000000000\.\d+ from the origin"):
         make_config("crowd", init_center=(999999999.5, 0, 0))
+
+
+def test_configs_are_equal_by_value_through_pickle_copy_and_replace_and_hash_alike():
+    """A pickled, copied or rebuilt config equals its original (it compared by identity, so
+    none did); a change of any field makes it another, the scenario label aside."""
+    import copy
+    import pickle
+
+    cfg = make_config("formation_obstacles")
+    same = [pickle.loads(pickle.dumps(cfg)), copy.deepcopy(cfg), cfg.replace(),
+            make_config("formation_obstacles")]
+    for other in same:
+        assert other == cfg and hash(other) == hash(cfg)
+    assert len({cfg, *same}) == 1
+    for change in (dict(dt=0.04), dict(obstacles=[[5.0, 5.0, 0.0, 0.5]]), dict(graph="line"),
+                   dict(v_c=(0.1, 0.0, 0.0)), dict(collisions=False)):
+        assert cfg.replace(**change) != cfg, change
+    from envs.config import build_config
+
+    plain = {k: v for k, v in cfg.to_dict().items() if k != "scenario"}
+    assert build_config(plain) == cfg  # from plain Python fields, labelled "custom"
+    assert cfg != "formation_obstacles" and cfg.__eq__(None) is NotImplemented
