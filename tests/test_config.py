@@ -514,3 +514,40 @@ def test_configs_are_equal_by_value_through_pickle_copy_and_replace_and_hash_ali
     plain = {k: v for k, v in cfg.to_dict().items() if k != "scenario"}
     assert build_config(plain) == cfg  # from plain Python fields, labelled "custom"
     assert cfg != "formation_obstacles" and cfg.__eq__(None) is NotImplemented
+
+
+_UP, _DOWN = math.inf, -math.inf
+
+
+@pytest.mark.parametrize("scenario,field,edge,direction,extra", [
+    ("crowd", "sensing_radius", 0.6, _DOWN, {}),  # S >= R = 0.6
+    ("crowd", "dt", 1e-9, _DOWN, {"max_steps": 10}),  # MIN_DT
+    ("crowd", "w_max", 2000.0, _UP, {"dt": 0.5}),  # w_max * dt <= 1000
+    ("crowd", "init_fill", 1.0, _UP, {}),  # a fraction <= 1
+    ("crowd", "u_cap", 1e15, _UP, {}),  # the penalties' limit
+    ("crowd", "collision_penalty", 1e15, _UP, {}),
+    ("crowd", "init_attitude", math.pi, _UP, {}),
+    ("crowd", "init_spacing", np.nextafter(0.2, 1.0), _DOWN, {"init_jitter": 0.0}),  # > r
+], ids=lambda v: v if isinstance(v, str) else None)
+def test_each_bound_admits_its_edge_and_refuses_the_next_float_beyond(scenario, field, edge,
+                                                                      direction, extra):
+    """The documented bounds, at the last float: `>=`/`<=` bounds take the edge itself, strict
+    ones take the first float inside; the next float beyond is refused naming the field."""
+    make_config(scenario, **{field: edge}, **extra)
+    with pytest.raises(ValueError, match=repr(field)):
+        make_config(scenario, **{field: float(np.nextafter(edge, direction))}, **extra)
+
+
+def test_the_smallest_counts_and_the_conditions_of_the_bounds_hold():
+    """n_nearby = 0 and max_steps = 1 are valid; the lattice's spacing bound does not apply to a
+    ring start; a planar reference motion may turn about z only (w_c's y entry checked too);
+    too many nearby slots are refused naming n_nearby."""
+    assert make_config("crowd", n_nearby=0).n_nearby == 0
+    assert make_config("crowd", max_steps=1).max_steps == 1
+    make_config("crowd", init="ring", init_spacing=0.1)
+    make_config("unicycle", w_c=(0.0, 0.0, 0.3))
+    for w_c in ((0.0, 0.3, 0.0), (0.3, 0.0, 0.0)):
+        with pytest.raises(ValueError, match="v_c/w_c"):
+            make_config("unicycle", w_c=w_c)
+    with pytest.raises(ValueError, match="'n_nearby'"):
+        make_config("crowd", n_agents=1100, n_nearby=1025, graph="ring", collisions=False)
