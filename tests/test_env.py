@@ -564,3 +564,15 @@ def test_each_agent_has_its_own_space_objects_equal_to_a_fresh_box():
         env.action_space(agents[j]).seed(7)
         assert np.array_equal(env.action_space(agents[i]).sample(),
                               env.action_space(agents[j]).sample())
+
+
+def test_reset_observations_are_the_callers_own_and_render_fps_is_at_least_one():
+    """reset's observations are copies (a view of the sim's buffer would change at the next
+    step); a step longer than 2 s still gives a render_fps of at least 1 (1 / dt rounds to 0)."""
+    env = rigid_body_sync_v0.parallel_env("sync")
+    obs, _ = env.reset(seed=0)
+    kept = {a: o.copy() for a, o in obs.items()}
+    env.step({a: np.full(env.action_space(a).shape, 0.5, np.float32) for a in env.agents})
+    for a in obs:
+        assert np.array_equal(obs[a], kept[a])
+    assert rigid_body_sync_v0.parallel_env("sync", dt=3.0).metadata["render_fps"] == 1

@@ -251,6 +251,20 @@ def test_aggregate_medians_rates_and_iqr():
         em.aggregate([])
 
 
+def test_aggregate_totals_and_maxima_read_every_row():
+    """collisions_total sums the collisions of every episode (not the episodes that had one),
+    and the largest constraint violation and potential increase are over all episodes, not the
+    last one's."""
+    cfg = make_config("sync")
+    rows = [em.summarize(_series([1.0, 0.5, 0.2], [0.0] * 3, seed=k), cfg) for k in range(3)]
+    rows[0] = dict(rows[0], collisions=3, constraint_violation=0.7, max_potential_increase=2.0)
+    rows[1] = dict(rows[1], collisions=0, constraint_violation=0.1)
+    rows[2] = dict(rows[2], collisions=2, constraint_violation=0.0)
+    s = em.aggregate(rows)
+    assert s["collisions_total"] == 5
+    assert s["constraint_violation_max"] == 0.7 and s["max_potential_increase"] == 2.0
+
+
 # ---------------------------------------------------------------------- the harness
 def test_recorder_agrees_with_the_env_along_an_episode():
     """Recomputed clearance equals the env's (below its cap), twists are the decoded actions."""
@@ -1130,6 +1144,34 @@ def test_a_resume_with_another_spec_of_the_same_name_is_refused(tmp_path):
                        **kw).fresh == 2
 
 
+def test_a_resume_refuses_episodes_csv_whose_columns_are_not_the_tools():
+    """A resume appends rows in the tool's column order: a file whose header has the columns
+    in another order (or others) is refused, its rows untouched."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        kw = dict(overrides={"max_steps": 5}, out=d, progress=False)
+        ev.evaluate("sync", "passivity", range(2), **kw)
+        path = os.path.join(d, "episodes.csv")
+        lines = open(path).read().splitlines()
+        head = lines[0].split(",")
+        head[0], head[1] = head[1], head[0]
+        swapped = "\n".join([",".join(head)] + lines[1:]) + "\n"
+        open(path, "w").write(swapped)
+        with pytest.raises(ev.OutputError, match="has columns"):
+            ev.evaluate("sync", "passivity", range(3), resume=True, **kw)
+        assert open(path).read() == swapped
+
+
+def test_a_descending_range_reaching_below_zero_is_refused_before_any_episode(tmp_path):
+    out = tmp_path / "r"
+    with pytest.raises(ValueError, match="-1"):
+        ev.evaluate("sync", "passivity", range(2, -2, -1), overrides={"max_steps": 5},
+                    out=str(out), progress=False)
+    assert not (out / "episodes.csv").exists() or \
+        len((out / "episodes.csv").read_text().splitlines()) <= 1
+
+
 def test_a_damaged_policy_input_is_raised_not_taken_for_not_applicable():
     from training.policy import PolicyFileError
 
@@ -1233,10 +1275,11 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
 
 def _hold_lock(path):
     """Another process holding ``path``'s output lock (as a running tool does) until killed."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import fcntl, os, sys, time\n"
-         "fd = os.open(sys.argv[1], os.O_RDONLY)\nfcntl.flock(fd, fcntl.LOCK_EX)\n"
-         "print('held', flush=True)\ntime.sleep(120)\n", str(path)],
+        [sys.executable, "-c", "import sys, time\nsys.path.insert(0, sys.argv[2])\n"
+         "from baselines.output import lock_out_dir\nlock_out_dir(sys.argv[1])\n"
+         "print('held', flush=True)\ntime.sleep(120)\n", str(path), root],
         stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
     return holder

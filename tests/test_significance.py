@@ -52,6 +52,21 @@ def test_pairs_are_by_seed_and_times_only_where_both_solve():
         sig.paired(learned, other)
 
 
+def test_a_time_counts_only_where_both_succeed_seeds_pair_by_name_and_residues_are_ties():
+    """A seed one side did not solve stays out of the times even when it has a time to sync (it
+    synchronized, then collided); as many seeds but other ones do not pair; a float residue
+    (0.1 * 3 against 0.3) is no difference for the signed-rank test."""
+    learned = _entry("learned (x)", [True, False], [0.1 * 3, 2.0])
+    scripted = _entry("s", [True, True], [0.3, 1.0])
+    r = sig.paired(learned, scripted)
+    assert r["both_solve"] == 1 and r["time_difference_median"] == pytest.approx(0.0, abs=1e-15)
+    assert r["wilcoxon_p"] is None
+    shifted = {"policy": "s", "episodes": [dict(e, seed=e["seed"] + 1)
+                                           for e in scripted["episodes"]]}
+    with pytest.raises(ValueError, match="ran different seeds"):
+        sig.paired(learned, shifted)
+
+
 def test_the_cli_reads_a_compare_folder_and_keeps_an_existing_out(tmp_path, capsys):
     folder = tmp_path / "cmp"
     (folder / "x").mkdir(parents=True)
