@@ -1172,6 +1172,33 @@ def test_a_descending_range_reaching_below_zero_is_refused_before_any_episode(tm
         len((out / "episodes.csv").read_text().splitlines()) <= 1
 
 
+def test_an_interrupt_while_a_series_is_saved_leaves_no_row_and_the_resume_runs_it(tmp_path,
+                                                                                  monkeypatch):
+    """A finished episode's series is written before its row, so a run stopped between the two
+    leaves no row without a series: the resume runs that seed again and ends as a straight
+    run."""
+    kw = dict(overrides={"max_steps": 5}, progress=False)
+    save = em.EpisodeSeries.save
+    calls = []
+
+    def save_then_stop(self, path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return save(self, path)
+
+    monkeypatch.setattr(em.EpisodeSeries, "save", save_then_stop)
+    out = tmp_path / "r"
+    with pytest.raises(KeyboardInterrupt):
+        ev.evaluate("sync", "passivity", range(3), out=str(out), **kw)
+    monkeypatch.setattr(em.EpisodeSeries, "save", save)
+    rows = (out / "episodes.csv").read_text().splitlines()
+    assert len(rows) == 2  # the header and seed 0's row
+    resumed = ev.evaluate("sync", "passivity", range(3), out=str(out), resume=True, **kw)
+    straight = ev.evaluate("sync", "passivity", range(3), out=str(tmp_path / "s"), **kw)
+    assert repr(resumed.rows) == repr(straight.rows) and resumed.fresh == 2  # nan != nan
+
+
 def test_a_damaged_policy_input_is_raised_not_taken_for_not_applicable():
     from training.policy import PolicyFileError
 
