@@ -375,3 +375,24 @@ def test_np_random_follows_the_reset_seed_and_threads_default_to_one():
     a = env.np_random.random()
     env.reset(seed=5)
     assert env.np_random.random() == a
+
+
+def test_next_step_a_reset_after_an_episode_end_forgets_the_pending_restart():
+    """NEXT_STEP: an env that ended waits to restart at the next step, but reset(seed=s) starts
+    every env anew: the step after it is a fresh env's step after reset(seed=s) (the actions
+    are used, the rewards are not zeroed, nothing is restarted again)."""
+    kw = dict(seed=1, max_steps=2)
+    env = make_gym_vec_env("sync", 2, **kw)
+    env.reset(seed=0)
+    zero = np.zeros((env.num_envs, env.action_size))
+    env.step(zero)
+    *_, trunc, _ = env.step(zero)
+    assert trunc.all()  # both envs wait for their restart
+    a = actions_for(env, 1, seed=4)[0]
+    env.reset(seed=7)
+    got = env.step(a)
+    fresh = make_gym_vec_env("sync", 2, **kw)
+    fresh.reset(seed=7)
+    want = fresh.step(a)
+    assert data_equivalence(got[:4], want[:4], exact=True)
+    assert (got[1] != 0).all()

@@ -656,3 +656,145 @@ def test_evaluate_policy_counts_episodes_from_the_monitor_records_without_warnin
     assert lengths == [5] * v.num_envs
     ref = parallel_rollout("sync", 0, np.zeros((5, 4, v.action_size)), max_steps=5)[1]
     np.testing.assert_allclose(sorted(rewards[:4]), sorted(ref.sum(axis=0)), rtol=1e-6)
+
+
+def _formation_at_obstacle(cfg, gap):
+    """A synchronized start of ``formation_obstacles``: the bodies in formation (``p_i = c -
+    offset_i``, so every ``z_i = p_i + offset_i`` is ``c``; attitudes the identity), body 0 on the
+    +x side of obstacle 0 with clearance ``gap`` (surface distance ``r + gap``) and the others
+    farther out. Driven at -v_max along x (``dt * v_max`` = 0.05 a step) the formation moves
+    rigidly: it stays synchronized and body 0 hits the obstacle at the first step whose clearance
+    would be <= 0."""
+    o = cfg.obstacles[0]
+    p0 = o[:3] + np.array([o[3] + cfg.collision_radius + gap, 0.0, 0.0])
+    P = p0 + cfg.offsets[0] - cfg.offsets
+    return P, np.tile(np.eye(3), (cfg.n_agents, 1, 1))
+
+
+def _along_x(v, speed):
+    """Every body's action: ``speed`` (in [-1, 1]) times v_max along its body x (world x here)."""
+    act = np.zeros((v.num_envs, v.action_size), np.float32)
+    act[:, 0] = speed
+    return act
+
+
+def test_an_episodes_min_clearance_is_its_lowest_not_its_last():
+    """metrics["min_clearance"] at the episode's end is the minimum over the episode (its start
+    and every step) of the ParallelEnv's per-step min_clearance for the same start and actions:
+    here the bodies approach an obstacle for two steps and recede for three, so the minimum is
+    mid-episode and the last step's clearance is larger."""
+    T = 5
+    v = make_vec_env("formation_obstacles", 1, seed=2, max_steps=T)
+    n = v.n_agents
+    P, R = _formation_at_obstacle(v.config, 0.125)
+    v.set_options({"positions": P, "rotations": R})
+    v.reset()
+    acts = [_along_x(v, -1.0)] * 2 + [_along_x(v, 1.0)] * 3
+    for a in acts:
+        _, _, dones, infos = v.step(a)
+    assert dones.all() and infos[0]["TimeLimit.truncated"] is True  # no collision on the way
+    env = rigid_body_sync_v0.parallel_env("formation_obstacles", max_steps=T)
+    _, info = env.reset(seed=2, options={"positions": P, "rotations": R})
+    clear = [min(i["min_clearance"] for i in info.values())]
+    for a in acts:
+        *_, info = env.step(dict(zip(env.possible_agents, a[:n])))
+        clear.append(min(i["min_clearance"] for i in info.values()))
+    got = infos[0]["metrics"]["min_clearance"]
+    assert got == min(clear) == pytest.approx(0.025)  # body 0 after the second step
+    assert clear[-1] > got + 0.1  # the last step's is not the episode's
+
+
+def test_a_second_episode_in_a_slot_reports_its_own_first_sync_time():
+    """first_sync_time is per episode: after the auto-reset, the next episode of the same env
+    slot starts its own record. Episode 1 starts synchronized (0 s); episode 2, drawn from the
+    stream and held still, never synchronizes (NaN), not episode 1's 0 s."""
+    v = make_vec_env("sync", 1, seed=0, max_steps=2)
+    n = v.n_agents
+    v.set_options({"positions": np.zeros((n, 3)), "rotations": np.tile(np.eye(3), (n, 1, 1))})
+    v.reset()
+    zero = np.zeros((n, v.action_size), np.float32)
+    ends = []
+    for _ in range(4):
+        _, _, dones, infos = v.step(zero)
+        if dones.any():
+            ends.append(infos[0]["metrics"])
+    assert len(ends) == 2
+    assert ends[0]["first_sync_time"] == 0.0 and ends[0]["success"] == 1.0
+    assert ends[1]["success"] == 0.0 and ends[1]["e_p"] > v.config.eps_p  # never synchronized
+    assert np.isnan(ends[1]["first_sync_time"])
+
+
+def test_a_start_already_synchronized_reports_first_sync_time_zero():
+    """A start that is synchronized at t = 0 (every body at one pose, given by set_options)
+    reports first_sync_time 0.0 s, not NaN (never) nor the first step's dt."""
+    v = make_vec_env("sync", 1, seed=0, max_steps=3)
+    n = v.n_agents
+    v.set_options({"positions": np.zeros((n, 3)), "rotations": np.tile(np.eye(3), (n, 1, 1))})
+    v.reset()
+    assert v.sim.synchronized[0]
+    for _ in range(3):
+        _, _, dones, infos = v.step(np.zeros((n, v.action_size), np.float32))
+    assert dones.all()
+    assert infos[0]["metrics"]["first_sync_time"] == 0.0
+
+
+def test_an_episode_that_ends_synchronized_in_a_collision_is_no_success():
+    """is_success (SPEC 7) needs synchronized at the end *and* no collision: the formation,
+    synchronized throughout, drives rigidly into an obstacle; the episode ends synchronized and
+    collided, and is no success for any body."""
+    v = make_vec_env("formation_obstacles", 1, seed=0)
+    P, R = _formation_at_obstacle(v.config, 0.125)
+    v.set_options({"positions": P, "rotations": R})
+    v.reset()
+    assert v.sim.synchronized[0]
+    for _ in range(3):  # clearance 0.125, 0.075, 0.025, then -0.025: a hit at step 3
+        _, _, dones, infos = v.step(_along_x(v, -1.0))
+    assert dones.all()
+    m = infos[0]["metrics"]
+    assert m["collided"] == 1.0 and m["length"] == 3
+    assert m["e_p"] < v.config.eps_p and m["e_R"] < v.config.eps_R  # synchronized at the end
+    assert all(info["is_success"] is False for info in infos) and m["success"] == 0.0
+
+
+@pytest.mark.parametrize("make", ["sb3", "gymnasium"])
+def test_a_collision_at_the_time_limit_is_a_termination_only(make):
+    """A collision in step max_steps ends the episode by termination: SB3's
+    TimeLimit.truncated is False (PPO must not bootstrap there); Gymnasium's terminated is True
+    and truncated False, for every slot of the env."""
+    from training import make_gym_vec_env
+
+    T = 3  # the formation hits the obstacle in step 3
+    build = make_vec_env if make == "sb3" else make_gym_vec_env
+    v = build("formation_obstacles", 1, seed=0, max_steps=T)
+    P, R = _formation_at_obstacle(v.config, 0.125)
+    if make == "sb3":
+        v.set_options({"positions": P, "rotations": R})
+        v.reset()
+    else:
+        v.reset(seed=0, options={"positions": P, "rotations": R})
+    for t in range(T):
+        out = v.step(_along_x(v, -1.0))
+        ended = out[2] if make == "sb3" else out[2] | out[3]
+        assert ended.all() == (t == T - 1)
+    infos = out[-1]
+    if make == "sb3":
+        assert all(info["TimeLimit.truncated"] is False for info in infos)
+        assert infos[0]["metrics"]["collided"] == 1.0 and infos[0]["metrics"]["length"] == T
+    else:
+        _, _, terminated, truncated, infos = out
+        assert terminated.all() and not truncated.any()
+        assert infos["metrics"]["collided"][0] == 1.0 and infos["metrics"]["length"][0] == T
+
+
+def test_seed_is_used_by_one_reset_and_the_next_continues_the_stream():
+    """seed(s) applies to the next reset() only: that start is a fresh vec env of seed s's
+    first, and the reset after it continues the stream (a fresh one's second start), not s
+    again."""
+    v = make_vec_env("sync", 2, seed=0)
+    v.reset()
+    v.seed(3)
+    a, b = v.reset(), v.reset()
+    w = make_vec_env("sync", 2, seed=3)
+    assert np.array_equal(a, w.reset())
+    assert np.array_equal(b, w.reset())
+    assert not np.array_equal(a, b)
