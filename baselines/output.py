@@ -93,9 +93,42 @@ def lock_out_dir(path: str) -> None:
     busy = _locked_ancestor(key, me, fcntl)
     if busy is not None:
         unlock_out_dir(key)
-        raise OutputError(f"output directory {path!r} is inside {busy!r}, which is in use by "
-                          "another run (its whole tree may be written or cleared); wait for "
-                          "that run to end, or choose another directory")
+        raise _inside(path, busy)
+
+
+def _inside(path: str, busy: str) -> OutputError:
+    return OutputError(f"output directory {path!r} is inside {busy!r}, which is in use by "
+                       "another run (its whole tree may be written or cleared); wait for that "
+                       "run to end, or choose another directory")
+
+
+def _refuse_inside_held(path: str) -> None:
+    """:func:`lock_out_dir`'s test of the folders above ``path``, before ``path`` is made: a
+    refused run leaves no folder in another run's tree."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    busy = _locked_ancestor(os.path.realpath(path), threading.current_thread(), fcntl)
+    if busy is not None:
+        raise _inside(path, busy)
+
+
+def lock_tree(path: str) -> list:
+    """Lock every folder below ``path`` (symlinks not followed) for a deletion of the whole
+    tree, and return them; ``OutputError`` if another run holds one (those taken stay held
+    until the releasing call returns, as every lock)."""
+    folders = []
+    for top, dirs, _ in os.walk(path):
+        for d in list(dirs):
+            full = os.path.join(top, d)
+            if os.path.islink(full):
+                dirs.remove(d)
+            else:
+                folders.append(full)
+    for d in folders:
+        lock_out_dir(d)
+    return folders
 
 
 def _locked_ancestor(key: str, me, fcntl):
@@ -198,6 +231,8 @@ def prepare_out_dir(path: str, *, overwrite: bool = False, resume: bool = False,
     if os.path.islink(path) and not os.path.exists(path):
         raise OutputError(f"output directory {path!r} is a symlink to a missing "
                           f"{os.readlink(path)!r}")
+    if lock:
+        _refuse_inside_held(path)
     try:
         os.makedirs(path, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):  # the one test of writability that root obeys

@@ -544,8 +544,8 @@ def test_helpers_compiled_without_reference_counts_return_no_array():
         sim.reset(seeded_rng(0))
         sim.step(np.zeros((sim.num_envs, n, 6)))
     leaves = {}
-    for name in ("step_kernel", "sensing", "neighbours", "metrics", "spread_search", "pair_distance",
-                 "so3", "potentials"):
+    for name in ("step_kernel", "sensing", "neighbours", "metrics", "spread_search",
+                 "pair_distance", "so3", "potentials"):
         mod = importlib.import_module(f"envs.core.{name}")
         for attr, obj in vars(mod).items():
             if getattr(obj, "targetoptions", {}).get("_nrt") is False:

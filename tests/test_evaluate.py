@@ -1301,15 +1301,9 @@ def test_a_run_into_a_directory_another_process_holds_is_refused_and_its_lock_en
 
 
 def _hold_lock(path):
-    """Another process holding ``path``'s output lock (as a running tool does) until killed."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nsys.path.insert(0, sys.argv[2])\n"
-         "from baselines.output import lock_out_dir\nlock_out_dir(sys.argv[1])\n"
-         "print('held', flush=True)\ntime.sleep(120)\n", str(path), root],
-        stdout=subprocess.PIPE, text=True)
-    assert holder.stdout.readline().strip() == "held"
-    return holder
+    from lock_holder import hold_lock
+
+    return hold_lock(path)
 
 
 def test_an_overwrite_of_a_folder_above_another_run_is_refused_with_nothing_deleted(
@@ -1362,7 +1356,7 @@ def test_a_run_inside_a_folder_another_run_holds_is_refused_and_beside_one_is_no
         assert ev.main(args(top / "sync" / "run")) == 2
         err = capsys.readouterr().err
         assert "is inside" in err and repr(str(top)) in err and "in use by another run" in err
-        assert not (top / "sync" / "run" / "episodes.csv").exists()
+        assert not (top / "sync").exists()  # refused before its folders were made
     finally:
         holder.kill()
         holder.wait()

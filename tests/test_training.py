@@ -1225,6 +1225,35 @@ def test_overwrite_clears_an_rllib_runs_checkpoint_folders_whole(tiny_run, tmp_p
     assert os.listdir(run) == []
 
 
+def test_overwrite_refuses_a_checkpoint_folder_another_run_writes_in_before_removing_any(
+        tiny_run, tmp_path):
+    """The checkpoint folders go whole, but only once every folder in them is locked: an
+    evaluation another process writes into checkpoints/final/eval refuses the overwrite, and
+    nothing of the run is deleted."""
+    from baselines.output import OutputError, releases_out_locks
+    from training.run_dir import prepare_out
+
+    run = tmp_path / "rl"
+    shutil.copytree(tiny_run, run)
+    (run / "checkpoints" / "ts_4096").mkdir(parents=True)
+    busy = run / "checkpoints" / "final" / "eval"
+    busy.mkdir(parents=True)
+    (busy / "episodes.csv").write_text("seed\n0\n")
+    before = _files(run)
+    from lock_holder import hold_lock
+
+    holder = hold_lock(busy)
+    try:
+        with pytest.raises(OutputError, match="eval' is in use by another run"):
+            releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
+        assert _files(run) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    releases_out_locks(prepare_out)(str(run), resume=False, overwrite=True)
+    assert os.listdir(run) == []
+
+
 def test_overwrite_names_a_checkpoint_folder_it_cannot_remove(tiny_run, tmp_path, monkeypatch):
     """A checkpoint folder that cannot be removed (a read-only file system; root ignores
     permission bits, so the failure is injected) ends in the tool's OutputError naming it, not
