@@ -166,13 +166,25 @@ def _fail(name, expected, got):
 
 
 def _hashable(v):
-    """A field's value as a hashable that is equal exactly when the values are."""
+    """A field's value as a hashable that is equal exactly when the values are (-0.0 as 0.0,
+    as ``==`` takes them); an unhashable value of another kind by its identity."""
     if isinstance(v, np.ndarray):
+        if v.dtype.kind == "f":
+            v = v + 0.0  # -0.0 + 0.0 is 0.0
         return ("array", v.dtype.str, v.shape, v.tobytes())
+    if sp.issparse(v):  # a Config(...) built directly may hold a sparse weight matrix
+        m = sp.csr_array(v, copy=True)
+        m.sum_duplicates()
+        return ("sparse", m.shape, m.indptr.tobytes(), m.indices.tobytes(),
+                _hashable(m.data))
     if isinstance(v, (list, tuple)):
         return (type(v).__name__,) + tuple(_hashable(x) for x in v)
     if isinstance(v, dict):
         return ("dict",) + tuple(sorted((k, _hashable(x)) for k, x in v.items()))
+    try:
+        hash(v)
+    except TypeError:
+        return ("id", id(v))
     return v
 
 

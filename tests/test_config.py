@@ -514,6 +514,16 @@ def test_configs_are_equal_by_value_through_pickle_copy_and_replace_and_hash_ali
     plain = {k: v for k, v in cfg.to_dict().items() if k != "scenario"}
     assert build_config(plain) == cfg  # from plain Python fields, labelled "custom"
     assert cfg != "formation_obstacles" and cfg.__eq__(None) is NotImplemented
+    assert make_config("sync", v_c=(-0.0, 0.0, 0.0)) == make_config("sync")  # as -0.0 == 0.0
+    import scipy.sparse as sp
+
+    from envs.config import Config
+
+    W = sp.csr_array(np.ones((3, 3)) - np.eye(3))
+    raw = Config(n_agents=3, graph=W)  # unvalidated: its fields as given
+    twin = Config(n_agents=3, graph=W.copy())
+    assert raw == twin and hash(raw) == hash(twin)
+    assert raw != Config(n_agents=3, graph=2 * W)
 
 
 _UP, _DOWN = math.inf, -math.inf
