@@ -29,6 +29,7 @@ import json
 import os
 import re
 import secrets
+import shutil
 import tempfile
 import threading
 
@@ -114,21 +115,44 @@ def _refuse_inside_held(path: str) -> None:
         raise _inside(path, busy)
 
 
-def lock_tree(path: str) -> list:
-    """Lock every folder below ``path`` (symlinks not followed) for a deletion of the whole
-    tree, and return them; ``OutputError`` if another run holds one (those taken stay held
-    until the releasing call returns, as every lock)."""
-    folders = []
-    for top, dirs, _ in os.walk(path):
-        for d in list(dirs):
-            full = os.path.join(top, d)
-            if os.path.islink(full):
-                dirs.remove(d)
-            else:
-                folders.append(full)
+def lock_tree(path: str, depth: int | None = None) -> list:
+    """Lock every folder below ``path``, down to ``depth`` levels (``None``: all; symlinks not
+    followed), before a deletion in them, and return them; ``OutputError`` if another run holds
+    one (those taken stay held until the releasing call returns, as every lock)."""
+    folders = _folders_below(path, depth)
     for d in folders:
         lock_out_dir(d)
     return folders
+
+
+def _folders_below(path: str, depth: int | None) -> list:
+    out = []
+    if depth is None or depth > 0:
+        for entry in os.scandir(path):
+            if entry.is_dir(follow_symlinks=False):
+                out.append(entry.path)
+                out += _folders_below(entry.path, None if depth is None else depth - 1)
+    return out
+
+
+def remove_trees(paths: list, flag: str = "--overwrite") -> None:
+    """Remove each folder of ``paths`` whole, once every folder in all of them is locked
+    (``OutputError`` before anything goes, if another run holds one; one naming ``flag`` and
+    the folder if a removal fails); the removed folders' locks are then dropped."""
+    held = []
+    for d in paths:
+        lock_out_dir(d)
+        held += [d] + lock_tree(d)
+    try:
+        for d in paths:
+            try:
+                shutil.rmtree(d)
+            except OSError as err:
+                raise OutputError(f"{flag}: cannot remove {d!r}: {err.strerror or err}") from None
+    finally:
+        for d in held:
+            if not os.path.isdir(d):
+                unlock_out_dir(d)
 
 
 def _locked_ancestor(key: str, me, fcntl):
@@ -258,20 +282,8 @@ def _clear(path: str, patterns: tuple, depth: int) -> None:
     then the directories this leaves empty; anything else stays. Every folder it would delete
     into is locked first (``OutputError`` before anything is deleted, if another run holds one:
     a run into a subfolder)."""
-    folders = _subfolders(path, depth)
-    for d in folders:
-        lock_out_dir(d)
+    lock_tree(path, depth)
     _clear_locked(path, patterns, depth)
-
-
-def _subfolders(path: str, depth: int) -> list:
-    out = []
-    if depth > 0:
-        for entry in os.scandir(path):
-            if entry.is_dir(follow_symlinks=False):
-                out.append(entry.path)
-                out += _subfolders(entry.path, depth - 1)
-    return out
 
 
 def _clear_locked(path: str, patterns: tuple, depth: int) -> None:

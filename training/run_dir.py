@@ -18,7 +18,6 @@ import json
 import os
 import platform
 import re
-import shutil
 import time
 
 import numpy as np
@@ -40,8 +39,7 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
     """Check ``out`` before any work (:func:`baselines.output.prepare_out_dir`): a directory
     (created), empty, unless ``resume`` (must hold a run) or ``overwrite`` (this tool's files
     in it are removed; a folder holding anything else is refused)."""
-    from baselines.output import OutputError, lock_out_dir, lock_tree, prepare_out_dir, \
-        unlock_out_dir
+    from baselines.output import OutputError, prepare_out_dir, remove_trees
 
     if overwrite and resume:  # before anything below deletes
         raise OutputError("give overwrite (--overwrite) or resume (--resume), not both")
@@ -65,19 +63,7 @@ def prepare_out(out: str, *, resume: bool, overwrite: bool) -> None:
         if os.path.isdir(folder) and not os.path.islink(folder):
             doomed = [e.path for e in os.scandir(folder) if e.is_dir(follow_symlinks=False) and (
                 re.fullmatch(r"ts_[0-9]+", e.name) or e.name == "final")]
-        held = []
-        for d in doomed:  # every folder locked before any goes: another run in one refuses
-            lock_out_dir(d)
-            held += [d] + lock_tree(d)
-        for d in doomed:
-            try:
-                shutil.rmtree(d)
-            except OSError as err:
-                raise OutputError(f"--overwrite: cannot remove {d!r}: "
-                                  f"{err.strerror or err}") from None
-        for d in held:
-            if not os.path.isdir(d):
-                unlock_out_dir(d)
+        remove_trees(doomed)  # every folder locked before any goes: another run in one refuses
     prepare_out_dir(out, overwrite=overwrite, resume=resume, patterns=_OUTPUT_PATTERNS, depth=2)
 
 
